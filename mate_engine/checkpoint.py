@@ -1,0 +1,1 @@
+"""Checkpoints: safetensors weights + config.json + model card, versioned and hashed (issue 4)."""

@@ -1,0 +1,77 @@
+"""What every subcommand shares: the exit-2 contract for bad input, region options, and parsing helpers."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+from mate_engine.errors import InputError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def fail(message: str) -> None:
+    """Print one line to stderr and exit 2 (the CLI contract for bad input)."""
+    click.echo(f"error: {message}", err=True)
+    sys.exit(2)
+
+
+def handles_input_errors(fn: F) -> F:
+    """Turn an InputError raised anywhere below a command into the exit-2, one-line contract."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except InputError as e:
+            fail(str(e))
+
+    return wrapper  # type: ignore[return-value]
+
+
+def parse_numbers(text: str | None, count: int, field: str) -> list[float] | None:
+    """'1,2,3,4' -> [1.0, 2.0, 3.0, 4.0], exactly `count` finite numbers, else an InputError naming `field`."""
+    if text is None or text == "":
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"expected {count} comma-separated numbers, got {text!r}", field=field) from None
+    if len(values) != count:
+        raise InputError(f"expected {count} comma-separated numbers, got {len(values)}", field=field)
+    if not all(abs(v) < 1e9 for v in values):
+        raise InputError("values must be finite", field=field)
+    return values
+
+
+def region_options(fn: F) -> F:
+    """The region and depth options shared by `extract` and `rectify`."""
+    options = [
+        click.option("--mask", type=click.Path(dir_okay=False), help="PNG of the image's size; nonzero = material."),
+        click.option("--quad", help="X1,Y1,...,X4,Y4: corners of a planar rectangle (TL, TR, BR, BL)."),
+        click.option("--box", help="X0,Y0,X1,Y1: a rectangle refined into a mask (GrabCut)."),
+        click.option("--depth", type=click.Path(dir_okay=False), help="Depth map: 16-bit PNG, float TIFF or .npy."),
+        click.option(
+            "--depth-mode",
+            type=click.Choice(["relative", "metric", "disparity"]),
+            default="relative",
+            show_default=True,
+            help="How to read --depth: relative (larger = farther), metric, or disparity (larger = nearer).",
+        ),
+        click.option(
+            "--rectify",
+            "rectify_mode",
+            type=click.Choice(["auto", "depth", "quad", "none"]),
+            default="auto",
+            show_default=True,
+            help="auto: quad if given, else depth if available, else none.",
+        ),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn

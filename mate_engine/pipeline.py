@@ -1,0 +1,1 @@
+"""ExtractionPipeline: image + region -> rectified -> latents -> sampled -> MaterialMaps (issue 4)."""

@@ -1,0 +1,1 @@
+"""mate_engine.synth."""

@@ -1,0 +1,1 @@
+"""The MatE service: gateway (FastAPI), workers (Celery), job store (Redis), web client."""

@@ -1,0 +1,1 @@
+"""service.jobs (see DESIGN section 6)."""

@@ -1,0 +1,1 @@
+"""service.schemas (see DESIGN section 6)."""

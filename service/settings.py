@@ -1,0 +1,1 @@
+"""service.settings (see DESIGN section 6)."""

@@ -1,0 +1,1 @@
+"""Celery workers: the only part of the service that runs the engine."""

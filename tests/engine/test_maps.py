@@ -1,0 +1,107 @@
+"""The zip contract (DESIGN section 4) and the map conventions."""
+
+import json
+import zipfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mate_engine import maps as M
+
+
+def random_maps(h: int = 32, w: int = 48, seed: int = 0, metal: bool = False) -> M.MaterialMaps:
+    rng = np.random.default_rng(seed)
+    height = rng.random((h, w)).astype(np.float32)
+    return M.MaterialMaps(
+        albedo=rng.random((h, w, 3)).astype(np.float32),
+        normal=M.normal_from_height(height, strength=3.0),
+        roughness=rng.random((h, w)).astype(np.float32),
+        height=height,
+        metalness=rng.random((h, w)).astype(np.float32) if metal else None,
+    )
+
+
+def test_srgb_roundtrip() -> None:
+    x = np.linspace(0, 1, 1001, dtype=np.float32)
+    assert np.abs(M.linear_to_srgb(M.srgb_to_linear(x)) - x).max() < 1e-5
+    assert M.srgb_to_linear(np.array([0.5]))[0] == pytest.approx(0.2140, abs=1e-4)
+
+
+def test_normal_from_height_points_uphill_in_opengl() -> None:
+    # Height grows to the right (+x) and toward the top of the image (+y in OpenGL): the normal leans to -x and -y.
+    yy, xx = np.mgrid[0:16, 0:16].astype(np.float32)
+    n = M.normal_from_height(xx / 16 - yy / 16, wrap=False)
+    assert n[8, 8, 0] < 0 and n[8, 8, 1] < 0 and n[8, 8, 2] > 0
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1, atol=1e-5)
+
+
+def test_zip_matches_contract(tmp_path: Path) -> None:
+    maps = random_maps(metal=True)
+    rect = np.zeros((20, 30, 4), np.uint8)
+    rect[..., 3] = 255
+    info = M.MaterialInfo(seed=7, steps=3, model={"name": "t", "version": "1", "sha256": "ab"}, image_sha256="cd")
+    out = tmp_path / "out.zip"
+    M.write_material_zip(out, maps, rect, info)
+    assert not [p for p in tmp_path.iterdir() if p.name != "out.zip"], "a temporary file was left behind"
+    with zipfile.ZipFile(out) as zf:
+        names = set(zf.namelist())
+        assert {
+            "albedo.png",
+            "normal.png",
+            "roughness.png",
+            "height.png",
+            "rectified.png",
+            "material.json",
+            "material.gltf",
+            "metallic_roughness.png",
+        } <= names
+        meta = json.loads(zf.read("material.json"))
+        gltf = json.loads(zf.read("material.gltf"))
+
+        def dec(n: str) -> np.ndarray:
+            return cv2.imdecode(np.frombuffer(zf.read(n), np.uint8), cv2.IMREAD_UNCHANGED)
+
+        assert dec("albedo.png").shape == (32, 48, 3) and dec("albedo.png").dtype == np.uint8
+        assert dec("normal.png").shape == (32, 48, 3)
+        assert dec("roughness.png").shape == (32, 48) and dec("roughness.png").dtype == np.uint8
+        height = dec("height.png")
+        assert height.dtype == np.uint16 and height.min() == 0 and height.max() == 65535
+        assert dec("rectified.png").shape == (20, 30, 4)
+    assert meta["format"] == "mate-material/1" and meta["size"] == [48, 32]
+    assert meta["seed"] == 7 and meta["steps"] == 3 and meta["normal_convention"] == "opengl"
+    assert meta["model"] == {"name": "t", "version": "1", "sha256": "ab"}
+    assert meta["source"] == {"image_sha256": "cd"}
+    assert gltf["asset"]["version"] == "2.0" and gltf["images"][0]["uri"] == "albedo.png"
+    back, _ = M.read_material_zip(out)
+    assert np.abs(back.albedo - maps.albedo).max() <= 0.5 / 255 + 1e-6
+    assert np.degrees(np.arccos(np.clip((back.normal * maps.normal).sum(-1), -1, 1))).max() < 1.0
+
+
+def test_directx_flips_green_and_reads_back(tmp_path: Path) -> None:
+    maps = random_maps()
+    rect = np.zeros((8, 8, 4), np.uint8)
+    gl = M.encode_maps(maps, "opengl")["normal"]
+    dx = M.encode_maps(maps, "directx")["normal"]
+    assert np.array_equal(gl[..., 0], dx[..., 0])
+    assert np.abs(gl[..., 1].astype(int) + dx[..., 1].astype(int) - 255).max() <= 1
+    M.write_material_zip(tmp_path / "dx.zip", maps, rect, M.MaterialInfo(normal_convention="directx"))
+    back, meta = M.read_material_zip(tmp_path / "dx.zip")
+    assert meta["normal_convention"] == "directx"
+    assert (back.normal * maps.normal).sum(-1).min() > 0.999
+    with zipfile.ZipFile(tmp_path / "dx.zip") as zf:
+        assert json.loads(zf.read("material.gltf"))["images"][2]["uri"] == "normal_opengl.png"
+
+
+def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
+    maps = random_maps()
+    with pytest.raises(ValueError):
+        M.write_material_zip(tmp_path / "bad.zip", maps, np.zeros((4, 4, 3), np.uint8), M.MaterialInfo())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_png_keeps_16_bits(tmp_path: Path) -> None:
+    img = (np.arange(64 * 64, dtype=np.uint32) * 16).reshape(64, 64).astype(np.uint16)
+    M.write_png(tmp_path / "h.png", img)
+    assert np.array_equal(M.read_image(tmp_path / "h.png"), img)
