@@ -14,3 +14,7 @@ class InputError(ValueError):
 
     def __str__(self) -> str:
         return f"{self.field}: {self.message}" if self.field else self.message
+
+
+class Canceled(RuntimeError):
+    """Raised between diffusion steps when the caller's cancellation check says stop."""
