@@ -1,1 +1,0 @@
-"""service.jobs (see DESIGN section 6)."""
