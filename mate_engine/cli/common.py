@@ -75,3 +75,29 @@ def region_options(fn: F) -> F:
     for option in reversed(options):
         fn = option(fn)
     return fn
+
+
+def output_png(path: str) -> str:
+    """Check an output path names a PNG in a folder that exists or can be made (before any work is done)."""
+    if not path.lower().endswith(".png"):
+        raise InputError(f"{path!r} must end in .png (the output is an RGBA PNG)", field="output")
+    return path
+
+
+def load_depth_provider(spec: str | None) -> Any:
+    """The depth provider named by --depth-model / MATE_DEPTH_MODEL (None: none). The built-in network registers
+    itself as "builtin" when its module is importable (it lives above geometry, so only the CLI can import it)."""
+    if not spec:
+        return None
+    from mate_engine.geometry.depth import make_depth_provider
+
+    if spec == "builtin":
+        import importlib
+
+        try:
+            importlib.import_module("mate_engine.models.depth_net")
+        except ImportError:
+            raise InputError(
+                "the built-in depth network is not available in this install", field="depth_model"
+            ) from None
+    return make_depth_provider(spec)

@@ -6,14 +6,25 @@ all go through it, so every bad input gets the same one-line InputError.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from mate_engine.errors import InputError
+from mate_engine.geometry.camera import MAX_PIXELS, load_photo
+from mate_engine.geometry.depth import check_depth, read_depth
+from mate_engine.geometry.region import checked_box, checked_quad, mask_from_box, mask_from_file, mask_from_quad
+
 DepthMode = Literal["relative", "metric", "disparity"]
 RectifyMode = Literal["auto", "depth", "quad", "none"]
+
+MAX_D_SHIFT = 100.0
+MAX_SAMPLE_SCALE = 4.0
+MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
 
 
 @dataclass
@@ -33,6 +44,55 @@ class RectifyRequest:
     notes: list[str] = field(default_factory=list)  # things the user should hear (fallbacks), printed to stderr
 
 
+def _read_bytes(source: str | os.PathLike[str] | bytes, field_name: str) -> bytes:
+    if isinstance(source, bytes):
+        return source
+    path = Path(source)
+    if not path.is_file():
+        raise InputError(f"file {str(path)!r} does not exist", field=field_name)
+    return path.read_bytes()
+
+
+def checked_options(
+    depth_mode: str, mode: str, d_shift: float | str, sample_scale: float, fov_deg: float | None
+) -> tuple[DepthMode, RectifyMode, float | Literal["auto"], float, float | None]:
+    """Option ranges: depth_mode and mode by name, d_shift 'auto' or in [0, 100], sample_scale in (0, 4],
+    fov_deg in (5, 170)."""
+    if depth_mode not in ("relative", "metric", "disparity"):
+        raise InputError(f"{depth_mode!r} is not one of relative, metric, disparity", field="depth_mode")
+    if mode not in ("auto", "depth", "quad", "none"):
+        raise InputError(f"{mode!r} is not one of auto, depth, quad, none", field="rectify")
+    shift: float | Literal["auto"]
+    if isinstance(d_shift, str) and d_shift.strip().lower() == "auto":
+        shift = "auto"
+    else:
+        try:
+            shift = float(d_shift)
+        except (TypeError, ValueError):
+            raise InputError(f"{d_shift!r} is neither 'auto' nor a number", field="d_shift") from None
+        if not (math.isfinite(shift) and 0.0 <= shift <= MAX_D_SHIFT):
+            raise InputError(
+                f"{d_shift} is out of range; use 'auto' or a number in [0, {MAX_D_SHIFT:g}]", field="d_shift"
+            )
+    try:
+        scale = float(sample_scale)
+    except (TypeError, ValueError):
+        raise InputError(f"{sample_scale!r} is not a number", field="sample_scale") from None
+    if not (math.isfinite(scale) and 0.0 < scale <= MAX_SAMPLE_SCALE):
+        raise InputError(
+            f"{sample_scale} is out of range; use a number in (0, {MAX_SAMPLE_SCALE:g}]", field="sample_scale"
+        )
+    fov: float | None = None
+    if fov_deg is not None:
+        try:
+            fov = float(fov_deg)
+        except (TypeError, ValueError):
+            raise InputError(f"{fov_deg!r} is not a number", field="fov") from None
+        if not (math.isfinite(fov) and MIN_FOV_DEG < fov < MAX_FOV_DEG):
+            raise InputError(f"{fov_deg} degrees is out of range; use ({MIN_FOV_DEG:g}, {MAX_FOV_DEG:g})", field="fov")
+    return depth_mode, mode, shift, scale, fov  # type: ignore[return-value]
+
+
 def load_inputs(
     image: str | os.PathLike[str] | bytes,
     *,
@@ -43,12 +103,53 @@ def load_inputs(
     depth_filename: str | None = None,
     depth_mode: DepthMode = "relative",
     mode: RectifyMode = "auto",
-    d_shift: float | Literal["auto"] = "auto",
+    d_shift: float | str = "auto",
     sample_scale: float = 1.0,
     fov_deg: float | None = None,
+    max_pixels: int = MAX_PIXELS,
 ) -> RectifyRequest:
     """Read and validate the inputs (files or bytes) into a RectifyRequest; any problem is an InputError with its
-    field ("image", "mask", "quad", "box", "depth", "d_shift", ...).
+    field ("image", "mask", "quad", "box", "region", "depth", "depth_mode", "rectify", "d_shift", "sample_scale",
+    "fov").
 
-    `depth_filename` names the format of depth given as bytes."""
-    raise NotImplementedError("issue 2")
+    At most one of mask, quad and box; none means the whole image. `depth_filename` names the format of depth given
+    as bytes. A box is refined into a mask by GrabCut (its notes say when the rectangle was kept)."""
+    depth_mode, mode, d_shift, sample_scale, fov_deg = checked_options(depth_mode, mode, d_shift, sample_scale, fov_deg)
+    given = [name for name, v in (("mask", mask), ("quad", quad), ("box", box)) if v is not None and v != ""]
+    if len(given) > 1:
+        raise InputError(f"give one region, not {' and '.join(given)}", field="region")
+    photo = load_photo(_read_bytes(image, "image"), field="image", max_pixels=max_pixels)
+    h, w = photo.rgb.shape[:2]
+    notes: list[str] = []
+    quad_arr: np.ndarray | None = None
+    if mask is not None:
+        region = mask_from_file(mask, w, h)
+    elif quad is not None and quad != "":
+        quad_arr = checked_quad(quad, w, h)
+        region = mask_from_quad(quad_arr, w, h)
+    elif box is not None and box != "":
+        region = mask_from_box(photo.rgb, checked_box(box, w, h), notes)
+    else:
+        region = np.ones((h, w), bool)
+    if mode == "quad" and quad_arr is None:
+        raise InputError("--rectify quad needs --quad X1,Y1,...,X4,Y4", field="rectify")
+    depth_map: np.ndarray | None = None
+    if depth is not None:
+        depth_map = read_depth(depth, depth_filename)
+        dh, dw = depth_map.shape
+        if (dw, dh) != (w, h):
+            raise InputError(f"is {dw}x{dh} but the image is {w}x{h}; give depth at the image's size", field="depth")
+        check_depth(depth_map, depth_mode, region)
+    return RectifyRequest(
+        image=photo.rgb,
+        mask=region,
+        quad=quad_arr,
+        depth=depth_map,
+        depth_mode=depth_mode,
+        mode=mode,
+        d_shift=d_shift,
+        sample_scale=sample_scale,
+        fov_deg=fov_deg,
+        focal_35mm=photo.focal_35mm,
+        notes=notes,
+    )

@@ -1,15 +1,37 @@
 """Coarse rectification (paper section 3.3): unproject by depth, splat, fill holes; or the exact homography of a quad.
 
-Interface fixed by the foundations; issue 2 implements it.
+Depth mode, step by step (all vectorised over the region's pixels):
+1. camera Z from the depth map (`depth.z_from_depth`; `d_shift auto` picks the shift, `planarity.auto_shift`);
+2. the paper's unprojection X = (u - cx) Z / fx, Y = (v - cy) Z / fy;
+3. beyond the paper: the points are expressed in the region's best plane (PCA), with in-plane axes following the
+   image's right and down, instead of dropping Z. For a plane with metric depth the result is the texture up to a
+   similarity (the paper's orthographic drop of Z keeps the foreshortening: an affine image);
+4. normalise to the region's extent and scale to the target grid: isotropic, so the true aspect is kept, with
+   about `sample_scale`^2 target pixels per region pixel; the edge capped at MAX_OUTPUT_EDGE;
+5. splat with a z-buffer along the plane normal (the surface nearest the viewer wins);
+6. the mask: the region's outline, mapped the same way and filled;
+7. fill holes inside the mask with the mean of valid neighbours in a k x k window (paper eq. 4) until none is left.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.errors import InputError
+from mate_engine.geometry.camera import Intrinsics
+from mate_engine.geometry.depth import DepthProvider, check_depth, prepare_depth_values, z_from_depth
+from mate_engine.geometry.inputs import DepthMode, RectifyRequest
+from mate_engine.geometry.planarity import PAPER_D_SHIFT, auto_shift, cloud, fit_plane, subsample
+
+MAX_OUTPUT_EDGE = 2048  # pixels: the longest edge of a rectified texture
+MIN_OUTPUT_EDGE = 8
+HOLE_KERNEL = 3  # k of paper eq. 4
+MAX_FILL_ROUNDS = 256  # a safety bound; each round grows the filled area by (k - 1) / 2 pixels
+MIN_DISPARITY_SHIFT = 1e-3  # Z = 1 / (disp' + shift) must stay finite at disp' = 0
 
 
 @dataclass
@@ -29,6 +51,279 @@ class Rectified:
         return np.dstack([rgb, alpha])
 
 
-def rectify_request(request: RectifyRequest, depth_provider: object | None = None) -> Rectified:
-    """Rectify the request's region by its mode (auto: quad if given, else depth if any, else none)."""
-    raise NotImplementedError("issue 2")
+# ---------------------------------------------------------------------------------------------------------------
+# Sizes
+
+
+def capped_size(width: float, height: float) -> tuple[int, int]:
+    """A target size (float) -> ints, the longest edge at most MAX_OUTPUT_EDGE, each at least MIN_OUTPUT_EDGE."""
+    scale = min(1.0, MAX_OUTPUT_EDGE / max(width, height, 1e-9))
+    return (
+        int(min(MAX_OUTPUT_EDGE, max(MIN_OUTPUT_EDGE, round(width * scale)))),
+        int(min(MAX_OUTPUT_EDGE, max(MIN_OUTPUT_EDGE, round(height * scale)))),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# None: the region's bounding box
+
+
+def rectify_none(image: np.ndarray, mask: np.ndarray, sample_scale: float = 1.0) -> Rectified:
+    """The region's bounding-box crop, resized by `sample_scale`. image: HxWx3 uint8, mask: HxW bool."""
+    ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    y0, y1, x0, x1 = int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+    crop, crop_mask = image[y0:y1, x0:x1], mask[y0:y1, x0:x1]
+    w, h = capped_size((x1 - x0) * sample_scale, (y1 - y0) * sample_scale)
+    if (w, h) != (x1 - x0, y1 - y0):
+        shrink = w < x1 - x0
+        crop = cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        crop_mask = cv2.resize(crop_mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+    return Rectified(image=crop.astype(np.float32) / 255.0, mask=crop_mask.copy(), method="none")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Quad: the exact homography
+
+
+def quad_aspect(quad: np.ndarray, intrinsics: Intrinsics) -> float:
+    """Width / height of the 3-D rectangle whose image is `quad` (4x2 TL, TR, BR, BL), from the intrinsics.
+
+    The corners' rays r_i, scaled by unknown depths l_i, make a parallelogram: P0 + P2 = P1 + P3; with l0 = 1 that
+    is a 3x3 linear system. When it has no solution in front of the camera, the image edge lengths decide."""
+    rays = np.c_[quad, np.ones(4)] @ np.linalg.inv(intrinsics.K).T  # 4x3
+    edges_2d = np.linalg.norm(np.roll(quad, -1, axis=0) - quad, axis=1)  # 4: TL-TR, TR-BR, BR-BL, BL-TL
+    fallback = (edges_2d[0] + edges_2d[2]) / max(edges_2d[1] + edges_2d[3], 1e-9)
+    try:
+        l1, l2, l3 = np.linalg.solve(np.stack([rays[1], -rays[2], rays[3]], axis=1), rays[0])
+    except np.linalg.LinAlgError:
+        return float(fallback)
+    if min(l1, l2, l3) <= 0:
+        return float(fallback)
+    p = rays * np.array([1.0, l1, l2, l3])[:, None]  # 4x3 corners in camera space
+    width = float(np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[3]))
+    height = float(np.linalg.norm(p[3] - p[0]) + np.linalg.norm(p[2] - p[1]))
+    return width / max(height, 1e-12)
+
+
+def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0) -> Rectified:
+    """Warp the quad (4x2, TL, TR, BR, BL) to a rectangle of its true aspect and about sample_scale^2 x its pixel
+    area. Pixels whose source lies outside the photo are outside the mask. image: HxWx3 uint8."""
+    area = 0.5 * abs(float(np.sum(quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1])))
+    aspect = quad_aspect(quad, intrinsics)
+    target_area = area * sample_scale**2
+    w, h = capped_size(math.sqrt(target_area * aspect), math.sqrt(target_area / aspect))
+    dst = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float32)
+    dst_from_src = cv2.getPerspectiveTransform(quad.astype(np.float32), dst)
+    warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    inside = np.ones(image.shape[:2], np.uint8)
+    mask = cv2.warpPerspective(inside, dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
+    return Rectified(image=warped.astype(np.float32) / 255.0, mask=mask, method="quad")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Depth: unproject, splat, fill
+
+
+def splat_nearest(
+    tx: np.ndarray, ty: np.ndarray, key: np.ndarray, colors: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Forward-splat N points to their target pixels; where several land on one pixel the smallest `key` wins.
+
+    tx, ty: N int (in range); key: N float32; colors: NxC -> (hxwxC of colors' dtype, hxw bool covered)."""
+    target = ty.astype(np.int64) * width + tx
+    zbuf = np.full(width * height, np.inf, np.float32)
+    np.minimum.at(zbuf, target, key)
+    wins = key <= zbuf[target]  # ties are points at the same distance: either is the nearest surface
+    out = np.zeros((width * height, colors.shape[1]), colors.dtype)
+    out[target[wins]] = colors[wins]
+    return out.reshape(height, width, -1), np.isfinite(zbuf).reshape(height, width)
+
+
+def fill_holes(
+    image: np.ndarray, valid: np.ndarray, support: np.ndarray, k: int = HOLE_KERNEL
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paper eq. 4, repeated: each hole pixel inside `support` with valid neighbours in its k x k window takes their
+    mean; valid pixels are never changed. Stops when no hole is left (or none can be reached).
+
+    image: hxwxC float32, valid/support: hxw bool -> (hxwxC float32, hxw bool: valid after filling)."""
+    img = image.astype(np.float32, copy=True)
+    valid = valid.copy()
+    holes = support & ~valid
+    for _ in range(MAX_FILL_ROUNDS):
+        if not holes.any():
+            break
+        weight = valid.astype(np.float32)
+        total = cv2.boxFilter(img * weight[..., None], -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        count = cv2.boxFilter(weight, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        fill = holes & (count > 0.5)
+        if not fill.any():
+            break
+        img[fill] = total.reshape(img.shape)[fill] / count[fill][:, None]
+        valid |= fill
+        holes &= ~fill
+    return img, valid
+
+
+def region_outline(mask: np.ndarray) -> tuple[list[np.ndarray], list[bool]]:
+    """The mask's outer borders and hole borders: (contours, each Mx2 int (x, y) pixels; is_hole flags)."""
+    contours, hierarchy = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return [], []
+    return [c.reshape(-1, 2) for c in contours], [bool(h[3] >= 0) for h in hierarchy[0]]
+
+
+def outline_support(
+    outlines: list[np.ndarray], holes: list[bool], width: int, height: int, covered: np.ndarray
+) -> np.ndarray:
+    """Fill the mapped outlines (each Mx2 float target pixels) into the target mask, holes cut out, plus `covered`."""
+    support = np.zeros((height, width), np.uint8)
+    polys = [np.round(o * 16).astype(np.int32) for o in outlines]
+    for value, want_hole in ((1, False), (0, True)):
+        chosen = [p for p, h in zip(polys, holes, strict=True) if h == want_hole]
+        if chosen:
+            cv2.fillPoly(support, chosen, value, lineType=cv2.LINE_8, shift=4)
+    return support.astype(bool) | covered
+
+
+@dataclass(frozen=True)
+class DepthRectification:
+    """What the depth path decided (for notes, tests and the benchmark)."""
+
+    d_shift: float | None
+    auto_interior: bool | None  # None when the shift was not searched
+    normal: np.ndarray  # 3, the plane normal in camera space
+
+
+def rectify_depth(
+    image: np.ndarray,
+    mask: np.ndarray,
+    depth: np.ndarray,
+    depth_mode: DepthMode,
+    intrinsics: Intrinsics,
+    d_shift: float | str = "auto",
+    sample_scale: float = 1.0,
+    k: int = HOLE_KERNEL,
+) -> tuple[Rectified, DepthRectification]:
+    """Unproject the region by its depth, express it in its plane, splat and fill (module docstring).
+
+    image: HxWx3 uint8, mask: HxW bool, depth: HxW float32 in `depth_mode`."""
+    h, w = mask.shape
+    full = bool(mask.all())
+    sel = None if full else np.flatnonzero(mask)
+
+    def region(a: np.ndarray) -> np.ndarray:
+        flat = a.reshape(h * w, *a.shape[2:])
+        return flat if sel is None else flat[sel]
+
+    values = prepare_depth_values(region(depth), depth_mode)  # N
+    xn = ((np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx))[None, :]  # 1xW
+    yn = ((np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy))[:, None]  # Hx1
+    sample = subsample(len(values))
+    sample_pix = sample if sel is None else sel[sample]
+    xs, ys = xn[0, sample_pix % w], yn[sample_pix // w, 0]
+
+    notes: list[str] = []
+    searched: bool | None = None
+    shift: float | None
+    if depth_mode == "metric":
+        shift = None
+    elif d_shift == "auto":
+        search = auto_shift(values[sample], xs, ys, depth_mode)
+        shift, searched = search.shift, search.interior
+        if not search.interior:
+            notes.append(f"d_shift auto: no shift makes the region distinctly more planar; used {PAPER_D_SHIFT}")
+    else:
+        shift = float(d_shift)
+        if depth_mode == "disparity" and shift < MIN_DISPARITY_SHIFT:
+            shift = MIN_DISPARITY_SHIFT
+    shift_value = 0.0 if shift is None else shift
+    plane = fit_plane(cloud(values[sample], xs, ys, depth_mode, shift_value))
+
+    # Plane coordinates are linear in the point P = Z (xn, yn, 1): a = Z * (x_axis . (xn, yn, 1)), likewise b and the
+    # z-buffer key along the normal, so per-pixel gains times Z give them without building the cloud.
+    def gain(axis: np.ndarray) -> np.ndarray:
+        return region((np.float32(axis[0]) * xn + (np.float32(axis[1]) * yn + np.float32(axis[2]))).astype(np.float32))
+
+    z = z_from_depth(values, depth_mode, shift_value)  # N
+    a, b, key = z * gain(plane.x_axis), z * gain(plane.y_axis), z * gain(plane.normal)
+
+    outlines, hole_flags = region_outline(mask)
+    z_full = np.zeros(h * w, np.float32)
+    if sel is None:
+        z_full = z
+    else:
+        z_full[sel] = z
+    z_img = z_full.reshape(h, w)
+    plane_outlines = []
+    for o in outlines:
+        zo = z_img[o[:, 1], o[:, 0]]
+        po = np.stack([xn[0, o[:, 0]] * zo, yn[o[:, 1], 0] * zo, zo], axis=1).astype(np.float64)
+        plane_outlines.append(np.stack([po @ plane.x_axis, po @ plane.y_axis], axis=1))
+    a_min, a_max, b_min, b_max = float(a.min()), float(a.max()), float(b.min()), float(b.max())
+    area = sum(
+        (-1.0 if hole else 1.0) * abs(cv2.contourArea(o.astype(np.float32)))
+        for o, hole in zip(plane_outlines, hole_flags, strict=True)
+    )
+    if area <= 1e-12 * (a_max - a_min + 1e-12) * (b_max - b_min + 1e-12):
+        area = (a_max - a_min) * (b_max - b_min)
+    pixels_per_unit = sample_scale * math.sqrt(len(values) / max(area, 1e-30))
+    out_w, out_h = capped_size((a_max - a_min) * pixels_per_unit + 1, (b_max - b_min) * pixels_per_unit + 1)
+    sx = (out_w - 1) / max(a_max - a_min, 1e-30)
+    sy = (out_h - 1) / max(b_max - b_min, 1e-30)
+
+    tx = np.clip(np.rint((a - a_min) * sx), 0, out_w - 1).astype(np.int32)
+    ty = np.clip(np.rint((b - b_min) * sy), 0, out_h - 1).astype(np.int32)
+    splatted, covered = splat_nearest(tx, ty, key, region(image), out_w, out_h)
+    target_outlines = [np.stack([(o[:, 0] - a_min) * sx, (o[:, 1] - b_min) * sy], axis=1) for o in plane_outlines]
+    support = outline_support(target_outlines, hole_flags, out_w, out_h, covered)
+    filled, valid = fill_holes(splatted.astype(np.float32) * np.float32(1 / 255), covered, support, k)
+    filled[~valid] = 0.0
+    rect = Rectified(image=filled, mask=valid, method="depth", d_shift=shift, notes=notes)
+    return rect, DepthRectification(d_shift=shift, auto_interior=searched, normal=plane.normal)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The request
+
+
+def rectify_request(request: RectifyRequest, depth_provider: DepthProvider | None = None) -> Rectified:
+    """Rectify the request's region by its mode (auto: quad if given, else depth if any, else none).
+
+    Depth comes from the request (an uploaded map) or else from `depth_provider`; the request's notes and any new
+    ones (fallbacks) are carried in the result's notes."""
+    notes = list(request.notes)
+    h, w = request.mask.shape
+    intrinsics = Intrinsics.resolve(w, h, request.fov_deg, request.focal_35mm)
+    mode = request.mode
+    if mode == "auto":
+        if request.quad is not None:
+            mode = "quad"
+        elif request.depth is not None or depth_provider is not None:
+            mode = "depth"
+        else:
+            mode = "none"
+            notes.append("no depth available: --rectify auto fell back to none")
+    if mode == "quad":
+        if request.quad is None:
+            raise InputError("--rectify quad needs --quad X1,Y1,...,X4,Y4", field="rectify")
+        result = rectify_quad(request.image, request.quad, intrinsics, request.sample_scale)
+    elif mode == "depth":
+        depth, depth_mode = request.depth, request.depth_mode
+        if depth is None:
+            if depth_provider is None:
+                raise InputError(
+                    "--rectify depth needs --depth FILE or a depth model (--depth-model DIR or MATE_DEPTH_MODEL)",
+                    field="depth",
+                )
+            depth, depth_mode = depth_provider.estimate(request.image), depth_provider.depth_mode
+            if depth.shape != (h, w):
+                raise RuntimeError(f"depth provider {depth_provider.name} returned {depth.shape}, not {(h, w)}")
+            check_depth(depth, depth_mode, request.mask)
+            notes.append(f"depth estimated by {depth_provider.name} ({depth_mode})")
+        result, _ = rectify_depth(
+            request.image, request.mask, depth, depth_mode, intrinsics, request.d_shift, request.sample_scale
+        )
+    else:
+        result = rectify_none(request.image, request.mask, request.sample_scale)
+    result.notes = notes + result.notes
+    return result
