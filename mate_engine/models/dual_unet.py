@@ -1,0 +1,440 @@
+"""The dual-branch denoiser (paper sec. 3.2): a reference U-Net and a main U-Net of one layout, joined by KV injection.
+
+Both branches are diffusers `UNet2DConditionModel`s built from one `DualUNetConfig`:
+
+- the **reference U-Net** reads the condition latent `z_c = E(I * m)` (BxCxh'xw'). Its cross-attention layers are
+  removed (the paper's supplement); a capture processor on each transformer block's self-attention records the
+  block's normalised input (the `norm1` output entering `attn1`), BxL'xC_block.
+- the **main U-Net** denoises the four maps' latents concatenated on channels (Bx4Cxhxw) and predicts the noise. Its
+  second attention (`attn2`, stock cross-attention) takes, as keys and values, the features captured at the block of
+  the same module path in the reference (down, mid and up blocks pair one to one), through its own `to_k` / `to_v`,
+  optionally biased by the log of the mask so masked-out reference tokens get (almost) no weight.
+
+Why the main U-Net's `cross_attention_dim` is set per block (a tuple equal to `block_out_channels`): the injected
+features of a block have that block's width, so with this setting the stock `attn2.to_k` / `attn2.to_v` already have
+the right input size; the weights are plain diffusers weights and the processor only changes where keys and values
+come from, not how they are projected.
+
+The output is length-agnostic in the reference (attention over L' tokens returns L tokens), so the output resolution is
+free of the condition's. `reference_mode="cached"` runs the reference once per extraction at a fixed timestep and
+reuses its features at every step; `"per_step"` runs it at every step at the step's timestep (the authors' way).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from diffusers import UNet2DConditionModel
+from diffusers.models.attention import BasicTransformerBlock
+from diffusers.models.attention_processor import Attention, AttnProcessor2_0
+from torch import nn
+
+ReferenceMode = Literal["cached", "per_step"]
+PresetName = Literal["tiny", "small", "paper"]
+
+
+@dataclass
+class NoiseScheduleConfig:
+    """The forward (noising) process the model is trained under; every sampler is built from it."""
+
+    num_train_timesteps: int = 1000
+    beta_start: float = 0.00085  # Stable Diffusion's values
+    beta_end: float = 0.012
+    beta_schedule: str = "scaled_linear"  # a diffusers beta_schedule name
+    prediction_type: str = "epsilon"  # what the main U-Net predicts: "epsilon" (the paper) or "v_prediction"
+
+
+@dataclass
+class DualUNetConfig:
+    """One layout for both branches. Saved as `model` in a checkpoint's config.json."""
+
+    latent_channels: int = 4  # C: channels of one map's latent, = the codec's latent_channels
+    num_maps: int = 4  # albedo, normal, roughness, height: the main U-Net denoises num_maps * C channels
+    block_out_channels: tuple[int, ...] = (32, 64, 64)  # widths of the U-Net levels (the paper: 256, 512, 1024, 1024)
+    layers_per_block: int = 1  # resnets (and transformer blocks) per down level; up levels get one more (diffusers)
+    attention_heads: int = 2  # heads per attention layer; head width = block width / heads
+    norm_num_groups: int = 8  # GroupNorm groups; must divide every block width
+    reference_mode: ReferenceMode = "cached"  # cached: reference once per extraction at reference_timestep
+    reference_timestep: int = 0  # the timestep the reference runs at in cached mode
+    concat_reference: bool = False  # also concatenate the (resized) condition latent to the main U-Net's input
+    mask_attention: bool = True  # bias injected attention by log(mask) so masked-out reference tokens are ignored
+    schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
+
+    def __post_init__(self) -> None:
+        self.block_out_channels = tuple(int(c) for c in self.block_out_channels)
+        if isinstance(self.schedule, dict):
+            self.schedule = NoiseScheduleConfig(**self.schedule)
+        if self.reference_mode not in ("cached", "per_step"):
+            raise ValueError(f"reference_mode must be 'cached' or 'per_step', got {self.reference_mode!r}")
+        for width in self.block_out_channels:
+            if width % self.norm_num_groups or width % self.attention_heads:
+                raise ValueError(f"block width {width} must be divisible by norm_num_groups and attention_heads")
+
+    @property
+    def map_channels(self) -> int:
+        """Channels of the main U-Net's noisy input and of its output: num_maps * C."""
+        return self.num_maps * self.latent_channels
+
+    @property
+    def downsample_factor(self) -> int:
+        """Latent sizes must be multiples of this (the U-Net halves the size len(blocks) - 1 times)."""
+        return 2 ** (len(self.block_out_channels) - 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["block_out_channels"] = list(self.block_out_channels)
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DualUNetConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown DualUNetConfig fields: {sorted(unknown)}")
+        return cls(**data)
+
+
+def preset_config(name: PresetName, **overrides: Any) -> DualUNetConfig:
+    """The named layouts (DESIGN section 5 and 8); `overrides` replace single fields (for example latent_channels)."""
+    presets: dict[str, dict[str, Any]] = {
+        # Trains on a 2-core CPU in about an hour at 32x32 latents.
+        "tiny": {"block_out_channels": (32, 64, 64), "layers_per_block": 1, "attention_heads": 2, "norm_num_groups": 8},
+        # About 35 M parameters per branch.
+        "small": {
+            "block_out_channels": (64, 128, 256, 256),
+            "layers_per_block": 2,
+            "attention_heads": 4,
+            "norm_num_groups": 32,
+        },
+        # The paper's supplement: Stable Diffusion's layout with channels reduced to [256, 512, 1024, 1024].
+        "paper": {
+            "block_out_channels": (256, 512, 1024, 1024),
+            "layers_per_block": 2,
+            "attention_heads": 8,
+            "norm_num_groups": 32,
+        },
+    }
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
+    return DualUNetConfig(**{**presets[name], **overrides})
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Reference features
+
+
+@dataclass
+class ReferenceFeatures:
+    """What the reference U-Net hands the main U-Net: computed once, reused at every step (cached mode).
+
+    `hidden[path]` is the normalised input of the self-attention of the transformer block at module path `path`
+    (for example "down_blocks.0.attentions.0.transformer_blocks.0"), BxL'xC_block. `bias[path]` is the additive
+    attention bias for those tokens, Bx1x1xL' (log of the mask pooled to the block's grid), or None for no mask.
+    """
+
+    hidden: dict[str, torch.Tensor]
+    bias: dict[str, torch.Tensor] | None
+    latent: torch.Tensor  # BxCxh'xw': the condition latent (for concat_reference)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.latent.shape[0])
+
+    def to(self, dtype: torch.dtype) -> ReferenceFeatures:
+        return ReferenceFeatures(
+            hidden={k: v.to(dtype) for k, v in self.hidden.items()},
+            bias=None if self.bias is None else {k: v.to(dtype) for k, v in self.bias.items()},
+            latent=self.latent.to(dtype),
+        )
+
+    @staticmethod
+    def cat(items: list[ReferenceFeatures]) -> ReferenceFeatures:
+        """Join along the batch (for example conditional and unconditional for guidance). A missing bias is zeros."""
+        paths = list(items[0].hidden)
+        bias: dict[str, torch.Tensor] | None = None
+        if any(it.bias is not None for it in items):
+            bias = {}
+            for path in paths:
+                parts = []
+                for it in items:
+                    h = it.hidden[path]
+                    parts.append(it.bias[path] if it.bias is not None else h.new_zeros(h.shape[0], 1, 1, h.shape[1]))
+                bias[path] = torch.cat(parts)
+        return ReferenceFeatures(
+            hidden={p: torch.cat([it.hidden[p] for it in items]) for p in paths},
+            bias=bias,
+            latent=torch.cat([it.latent for it in items]),
+        )
+
+
+def mask_bias(mask: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+    """log(mask) pooled to a block's grid: Bx1xh'xw' in [0, 1] -> Bx1x1x(gh*gw) additive attention bias.
+
+    Computed in float32 with a floor of 1e-30 (bias about -69, exp(-69) ~ 1e-30), so a masked-out token gets no weight
+    in any precision and an all-zero mask degrades to uniform attention rather than NaN."""
+    pooled = F.adaptive_avg_pool2d(mask.float(), grid)  # Bx1xghxgw
+    return torch.log(pooled.clamp_min(1e-30)).flatten(2).unsqueeze(1)  # Bx1x1xL'
+
+
+def _block_grids(height: int, width: int, levels: int) -> dict[int, tuple[int, int]]:
+    """Token count -> (h, w) of each U-Net level for an input of height x width (stride-2 convs: ceil halving)."""
+    grids = {}
+    for _ in range(levels):
+        grids[height * width] = (height, width)
+        height, width = math.ceil(height / 2), math.ceil(width / 2)
+    return grids
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Attention processors
+
+
+class _FeatureBank:
+    """Shared between one DualUNet's processors: what the reference captured, what the main U-Net injects."""
+
+    def __init__(self) -> None:
+        self.capturing: dict[str, torch.Tensor] | None = None  # filled by capture processors while not None
+        self.injecting: ReferenceFeatures | None = None  # read by injection processors while not None
+
+
+class CaptureProcessor:
+    """On the reference U-Net's attn1: record the block's normalised hidden states, then attend as stock."""
+
+    def __init__(self, bank: _FeatureBank, path: str) -> None:
+        self.bank = bank
+        self.path = path
+        self.inner = AttnProcessor2_0()
+
+    def __call__(
+        self,
+        attn: Attention,
+        hidden_states: torch.Tensor,  # BxLxC: the norm1 output of the transformer block
+        encoder_hidden_states: torch.Tensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        temb: torch.Tensor | None = None,
+        *args: Any,
+        **kwargs: Any,
+    ) -> torch.Tensor:
+        if self.bank.capturing is not None:
+            self.bank.capturing[self.path] = hidden_states
+        return self.inner(attn, hidden_states, encoder_hidden_states, attention_mask, temb)
+
+
+def injected_attention(
+    attn: Attention,
+    hidden_states: torch.Tensor,  # BxLxC: queries' input (the main U-Net's normalised states)
+    context: torch.Tensor,  # B'xL'xC: keys' and values' input (the reference's normalised states); B' = B or 1
+    bias: torch.Tensor | None = None,  # B'x1x1xL' additive attention bias, or None
+) -> torch.Tensor:
+    """softmax(Q K^T / sqrt(d) + bias) V with Q from `hidden_states` and K, V from `context`, all through the layer's
+    own projections (the paper's eq. 3). Returns BxLxC."""
+    batch = hidden_states.shape[0]
+    if context.shape[0] != batch:
+        context = context.expand(batch, -1, -1)
+        bias = None if bias is None else bias.expand(batch, -1, -1, -1)
+    query = attn.to_q(hidden_states)
+    key = attn.to_k(context)
+    value = attn.to_v(context)
+    head_dim = key.shape[-1] // attn.heads
+    query = query.view(batch, -1, attn.heads, head_dim).transpose(1, 2)  # BxheadsxLxd
+    key = key.view(batch, -1, attn.heads, head_dim).transpose(1, 2)  # BxheadsxL'xd
+    value = value.view(batch, -1, attn.heads, head_dim).transpose(1, 2)
+    if attn.norm_q is not None:
+        query = attn.norm_q(query)
+    if attn.norm_k is not None:
+        key = attn.norm_k(key)
+    if bias is not None:
+        bias = bias.to(query.dtype)
+    out = F.scaled_dot_product_attention(query, key, value, attn_mask=bias, dropout_p=0.0, is_causal=False)
+    out = out.transpose(1, 2).reshape(batch, -1, attn.heads * head_dim).to(query.dtype)  # BxLx(heads*d)
+    out = attn.to_out[1](attn.to_out[0](out))
+    if attn.residual_connection:
+        out = out + hidden_states
+    return out / attn.rescale_output_factor
+
+
+class InjectionProcessor:
+    """On the main U-Net's attn2: keys and values from the paired reference block instead of text embeddings."""
+
+    def __init__(self, bank: _FeatureBank, path: str) -> None:
+        self.bank = bank
+        self.path = path
+
+    def __call__(
+        self,
+        attn: Attention,
+        hidden_states: torch.Tensor,
+        encoder_hidden_states: torch.Tensor | None = None,
+        attention_mask: torch.Tensor | None = None,
+        temb: torch.Tensor | None = None,
+        *args: Any,
+        **kwargs: Any,
+    ) -> torch.Tensor:
+        features = self.bank.injecting
+        if features is None:
+            raise RuntimeError("the main U-Net ran without reference features; call DualUNet.denoise or forward")
+        bias = None if features.bias is None else features.bias[self.path]
+        return injected_attention(attn, hidden_states, features.hidden[self.path], bias)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The model
+
+
+def _unet(config: DualUNetConfig, in_channels: int, out_channels: int) -> Any:
+    """A diffusers UNet2DConditionModel in Stable Diffusion's layout: attention at every level but the deepest.
+
+    Typed Any: diffusers' model mixins hide nn.Module from mypy."""
+    levels = len(config.block_out_channels)
+    return UNet2DConditionModel(
+        sample_size=32,
+        in_channels=in_channels,
+        out_channels=out_channels,
+        down_block_types=("CrossAttnDownBlock2D",) * (levels - 1) + ("DownBlock2D",),
+        up_block_types=("UpBlock2D",) + ("CrossAttnUpBlock2D",) * (levels - 1),
+        block_out_channels=config.block_out_channels,
+        layers_per_block=config.layers_per_block,
+        norm_num_groups=config.norm_num_groups,
+        # diffusers' `attention_head_dim` on this class is the number of heads (a historical misnomer).
+        attention_head_dim=config.attention_heads,
+        # Each level's attn2 reads the paired reference block's features, which have that level's width.
+        cross_attention_dim=config.block_out_channels,
+    )
+
+
+def _transformer_blocks(unet: nn.Module) -> Iterator[tuple[str, BasicTransformerBlock]]:
+    for name, module in unet.named_modules():
+        if isinstance(module, BasicTransformerBlock):
+            yield name, module
+
+
+class DualUNet(nn.Module):
+    """Reference + main U-Net with KV injection.
+
+    Shapes: noisy Bx(num_maps*C)xhxw, timesteps B (or a scalar), reference BxCxh'xw', ref_mask Bx1xh'xw' in [0, 1].
+    h, w must be multiples of `config.downsample_factor`; h', w' should be (any size works, odd sizes included).
+    """
+
+    def __init__(self, config: DualUNetConfig) -> None:
+        super().__init__()
+        self.config = config
+        self._bank = _FeatureBank()
+        main_in = config.map_channels + (config.latent_channels if config.concat_reference else 0)
+        self.main: Any = _unet(config, main_in, config.map_channels)  # a UNet2DConditionModel
+        self.reference: Any = _unet(config, config.latent_channels, config.latent_channels)
+        self._strip_reference()
+        self.block_paths = [name for name, _ in _transformer_blocks(self.main)]
+        self.main.set_attn_processor(
+            {
+                f"{path}.{layer}.processor": InjectionProcessor(self._bank, path)
+                if layer == "attn2"
+                else AttnProcessor2_0()
+                for path in self.block_paths
+                for layer in ("attn1", "attn2")
+            }
+        )
+        self.reference.set_attn_processor(
+            {f"{path}.attn1.processor": CaptureProcessor(self._bank, path) for path in self.block_paths}
+        )
+
+    def _strip_reference(self) -> None:
+        """Remove what the reference never uses: its cross-attention (the paper) and its output head."""
+        for _, block in _transformer_blocks(self.reference):
+            block.attn2 = None  # type: ignore[assignment]  # BasicTransformerBlock skips attn2 when None
+            block.norm2 = None  # type: ignore[assignment]
+        self.reference.conv_norm_out = None
+        self.reference.conv_act = None
+        self.reference.conv_out = nn.Identity()
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return next(self.parameters()).dtype
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
+    # -- the reference branch ----------------------------------------------------------------------------------
+
+    def encode_reference(
+        self,
+        reference: torch.Tensor,  # BxCxh'xw' condition latent z_c = E(I * m)
+        ref_mask: torch.Tensor | None = None,  # Bx1xh'xw' in [0, 1], or None
+        timesteps: torch.Tensor | int | None = None,  # B or scalar; None: config.reference_timestep
+    ) -> ReferenceFeatures:
+        """Run the reference U-Net and collect each transformer block's normalised self-attention input."""
+        if reference.ndim != 4 or reference.shape[1] != self.config.latent_channels:
+            raise ValueError(f"reference must be Bx{self.config.latent_channels}xhxw, got {tuple(reference.shape)}")
+        if timesteps is None:
+            timesteps = self.config.reference_timestep
+        t = torch.as_tensor(timesteps, device=reference.device).reshape(-1).expand(reference.shape[0])
+        captured: dict[str, torch.Tensor] = {}
+        self._bank.capturing = captured
+        try:
+            self.reference(reference, t, encoder_hidden_states=None)
+        finally:
+            self._bank.capturing = None
+        bias = None
+        if ref_mask is not None and self.config.mask_attention:
+            if ref_mask.shape[0] != reference.shape[0] or ref_mask.shape[-2:] != reference.shape[-2:]:
+                raise ValueError(f"ref_mask {tuple(ref_mask.shape)} does not match reference {tuple(reference.shape)}")
+            grids = _block_grids(reference.shape[-2], reference.shape[-1], len(self.config.block_out_channels))
+            bias = {path: mask_bias(ref_mask, grids[h.shape[1]]).to(h.dtype) for path, h in captured.items()}
+        return ReferenceFeatures(hidden=captured, bias=bias, latent=reference)
+
+    def null_reference(self, like: torch.Tensor) -> ReferenceFeatures:
+        """The unconditional branch for classifier-free guidance: a zeroed reference, no mask."""
+        return self.encode_reference(torch.zeros_like(like), None)
+
+    def concat_condition(self, features: ReferenceFeatures, size: tuple[int, int]) -> torch.Tensor:
+        """The condition latent resized to the output's latent grid, BxCxhxw (for concat_reference)."""
+        return F.interpolate(features.latent, size=size, mode="bilinear", align_corners=False)
+
+    # -- the main branch ---------------------------------------------------------------------------------------
+
+    def denoise(
+        self,
+        noisy: torch.Tensor,  # Bx(num_maps*C)xhxw
+        timesteps: torch.Tensor | int,  # B or scalar
+        features: ReferenceFeatures,  # batch B or 1
+        concat: torch.Tensor | None = None,  # BxCxhxw aligned with `noisy` (concat_reference); None: resize here
+    ) -> torch.Tensor:
+        """One main U-Net pass with the reference's features injected. Returns the prediction, Bx(num_maps*C)xhxw."""
+        if noisy.ndim != 4 or noisy.shape[1] != self.config.map_channels:
+            raise ValueError(f"noisy must be Bx{self.config.map_channels}xhxw, got {tuple(noisy.shape)}")
+        x = noisy
+        if self.config.concat_reference:
+            if concat is None:
+                concat = self.concat_condition(features, (noisy.shape[-2], noisy.shape[-1]))
+            x = torch.cat([noisy, concat.to(noisy.dtype).expand(noisy.shape[0], -1, -1, -1)], dim=1)
+        t = torch.as_tensor(timesteps, device=noisy.device).reshape(-1).expand(noisy.shape[0])
+        self._bank.injecting = features
+        try:
+            out: torch.Tensor = self.main(x, t, encoder_hidden_states=None).sample
+        finally:
+            self._bank.injecting = None
+        return out
+
+    def forward(
+        self,
+        noisy: torch.Tensor,  # Bx(num_maps*C)xhxw
+        timesteps: torch.Tensor,  # B
+        reference: torch.Tensor,  # BxCxh'xw'
+        ref_mask: torch.Tensor | None = None,  # Bx1xh'xw'
+    ) -> torch.Tensor:
+        """The training path: reference (at the fixed timestep, or at `timesteps` in per_step mode), then the main
+        U-Net. Returns the noise prediction Bx(num_maps*C)xhxw."""
+        ref_t = timesteps if self.config.reference_mode == "per_step" else None
+        features = self.encode_reference(reference, ref_mask, ref_t)
+        return self.denoise(noisy, timesteps, features)
+
+    def parameter_counts(self) -> dict[str, int]:
+        return {
+            "main": sum(p.numel() for p in self.main.parameters()),
+            "reference": sum(p.numel() for p in self.reference.parameters()),
+        }

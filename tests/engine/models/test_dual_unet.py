@@ -1,0 +1,184 @@
+"""The dual-branch U-Net: KV injection against stock attention, pairing by path, masks, resolution freedom."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from diffusers.models.attention import BasicTransformerBlock
+from diffusers.models.attention_processor import Attention, AttnProcessor2_0
+
+from mate_engine.models.dual_unet import (
+    DualUNet,
+    DualUNetConfig,
+    ReferenceFeatures,
+    injected_attention,
+    mask_bias,
+    preset_config,
+)
+
+
+def tiny_model(seed: int = 0, **overrides: object) -> DualUNet:
+    torch.manual_seed(seed)
+    model = DualUNet(preset_config("tiny", **overrides)).eval()
+    # Random-init diffusers zero-inits output projections; perturb every weight so nothing is trivially zero.
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    return model
+
+
+def test_injected_attention_equals_self_attention_on_own_features() -> None:
+    torch.manual_seed(0)
+    attn = Attention(query_dim=32, cross_attention_dim=32, heads=2, dim_head=16)
+    x = torch.randn(2, 40, 32)
+    stock = AttnProcessor2_0()(attn, x)  # self-attention: K, V from x through to_k, to_v
+    assert torch.allclose(injected_attention(attn, x, x), stock, atol=1e-6)
+
+
+def test_unet_with_own_features_injected_equals_self_attention_unet() -> None:
+    """Pairing by module path: if each block's attn2 gets its own input as the reference, the main U-Net computes
+    exactly what it computes with stock self-attention in attn2."""
+    model = tiny_model()
+    noisy, t = torch.randn(1, 16, 16, 16), torch.tensor([321])
+    inputs: dict[str, torch.Tensor] = {}
+    hooks = []
+    for path in model.block_paths:
+        block = model.main.get_submodule(path)
+        hooks.append(
+            block.attn2.register_forward_pre_hook(lambda m, args, p=path: inputs.__setitem__(p, args[0].detach()))
+        )
+        block.attn2.set_processor(AttnProcessor2_0())  # stock: attn2 attends to its own input
+    with torch.no_grad():
+        expected = model.main(noisy, t, encoder_hidden_states=None).sample
+    for h in hooks:
+        h.remove()
+    model = tiny_model()  # fresh processors (injection), same weights
+    features = ReferenceFeatures(hidden=inputs, bias=None, latent=torch.zeros(1, 4, 16, 16))
+    with torch.no_grad():
+        got = model.denoise(noisy, t, features)
+    assert len(inputs) == len(model.block_paths) == 7
+    assert torch.allclose(got, expected, atol=1e-5)
+
+
+def test_reference_captures_norm1_output_of_every_block() -> None:
+    model = tiny_model()
+    seen: dict[str, torch.Tensor] = {}
+    for name, module in model.reference.named_modules():
+        if isinstance(module, BasicTransformerBlock):
+            module.norm1.register_forward_hook(lambda m, i, out, n=name: seen.__setitem__(n, out.detach()))
+            assert module.attn2 is None  # the reference has no cross-attention
+    with torch.no_grad():
+        features = model.encode_reference(torch.randn(1, 4, 12, 20))
+    assert set(features.hidden) == set(seen) == set(model.block_paths)
+    for path, h in features.hidden.items():
+        assert torch.equal(h, seen[path])
+
+
+def test_changing_the_reference_changes_the_output() -> None:
+    model = tiny_model()
+    noisy = torch.randn(1, 16, 16, 16)
+    with torch.no_grad():
+        a = model(noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
+        b = model(noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
+        a2 = model(noisy, torch.tensor([500]), torch.zeros(1, 4, 16, 16))
+    assert (a - b).abs().mean() > 1e-3 * a.abs().mean()
+    assert not torch.allclose(a, a2)
+
+
+@pytest.mark.parametrize("ref_hw", [(8, 8), (12, 20), (9, 7)])
+def test_output_resolution_is_free_of_the_reference(ref_hw: tuple[int, int]) -> None:
+    model = tiny_model()
+    with torch.no_grad():
+        features = model.encode_reference(torch.randn(1, 4, *ref_hw), torch.ones(1, 1, *ref_hw))
+        for hw in [(16, 16), (24, 32)]:
+            out = model.denoise(torch.randn(1, 16, *hw), 10, features)
+            assert out.shape == (1, 16, *hw)
+
+
+def test_mask_bias_all_ones_is_no_mask_and_zeros_drop_tokens() -> None:
+    torch.manual_seed(1)
+    attn = Attention(query_dim=32, cross_attention_dim=32, heads=2, dim_head=16)
+    x, ctx = torch.randn(1, 10, 32), torch.randn(1, 6 * 4, 32)
+    ones = mask_bias(torch.ones(1, 1, 6, 4), (6, 4))
+    assert torch.allclose(injected_attention(attn, x, ctx, ones), injected_attention(attn, x, ctx), atol=1e-6)
+    mask = torch.ones(1, 1, 6, 4)
+    mask[..., :3, :] = 0  # the first 12 tokens are masked out
+    got = injected_attention(attn, x, ctx, mask_bias(mask, (6, 4)))
+    assert torch.allclose(got, injected_attention(attn, x, ctx[:, 12:]), atol=1e-5)
+    # An all-zero mask degrades to uniform attention, never NaN.
+    assert torch.isfinite(injected_attention(attn, x, ctx, mask_bias(torch.zeros(1, 1, 6, 4), (6, 4)))).all()
+
+
+def test_mask_changes_output_and_is_ignored_when_disabled() -> None:
+    noisy, ref = torch.randn(1, 16, 16, 16), torch.randn(1, 4, 16, 16)
+    half = torch.ones(1, 1, 16, 16)
+    half[..., :8] = 0
+    for enabled in (True, False):
+        model = tiny_model(mask_attention=enabled)
+        with torch.no_grad():
+            a = model(noisy, torch.tensor([3]), ref, None)
+            b = model(noisy, torch.tensor([3]), ref, half)
+        assert torch.allclose(a, b) != enabled
+
+
+def test_cached_reference_uses_fixed_timestep_per_step_uses_the_step() -> None:
+    ref = torch.randn(1, 4, 16, 16)
+    noisy = torch.randn(1, 16, 16, 16)
+    cached = tiny_model(reference_mode="cached")
+    with torch.no_grad():
+        f0 = cached.encode_reference(ref)
+        assert torch.allclose(cached(noisy, torch.tensor([700]), ref), cached.denoise(noisy, 700, f0))
+        f700 = cached.encode_reference(ref, timesteps=700)
+        assert not torch.allclose(f0.hidden[cached.block_paths[-1]], f700.hidden[cached.block_paths[-1]])
+    per_step = tiny_model(reference_mode="per_step")
+    with torch.no_grad():
+        f700 = per_step.encode_reference(ref, timesteps=700)
+        assert torch.allclose(per_step(noisy, torch.tensor([700]), ref), per_step.denoise(noisy, 700, f700))
+
+
+def test_concat_reference_adds_condition_channels() -> None:
+    model = tiny_model(concat_reference=True)
+    assert model.main.conv_in.in_channels == 20
+    noisy = torch.randn(2, 16, 16, 16)
+    with torch.no_grad():
+        a = model(noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
+        b = model(noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
+    assert a.shape == (2, 16, 16, 16) and not torch.allclose(a, b)
+
+
+def test_batch_broadcast_and_cat_of_features() -> None:
+    model = tiny_model()
+    ref = torch.randn(1, 4, 8, 8)
+    noisy = torch.randn(2, 16, 16, 16)
+    with torch.no_grad():
+        cond = model.encode_reference(ref, torch.ones(1, 1, 8, 8))
+        null = model.null_reference(ref)
+        both = ReferenceFeatures.cat([cond, null])
+        assert both.batch_size == 2 and both.bias is not None
+        joint = model.denoise(noisy, 50, both)
+        assert torch.allclose(joint[:1], model.denoise(noisy[:1], 50, cond), atol=1e-5)
+        assert torch.allclose(joint[1:], model.denoise(noisy[1:], 50, null), atol=1e-5)
+        broadcast = model.denoise(noisy, 50, cond)  # batch-1 features serve a batch of 2
+        assert torch.allclose(broadcast[1:], model.denoise(noisy[1:], 50, cond), atol=1e-5)
+
+
+def test_gradients_reach_both_branches() -> None:
+    model = tiny_model().train()
+    loss = model(torch.randn(2, 16, 16, 16), torch.tensor([10, 900]), torch.randn(2, 4, 16, 16)).square().mean()
+    loss.backward()
+    ref_grads = [p.grad for n, p in model.reference.named_parameters() if "down_blocks.0" in n]
+    assert all(g is not None and g.abs().sum() > 0 for g in ref_grads)
+    assert model.main.conv_in.weight.grad is not None
+
+
+def test_config_roundtrip_and_preset_sizes() -> None:
+    config = preset_config("tiny", concat_reference=True)
+    again = DualUNetConfig.from_dict(config.to_dict())
+    assert again == config
+    with pytest.raises(ValueError):
+        DualUNetConfig.from_dict({**config.to_dict(), "bogus": 1})
+    with torch.device("meta"):
+        small = DualUNet(preset_config("small")).parameter_counts()
+        paper = DualUNet(preset_config("paper"))
+    assert 30e6 < small["main"] < 40e6 and 30e6 < small["reference"] < 40e6
+    assert paper.config.block_out_channels == (256, 512, 1024, 1024)
