@@ -98,9 +98,10 @@ def z_from_depth(values: np.ndarray, mode: DepthMode, shift: float) -> np.ndarra
     relative: Z = D' + shift; disparity: Z = 1 / (disp' + shift); metric: Z = D (shift unused)."""
     if mode == "metric":
         return values
+    z = np.add(values, np.float32(shift), dtype=np.float32)
     if mode == "disparity":
-        return (1.0 / (values + np.float32(shift))).astype(np.float32)
-    return (values + np.float32(shift)).astype(np.float32)
+        np.reciprocal(z, out=z)
+    return z
 
 
 def prepare_depth_values(values: np.ndarray, mode: DepthMode) -> np.ndarray:

@@ -124,44 +124,85 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
 # Depth: unproject, splat, fill
 
 
+KEY_BITS = 30  # z-buffer key resolution; the sentinel uses the next power, so keys and sentinel stay in int64
+
+
 def splat_nearest(
-    tx: np.ndarray, ty: np.ndarray, key: np.ndarray, colors: np.ndarray, width: int, height: int
+    target: np.ndarray, key: np.ndarray, values: np.ndarray, width: int, height: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Forward-splat N points to their target pixels; where several land on one pixel the smallest `key` wins.
 
-    tx, ty: N int (in range); key: N float32; colors: NxC -> (hxwxC of colors' dtype, hxw bool covered)."""
-    target = ty.astype(np.int64) * width + tx
-    zbuf = np.full(width * height, np.inf, np.float32)
-    np.minimum.at(zbuf, target, key)
-    wins = key <= zbuf[target]  # ties are points at the same distance: either is the nearest surface
-    out = np.zeros((width * height, colors.shape[1]), colors.dtype)
-    out[target[wins]] = colors[wins]
-    return out.reshape(height, width, -1), np.isfinite(zbuf).reshape(height, width)
+    One scatter-min does the z-buffer: each point's key, quantised to KEY_BITS, sits in the high half of an int64
+    and its index in the low half, so the minimum per pixel names the nearest point (ties: the lower index).
+    target: N int64 linear target pixel (y * width + x, in range); key: N float; values: N (any dtype; pack RGB
+    into uint32 to move one word a point)
+    -> (hxw of values' dtype, undefined where not covered; hxw bool covered)."""
+    n = len(key)
+    lo, hi = float(key.min()), float(key.max())
+    scaled = np.subtract(key, np.float32(lo), dtype=np.float32)  # in place from here: fresh big arrays cost page faults
+    scaled *= np.float32((2**KEY_BITS - 1) / max(hi - lo, 1e-30))
+    packed = scaled.astype(np.int64)  # N
+    packed <<= 32
+    packed |= np.arange(n, dtype=np.int64)
+    sentinel = (2**KEY_BITS << 32) | n
+    zbuf = np.full(width * height, sentinel, np.int64)
+    np.minimum.at(zbuf, target, packed)
+    covered = zbuf < sentinel
+    zbuf &= 0xFFFFFFFF
+    out = np.take(values, zbuf, mode="clip")  # h*w; the sentinel's index n clips to a real point
+    return out.reshape(height, width), covered.reshape(height, width)
 
 
-def fill_holes(
-    image: np.ndarray, valid: np.ndarray, support: np.ndarray, k: int = HOLE_KERNEL
-) -> tuple[np.ndarray, np.ndarray]:
-    """Paper eq. 4, repeated: each hole pixel inside `support` with valid neighbours in its k x k window takes their
-    mean; valid pixels are never changed. Stops when no hole is left (or none can be reached).
+def fill_hole_planes(
+    planes: list[np.ndarray], valid: np.ndarray, support: np.ndarray, k: int = HOLE_KERNEL
+) -> np.ndarray:
+    """Paper eq. 4, repeated, in place: each hole pixel inside `support` with valid neighbours in its k x k window
+    takes their mean; valid pixels are never changed. Stops when no hole is left (or none can be reached).
 
-    image: hxwxC float32, valid/support: hxw bool -> (hxwxC float32, hxw bool: valid after filling)."""
-    img = image.astype(np.float32, copy=True)
+    Single-channel planes, so every step is one SIMD pass of OpenCV (box filter, divide, masked copy).
+    planes: C of hxw float32 (values off `valid` are ignored and set to 0); valid/support: hxw bool
+    -> hxw bool: valid after filling."""
+    invalid8 = (~valid).view(np.uint8)
+    for plane in planes:
+        plane[invalid8.view(bool)] = 0.0  # the box sums below must see only valid pixels
     valid = valid.copy()
     holes = support & ~valid
     for _ in range(MAX_FILL_ROUNDS):
         if not holes.any():
             break
-        weight = valid.astype(np.float32)
-        total = cv2.boxFilter(img * weight[..., None], -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        count = cv2.boxFilter(weight, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        count = cv2.boxFilter(valid.view(np.uint8), cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
         fill = holes & (count > 0.5)
         if not fill.any():
             break
-        img[fill] = total.reshape(img.shape)[fill] / count[fill][:, None]
+        fill8 = fill.view(np.uint8)
+        np.maximum(count, 1.0, out=count)
+        for plane in planes:
+            total = cv2.boxFilter(plane, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+            cv2.copyTo(cv2.divide(total, count), fill8, plane)
         valid |= fill
         holes &= ~fill
-    return img, valid
+    return valid
+
+
+def fill_holes(
+    image: np.ndarray, valid: np.ndarray, support: np.ndarray, k: int = HOLE_KERNEL
+) -> tuple[np.ndarray, np.ndarray]:
+    """`fill_hole_planes` on an image: hxwxC (any real dtype) -> (hxwxC float32, zero off the returned valid;
+    hxw bool valid after filling)."""
+    planes = [np.ascontiguousarray(image[..., c], dtype=np.float32) for c in range(image.shape[2])]
+    filled = fill_hole_planes(planes, valid, support, k)
+    return cv2.merge(planes).reshape(image.shape), filled
+
+
+def rgb_words(image: np.ndarray) -> np.ndarray:
+    """HxWx3 uint8 -> H*W uint32, each pixel's RGB(+pad) in one word (so splatting moves one word a pixel)."""
+    return cv2.cvtColor(image, cv2.COLOR_RGB2RGBA).view(np.uint32).reshape(-1)
+
+
+def word_planes(words: np.ndarray) -> list[np.ndarray]:
+    """hxw uint32 from `rgb_words` -> 3 planes hxw float32 in [0, 255]."""
+    rgba = words.view(np.uint8).reshape(*words.shape, 4)
+    return [p.astype(np.float32) for p in cv2.split(rgba)[:3]]
 
 
 def region_outline(mask: np.ndarray) -> tuple[list[np.ndarray], list[bool]]:
@@ -241,11 +282,13 @@ def rectify_depth(
 
     # Plane coordinates are linear in the point P = Z (xn, yn, 1): a = Z * (x_axis . (xn, yn, 1)), likewise b and the
     # z-buffer key along the normal, so per-pixel gains times Z give them without building the cloud.
-    def gain(axis: np.ndarray) -> np.ndarray:
-        return region((np.float32(axis[0]) * xn + (np.float32(axis[1]) * yn + np.float32(axis[2]))).astype(np.float32))
+    def along(axis: np.ndarray) -> np.ndarray:
+        g = region(np.float32(axis[0]) * xn + (np.float32(axis[1]) * yn + np.float32(axis[2])))  # N
+        g *= z
+        return g
 
     z = z_from_depth(values, depth_mode, shift_value)  # N
-    a, b, key = z * gain(plane.x_axis), z * gain(plane.y_axis), z * gain(plane.normal)
+    a, b, key = along(plane.x_axis), along(plane.y_axis), along(plane.normal)  # N each
 
     outlines, hole_flags = region_outline(mask)
     z_full = np.zeros(h * w, np.float32)
@@ -271,14 +314,24 @@ def rectify_depth(
     sx = (out_w - 1) / max(a_max - a_min, 1e-30)
     sy = (out_h - 1) / max(b_max - b_min, 1e-30)
 
-    tx = np.clip(np.rint((a - a_min) * sx), 0, out_w - 1).astype(np.int32)
-    ty = np.clip(np.rint((b - b_min) * sy), 0, out_h - 1).astype(np.int32)
-    splatted, covered = splat_nearest(tx, ty, key, region(image), out_w, out_h)
+    # The nearest target pixel, computed in float32: (a - a_min) * sx lies in [0, out_w - 1] by construction, and
+    # y * out_w + x is exact below 2^24 > MAX_OUTPUT_EDGE^2.
+    for coord, lo, scale, top in ((a, a_min, sx, out_w - 1), (b, b_min, sy, out_h - 1)):
+        coord -= np.float32(lo)
+        coord *= np.float32(scale)
+        coord += np.float32(0.5)
+        np.minimum(coord, np.float32(top), out=coord)
+        np.floor(coord, out=coord)
+    b *= np.float32(out_w)
+    b += a
+    splatted, covered = splat_nearest(b.astype(np.int64), key, region(rgb_words(image)), out_w, out_h)
     target_outlines = [np.stack([(o[:, 0] - a_min) * sx, (o[:, 1] - b_min) * sy], axis=1) for o in plane_outlines]
     support = outline_support(target_outlines, hole_flags, out_w, out_h, covered)
-    filled, valid = fill_holes(splatted.astype(np.float32) * np.float32(1 / 255), covered, support, k)
-    filled[~valid] = 0.0
-    rect = Rectified(image=filled, mask=valid, method="depth", d_shift=shift, notes=notes)
+    planes = word_planes(splatted)
+    valid = fill_hole_planes(planes, covered, support, k)
+    texture = cv2.merge(planes)
+    texture *= np.float32(1 / 255)
+    rect = Rectified(image=texture, mask=valid, method="depth", d_shift=shift, notes=notes)
     return rect, DepthRectification(d_shift=shift, auto_interior=searched, normal=plane.normal)
 
 
