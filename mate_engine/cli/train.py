@@ -1,9 +1,82 @@
-"""`mate train` (DESIGN section 2)."""
+"""`mate train` (DESIGN section 2): train the codec, the depth network or the diffusion model from a preset."""
+
+from __future__ import annotations
+
+import shlex
+import sys
 
 import click
 
+from mate_engine.cli.common import handles_input_errors
+
 
 @click.command("train")
-def train_command() -> None:
-    """Not built yet."""
-    raise click.ClickException("mate train is not built yet")
+@click.option("--target", type=click.Choice(["diffusion", "codec", "depth"]), required=True, help="What to train.")
+@click.option("--preset", type=click.Choice(["tiny", "small", "paper"]), default="tiny", show_default=True)
+@click.option(
+    "--data",
+    required=True,
+    help="A folder written by `mate synth`, or render:N to render N samples in memory first.",
+)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Run folder (state, checkpoint).")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="Total steps (default: the preset's).")
+@click.option("--resume", is_flag=True, help="Continue the run saved in --out.")
+@click.option(
+    "--materials", type=click.Path(file_okay=False, exists=True), default=None,
+    help="Folders of real maps to mix in (rendering with render:N; and codec crops).",
+)  # fmt: skip
+@click.option("--hdri", type=click.Path(file_okay=False, exists=True), default=None, help="HDRIs for render:N.")
+@click.option(
+    "--codec", "codec_dir", type=click.Path(file_okay=False, exists=True), default=None,
+    help="Diffusion: the frozen codec checkpoint (default: the shipped one).",
+)  # fmt: skip
+@click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Per-process batch (default: preset's).")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Learning rate override.")
+@click.option(
+    "--concat-reference/--no-concat-reference", default=None,
+    help="Diffusion: also concatenate the condition latent to the main U-Net's input (default: the preset's).",
+)  # fmt: skip
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda (torchrun: one GPU a rank).")
+@handles_input_errors
+def train_command(
+    target: str,
+    preset: str,
+    data: str,
+    out: str,
+    steps: int | None,
+    resume: bool,
+    materials: str | None,
+    hdri: str | None,
+    codec_dir: str | None,
+    batch_size: int | None,
+    lr: float | None,
+    concat_reference: bool | None,
+    seed: int,
+    device: str,
+) -> None:
+    """Train TARGET from PRESET on --data into --out (resumable; metrics in OUT/metrics.jsonl, model in
+    OUT/checkpoint). Multi-GPU: torchrun --nproc-per-node N -m service.cli train ..."""
+    from mate_engine.training.runner import run_training
+
+    overrides = {"batch_size": batch_size, "lr": lr, "concat_reference": concat_reference}
+    summary = run_training(
+        target,
+        preset,
+        data,
+        out,
+        steps=steps,
+        resume=resume,
+        materials=materials,
+        hdri=hdri,
+        codec_dir=codec_dir,
+        seed=seed,
+        device=device,
+        overrides=overrides,
+        command="mate " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+    )
+    click.echo(
+        f"trained {target} for {summary['steps']} steps in {summary['wall_seconds']:.0f} s; "
+        f"final loss {summary['final_loss']:.4f}; checkpoint in {out}/checkpoint",
+        err=True,
+    )

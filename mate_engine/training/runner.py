@@ -1,0 +1,235 @@
+"""What `mate train` does: build the target's data and objective from a preset, then run the loop.
+
+Prepared data (resized samples, rectified conditions, pre-encoded latents) is cached in RUN_DIR/cache, so a resumed
+run starts at once and sees exactly the data the first invocation saw.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mate_engine.errors import InputError
+from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
+from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
+from mate_engine.training.loop import LoopConfig, Objective, has_state, train
+from mate_engine.training.presets import TrainPreset, get_preset
+
+# A rectifier: (image HxWx3 uint8, mask HxW bool, depth HxW float32, K 3x3) -> (rectified HxWx3 [0, 1], mask HxW).
+Rectifier = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def loop_config(preset: TrainPreset, seed: int) -> LoopConfig:
+    return LoopConfig(
+        steps=preset.steps,
+        lr=preset.lr,
+        weight_decay=preset.weight_decay,
+        warmup_steps=preset.warmup_steps,
+        grad_clip=preset.grad_clip,
+        ema_decay=preset.ema_decay,
+        seed=seed,
+        log_every=preset.log_every,
+        save_every=preset.save_every,
+        sample_every=preset.sample_every,
+    )
+
+
+def _cache_key(**parts: Any) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def cached_bank(run_dir: Path, name: str, key: str, build: Callable[[], TensorBank]) -> TensorBank:
+    """RUN_DIR/cache/NAME-KEY.pt when present, else `build()` saved there."""
+    path = run_dir / "cache" / f"{name}-{key}.pt"
+    if path.is_file():
+        return TensorBank(torch.load(path, weights_only=True))
+    bank = build()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(bank.tensors, tmp)
+    os.replace(tmp, path)
+    return bank
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Rectifying the synthetic photos for the diffusion condition
+
+
+def geometry_rectifier(
+    image: np.ndarray, mask: np.ndarray, depth: np.ndarray, k: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The product's own coarse rectification on the render's true depth, read as relative depth with the automatic
+    shift: what a good depth estimator would hand the pipeline (the exact metric depth would be better than what
+    inference ever sees, so the model would not learn to remove the residual distortion)."""
+    from mate_engine.geometry.inputs import RectifyRequest
+    from mate_engine.geometry.rectify import rectify_request
+
+    w = mask.shape[1]
+    fov = float(np.degrees(2 * np.arctan(w / (2 * float(k[0, 0])))))
+    valid = mask & np.isfinite(depth) & (depth > 0)
+    if valid.sum() < 16:
+        return image.astype(np.float32) / 255.0, mask
+    d = np.where(valid, depth, float(np.median(depth[valid]))).astype(np.float32)
+    request = RectifyRequest(image=image, mask=valid, depth=d, depth_mode="relative", mode="depth", fov_deg=fov)
+    rect = rectify_request(request)
+    return rect.image, rect.mask
+
+
+def diffusion_pixels(
+    samples: Any, count: int, resolution: int, rectify: Rectifier, map_keys: tuple[str, ...]
+) -> TensorBank:
+    """Resize every sample's maps to RxR and rectify its photo (to RxR too): the data the codec then encodes."""
+    from tqdm import tqdm
+
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in (*map_keys, "rectified", "rectified_mask")}
+    for i in tqdm(range(count), desc="rectify", file=sys.stderr):
+        s = samples[i]
+        for k, v in resize_sample(s, resolution, map_keys).items():
+            rows[k].append(v)
+        image = np.round(torch.as_tensor(s["image"]).permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+        mask = torch.as_tensor(s["mask"]).reshape(image.shape[:2]).numpy() > 0.5
+        depth = torch.as_tensor(s["depth"]).reshape(image.shape[:2]).numpy().astype(np.float32)
+        rect, rect_mask = rectify(image, mask, depth, np.asarray(s["K"], np.float64))
+        pair = resize_sample(
+            {"rectified": torch.from_numpy(np.ascontiguousarray(rect.transpose(2, 0, 1))).float(),
+             "mask": torch.from_numpy(rect_mask.astype(np.float32))[None]},
+            resolution,
+            ("rectified", "mask"),
+        )  # fmt: skip
+        rows["rectified"].append(pair["rectified"])
+        rows["rectified_mask"].append(pair["mask"])
+    return TensorBank({k: torch.stack(v) for k, v in rows.items()})
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Objectives per target
+
+
+def depth_objective(
+    preset: TrainPreset, data: str, run: Path, seed: int, materials: str | None, hdri: str | None
+) -> Objective:
+    from mate_engine.training.depth_objective import DEPTH_KEYS, DepthObjective
+
+    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, keys=DEPTH_KEYS, m=materials, h=hdri, s=seed)
+    bank = cached_bank(
+        run, "depth", key,
+        lambda: load_bank(data, preset.resolution, DEPTH_KEYS, seed=seed, materials=materials, hdri=hdri),
+    )  # fmt: skip
+    return DepthObjective(bank, preset)
+
+
+def codec_pool(
+    data: str, resolution: int, seed: int, materials: str | None, hdri: str | None, extra_materials: str | None
+) -> torch.Tensor:
+    """Nx3xHxW in [-1, 1]: the synth samples' maps and masked photos, plus crops of real material folders."""
+    from mate_engine.training.codec_objective import CODEC_KEYS, codec_images
+    from mate_engine.training.data import material_folder_bank
+
+    size = max(resolution * 2, 128)
+    pools = [codec_images(load_bank(data, size, CODEC_KEYS, seed=seed, materials=materials, hdri=hdri))]
+    if extra_materials:
+        pools.append(codec_images(material_folder_bank(extra_materials, size)))
+    return torch.cat(pools)
+
+
+def codec_objective(
+    preset: TrainPreset, data: str, run: Path, seed: int, materials: str | None, hdri: str | None
+) -> Objective:
+    from mate_engine.training.codec_objective import CodecObjective
+
+    if preset.steps <= 0:
+        raise InputError(
+            "the paper preset uses the frozen SD VAE (a local diffusers folder): nothing to train", "preset"
+        )
+    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, m=materials, h=hdri, s=seed)
+    bank = cached_bank(
+        run, "codec", key,
+        lambda: TensorBank({"pool": codec_pool(data, preset.resolution, seed, materials, hdri, materials)}),
+    )  # fmt: skip
+    return CodecObjective(bank.tensors["pool"], preset)
+
+
+def diffusion_objective(
+    preset: TrainPreset,
+    data: str,
+    run: Path,
+    seed: int,
+    materials: str | None,
+    hdri: str | None,
+    codec_dir: str | None,
+) -> Objective:
+    from mate_engine import checkpoint
+    from mate_engine.models.dual_unet import preset_config
+    from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
+
+    codec_path = Path(codec_dir) if codec_dir else checkpoint.DEFAULT_WEIGHTS_DIR / "codec"
+    codec, codec_info = checkpoint.load_small_autoencoder(codec_path)
+    config = preset_config(
+        preset.model_preset,  # type: ignore[arg-type]
+        latent_channels=codec.latent_channels,
+        concat_reference=preset.concat_reference,
+    )
+    map_keys = ("albedo", "normal", "roughness", "height")
+    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, m=materials, h=hdri, s=seed)
+
+    def build_pixels() -> TensorBank:
+        samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
+        return diffusion_pixels(samples, n, preset.resolution, geometry_rectifier, map_keys)
+
+    pixels = cached_bank(run, "pixels", key, build_pixels)
+    latents = cached_bank(
+        run, "latents", _cache_key(pixels=key, codec=codec_info.sha256), lambda: encode_bank(codec, pixels)
+    )
+    reference = {"kind": "small_autoencoder", "path": str(codec_path.resolve())}
+    return DiffusionObjective(latents, preset, config, codec, pixels, reference)
+
+
+def run_training(
+    target: str,
+    preset_name: str,
+    data: str,
+    out: str | os.PathLike[str],
+    *,
+    steps: int | None = None,
+    resume: bool = False,
+    materials: str | None = None,
+    hdri: str | None = None,
+    codec_dir: str | None = None,
+    seed: int = 0,
+    device: str | None = None,
+    overrides: dict[str, Any] | None = None,
+    command: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train `target` with preset `preset_name` on `data` into `out`; returns the run summary (rank 0)."""
+    preset = get_preset(target, preset_name, steps=steps, **(overrides or {}))
+    run = Path(out)
+    if resume and not has_state(run):
+        raise InputError(f"{run} holds no saved state to resume (drop --resume to start a run)", field="resume")
+    if not resume and has_state(run):
+        raise InputError(f"{run} already holds a run: add --resume to continue it, or pick another --out", "out")
+    ctx: DistContext = init_distributed(device)
+    try:
+        if target == "depth":
+            objective = depth_objective(preset, data, run, seed, materials, hdri)
+        elif target == "codec":
+            objective = codec_objective(preset, data, run, seed, materials, hdri)
+        elif target == "diffusion":
+            objective = diffusion_objective(preset, data, run, seed, materials, hdri, codec_dir)
+        else:
+            raise InputError(f"unknown target {target!r}; choose codec, depth or diffusion", field="target")
+        barrier(ctx)
+        info = {"target": target, "preset": preset.to_dict(), "data": data, "materials": materials, "hdri": hdri}
+        if command:
+            info["command"] = command
+        return train(objective, loop_config(preset, seed), run, resume=resume, ctx=ctx, info=info, progress=progress)
+    finally:
+        shutdown(ctx)
