@@ -1,0 +1,305 @@
+"""The web client end to end: Chromium drives the page served by a real `mate serve` (tiny random-init model)."""
+
+from __future__ import annotations
+
+import base64
+import io
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from playwright.sync_api import FloatRect, Page, expect
+
+from tests.web.conftest import BrowserPage, Server
+
+pytestmark = pytest.mark.browser
+
+JOB_S = 120_000  # ms: a whole extraction (the first one also loads the model in the worker)
+MAP_ALTS = ["albedo map", "normal map", "roughness map", "height map"]
+
+
+def open_page(page: Page, server: Server) -> None:
+    page.goto(server.url + "/")
+    # app.js writes the region summary once it has wired the page up.
+    expect(page.locator("#region-summary")).to_have_text("No photo yet")
+
+
+def choose_photo(page: Page, photo: Path) -> FloatRect:
+    page.get_by_label("Photo", exact=True).set_input_files(photo)
+    canvas = page.locator("#photo-canvas")
+    expect(canvas).to_be_visible()
+    box = canvas.bounding_box()
+    assert box is not None
+    return box
+
+
+def click_at(page: Page, box: FloatRect, fx: float, fy: float) -> None:
+    page.mouse.click(box["x"] + fx * box["width"], box["y"] + fy * box["height"])
+
+
+def set_options(page: Page, size: int, steps: int) -> None:
+    page.get_by_label("Size (px)").fill(str(size))
+    page.get_by_label("Steps").fill(str(steps))
+
+
+def set_range(page: Page, label: str, value: int) -> None:
+    page.get_by_label(label, exact=True).evaluate(
+        "(input, v) => { input.value = v; input.dispatchEvent(new Event('input', { bubbles: true })); }", value
+    )
+
+
+def canvas_pixels(page: Page, selector: str) -> np.ndarray:
+    """The canvas as drawn, HxWx3 uint8 (the preview keeps its drawing buffer, so toDataURL sees the last frame)."""
+    data_url = page.eval_on_selector(selector, "c => c.toDataURL('image/png')")
+    png = base64.b64decode(data_url.split(",", 1)[1])
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def next_frame(page: Page) -> None:
+    page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def api_log(page: Page) -> str:
+    """The page's list of the calls it made (inside a closed <details>, so read as text content)."""
+    return "\n".join(page.locator("#api-log li").all_text_contents())
+
+
+def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    # Four corners clicked out of order: the page sends them as TL, TR, BR, BL in image pixels (160 x 120).
+    clicks = [(0.85, 0.15), (0.2, 0.8), (0.3, 0.2), (0.9, 0.85)]
+    for fx, fy in clicks:
+        click_at(page, box, fx, fy)
+    summary = page.locator("#region-summary")
+    expect(summary).to_have_text(re.compile(r"^quad "))
+    quad = np.array([float(v) for v in summary.inner_text().removeprefix("quad ").split(",")]).reshape(4, 2)
+    expected = np.array([[0.3, 0.2], [0.85, 0.15], [0.9, 0.85], [0.2, 0.8]]) * [160, 120]
+    np.testing.assert_allclose(quad, expected, atol=1.5)
+
+    set_options(page, size=64, steps=2)
+    page.get_by_role("button", name="Extract").click()
+
+    for alt in MAP_ALTS:
+        image = page.get_by_alt_text(alt, exact=True)
+        expect(image).to_be_visible(timeout=JOB_S)
+        assert image.evaluate("img => img.naturalWidth") == 64
+    expect(page.get_by_alt_text("rectified input")).to_be_visible()
+    expect(page.locator("#job-status")).to_have_text("succeeded")
+    expect(page.locator("#progress")).to_have_attribute("value", "1")
+    job_id = page.locator("#job-id").inner_text()
+    job = mate_server.get_json(f"/v1/extractions/{job_id}")
+    assert job["status"] == "succeeded" and job["region"] == "quad"
+    assert f"GET /v1/extractions/{job_id}/events → 200" in api_log(page)
+
+    # The preview renders the maps: not one colour, and tiling 2x2 changes it (it would not with flat textures).
+    next_frame(page)
+    single = canvas_pixels(page, "#preview-canvas")
+    assert single.reshape(-1, 3).std(axis=0).max() > 5
+    assert len(np.unique(single.reshape(-1, 3), axis=0)) > 100
+    page.get_by_label("Tile 2×2").check()
+    next_frame(page)
+    tiled = canvas_pixels(page, "#preview-canvas")
+    assert np.abs(tiled.astype(int) - single.astype(int)).mean() > 1
+
+    with page.expect_download() as download_info:
+        page.get_by_role("link", name="Download").click()
+    with zipfile.ZipFile(download_info.value.path()) as archive:
+        names = set(archive.namelist())
+        assert {"albedo.png", "normal.png", "roughness.png", "height.png", "material.json"} <= names
+        albedo = Image.open(io.BytesIO(archive.read("albedo.png")))
+        assert albedo.size == (64, 64) and albedo.mode == "RGB"
+
+
+def test_dragging_the_light_relights_the_preview(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    choose_photo(page, photo_png)
+    set_options(page, size=64, steps=1)
+    page.get_by_role("button", name="Extract").click()
+    expect(page.get_by_alt_text("albedo map", exact=True)).to_be_visible(timeout=JOB_S)
+    preview = page.locator("#preview-canvas")
+    preview.scroll_into_view_if_needed()
+    next_frame(page)
+    before = canvas_pixels(page, "#preview-canvas")
+    light_before = page.locator("#light-value").inner_text()
+    box = preview.bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.4, steps=5)
+    page.mouse.up()
+    next_frame(page)
+    after = canvas_pixels(page, "#preview-canvas")
+    assert page.locator("#light-value").inner_text() != light_before
+    assert np.abs(after.astype(int) - before.astype(int)).mean() > 1
+    # The keyboard moves it too.
+    preview.focus()
+    light_dragged = page.locator("#light-value").inner_text()
+    page.keyboard.press("ArrowLeft")
+    assert page.locator("#light-value").inner_text() != light_dragged
+
+
+def test_a_file_that_is_not_an_image_is_refused_next_to_the_photo_field(web: BrowserPage, mate_server: Server) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    page.get_by_label("Photo", exact=True).set_input_files(
+        {"name": "notes.txt", "mimeType": "text/plain", "buffer": b"these are notes, not a photo\n"}
+    )
+    page.get_by_role("button", name="Extract").click()
+    error = page.locator("#photo-error")
+    expect(error).to_be_visible()
+    expect(error).not_to_be_empty()
+    expect(page.get_by_label("Photo", exact=True)).to_have_attribute("aria-invalid", "true")
+    assert "POST /v1/extractions → 415" in api_log(page)  # the service's verdict, not the page's guess
+    expect(page.locator("#job-id")).to_have_text("–")
+    # Choosing a real photo clears it.
+    page.get_by_label("Photo", exact=True).set_input_files(
+        {"name": "ok.png", "mimeType": "image/png", "buffer": png_bytes(np.full((32, 32, 3), 128, np.uint8))}
+    )
+    expect(error).to_be_hidden()
+
+
+def test_an_option_out_of_range_is_shown_next_to_its_field(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    choose_photo(page, photo_png)
+    set_options(page, size=100, steps=2)  # not a multiple of 32
+    page.get_by_role("button", name="Extract").click()
+    error = page.locator("#opt-size-error")
+    expect(error).to_be_visible()
+    expect(error).to_contain_text("32")
+    expect(page.get_by_label("Size (px)")).to_have_attribute("aria-invalid", "true")
+    assert "POST /v1/extractions → 422" in api_log(page)
+    expect(page.locator("#photo-error")).to_be_hidden()
+
+
+def test_cancel_ends_a_running_job_as_canceled(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    choose_photo(page, photo_png)
+    set_options(page, size=256, steps=200)
+    page.get_by_role("button", name="Extract").click()
+    # Progress comes from the events: the stage by name, and the step.
+    expect(page.locator("#progress-text")).to_have_text(re.compile(r"Sampling: step \d+ of 200"), timeout=JOB_S)
+    assert float(page.locator("#progress").get_attribute("value") or 0) > 0
+    page.get_by_role("button", name="Cancel").click()
+    expect(page.locator("#job-status")).to_have_text("canceled", timeout=30_000)
+    expect(page.locator("#progress-text")).to_have_text("Canceled.")
+    expect(page.get_by_role("button", name="Extract")).to_be_enabled()
+    job_id = page.locator("#job-id").inner_text()
+    assert mate_server.get_json(f"/v1/extractions/{job_id}")["status"] == "canceled"
+    assert f"DELETE /v1/extractions/{job_id}" in api_log(page)
+
+
+@pytest.mark.parametrize("tool", ["Box", "Brush"])
+def test_box_and_brush_regions_reach_the_service(
+    web: BrowserPage, mate_server: Server, photo_png: Path, tool: str
+) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    page.get_by_label(tool, exact=True).check()
+    x0, y0 = box["x"] + box["width"] * 0.25, box["y"] + box["height"] * 0.25
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x0 + box["width"] * 0.5, y0 + box["height"] * 0.5, steps=8)
+    page.mouse.up()
+    set_options(page, size=64, steps=1)
+    if tool == "Box":
+        summary = page.locator("#region-summary")
+        expect(summary).to_have_text(re.compile(r"^box \d+,\d+,\d+,\d+$"))
+        x_lo, y_lo, x_hi, y_hi = map(int, summary.inner_text().removeprefix("box ").split(","))
+        assert abs(x_lo - 40) <= 2 and abs(y_lo - 30) <= 2 and abs(x_hi - 120) <= 2 and abs(y_hi - 90) <= 2
+    else:
+        expect(page.locator("#region-summary")).to_have_text("mask painted")
+    page.get_by_role("button", name="Extract").click()
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    job = mate_server.get_json(f"/v1/extractions/{page.locator('#job-id').inner_text()}")
+    assert job["region"] == tool.lower().replace("brush", "mask")
+
+
+def test_an_erased_mask_is_refused_next_to_the_region_tools(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    page.get_by_label("Brush", exact=True).check()
+    click_at(page, box, 0.5, 0.5)  # one dab...
+    page.get_by_label("Erase").check()
+    set_range(page, "Brush size", 120)
+    click_at(page, box, 0.5, 0.5)  # ...erased again: the mask is empty
+    page.get_by_role("button", name="Extract").click()
+    error = page.locator("#region-error")
+    expect(error).to_be_visible()
+    expect(error).not_to_be_empty()
+    assert "POST /v1/extractions → 422" in api_log(page)
+
+
+def test_keyboard_alone_marks_a_quad_extracts_and_cancels(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    choose_photo(page, photo_png)
+    page.get_by_label("Photo", exact=True).focus()
+    page.keyboard.press("Tab")
+    assert page.evaluate("document.activeElement.id") == "photo-canvas"
+    # The cursor starts at the centre; Shift+arrow moves 10% of the long edge (16 px here).
+    corner_moves = (["ArrowLeft", "ArrowUp"], ["ArrowRight"] * 2, ["ArrowDown"] * 2, ["ArrowLeft"] * 2)
+    for moves in corner_moves:
+        for key in moves:
+            page.keyboard.press(f"Shift+{key}")
+        page.keyboard.press("Enter")
+    expect(page.locator("#region-summary")).to_have_text("quad 64,44,96,44,96,76,64,76")
+    set_options(page, size=256, steps=200)
+    page.get_by_role("button", name="Extract").focus()
+    page.keyboard.press("Enter")
+    expect(page.locator("#job-status")).to_have_text(re.compile("queued|running"), timeout=JOB_S)
+    page.get_by_role("button", name="Cancel").focus()
+    page.keyboard.press("Enter")
+    expect(page.locator("#job-status")).to_have_text("canceled", timeout=30_000)
+
+
+def test_a_dropped_photo_is_shown_and_the_api_key_is_kept_and_sent(web: BrowserPage, mate_server: Server) -> None:
+    page = web.page
+    open_page(page, mate_server)
+    photo = png_bytes(np.random.default_rng(1).integers(0, 255, (40, 60, 3), dtype=np.uint8))
+    transfer = page.evaluate_handle(
+        """b64 => {
+            const bytes = Uint8Array.from(atob(b64), c => c.charCodeAt(0));
+            const transfer = new DataTransfer();
+            transfer.items.add(new File([bytes], "dropped.png", { type: "image/png" }));
+            return transfer;
+        }""",
+        base64.b64encode(photo).decode(),
+    )
+    page.dispatch_event("#drop-zone", "drop", {"dataTransfer": transfer})
+    expect(page.locator("#region-summary")).to_have_text("Whole photo (60 × 40)")
+    assert page.get_by_label("Photo", exact=True).evaluate("input => input.files[0].name") == "dropped.png"
+
+    page.get_by_text("API key", exact=True).click()
+    page.get_by_label("API key (optional)").fill("key-123")
+    page.reload()
+    expect(page.get_by_label("API key (optional)")).to_have_value("key-123")
+    page.get_by_label("Photo", exact=True).set_input_files({"name": "p.png", "mimeType": "image/png", "buffer": photo})
+    set_options(page, size=64, steps=1)
+    with page.expect_request(lambda r: r.url.endswith("/events")) as events_info:
+        page.get_by_role("button", name="Extract").click()
+    assert events_info.value.all_headers().get("authorization") == "Bearer key-123"
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(rgb).save(buffer, format="PNG")
+    return buffer.getvalue()
