@@ -167,9 +167,9 @@ async function buildForm() {
   const r = region.region();
   if (r.kind === "quad") {
     if (!r.quad) {
-      throw new ApiError(0, {
-        errors: [{ field: "quad", message: `Click all four corners of the quad (${r.count} of 4 so far), or Clear region to use the whole photo.` }],
-      });
+      const message =
+        `Click all four corners of the quad (${r.count} of 4 so far), or Clear region to use the whole photo.`;
+      throw new ApiError(0, { errors: [{ field: "quad", message }] });
     }
     form.append("quad", r.quad);
   } else if (r.kind === "box") {
@@ -279,7 +279,7 @@ async function finish(job, signal) {
     const message = errorText(job.error) || "The extraction failed.";
     setProgress(0, "Failed.");
     const field = typeof job.error === "object" && job.error ? job.error.field : null;
-    showError(field || "general", message);
+    showError(fieldName(field), message); // e.g. a quad the worker found degenerate: shown by the region tools
   }
 }
 
@@ -357,7 +357,8 @@ async function showResults(id, signal) {
   link.download = `mate-${id}.zip`;
   $("results").hidden = false;
   const { albedo, normal, roughness, height } = images;
-  preview.setMaps({ albedo, normal, roughness, height }, state.normalConvention);
+  const convention = state.job?.options?.normal_convention || state.normalConvention;
+  preview.setMaps({ albedo, normal, roughness, height }, convention);
   $("results").scrollIntoView({ behavior: "smooth", block: "start" });
 }
 

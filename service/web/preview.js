@@ -140,7 +140,7 @@ export class MaterialPreview {
 
   /**
    * Use the maps of a finished extraction.
-   * @param {{albedo: HTMLImageElement, normal: HTMLImageElement, roughness: HTMLImageElement, height: HTMLImageElement}} maps
+   * @param {Record<"albedo"|"normal"|"roughness"|"height", HTMLImageElement>} maps decoded map images
    * @param {"opengl"|"directx"} normalConvention how the normal map's green channel points
    */
   setMaps(maps, normalConvention = "opengl") {
