@@ -23,11 +23,11 @@ from mate_engine.geometry.camera import Intrinsics
 Texture = Callable[[np.ndarray, np.ndarray], np.ndarray]  # plane coords (N, N) -> Nx3 float RGB in [0, 1]
 
 DOT_RADIUS = 0.3  # of the grid spacing
-INDEX_STEP = 8  # red/green levels per lattice step: code = 128 + INDEX_STEP * index
+INDEX_STEP = 4  # red/green levels per lattice step: code = 128 + INDEX_STEP * index (|index| <= 31)
 
 
 def dot_texture(spacing: float) -> Texture:
-    """White ground, a dot at every lattice point (i, j) * spacing, coloured (128 + 8 i, 128 + 8 j, 0) / 255."""
+    """White ground, a dot at every lattice point (i, j) * spacing, coloured (128 + 4 i, 128 + 4 j, 0) / 255."""
 
     def texture(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
         i, j = np.round(alpha / spacing), np.round(beta / spacing)

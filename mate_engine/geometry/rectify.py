@@ -329,7 +329,7 @@ def rectify_depth(
     support = outline_support(target_outlines, hole_flags, out_w, out_h, covered)
     planes = word_planes(splatted)
     valid = fill_hole_planes(planes, covered, support, k)
-    texture = cv2.merge(planes)
+    texture = np.asarray(cv2.merge(planes), dtype=np.float32)
     texture *= np.float32(1 / 255)
     rect = Rectified(image=texture, mask=valid, method="depth", d_shift=shift, notes=notes)
     return rect, DepthRectification(d_shift=shift, auto_interior=searched, normal=plane.normal)

@@ -82,14 +82,14 @@ def checked_quad(value: str | Sequence[float], width: int, height: int) -> np.nd
     edges = np.roll(quad, -1, axis=0) - quad  # 4x2: corner i -> i+1
     turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
     area = 0.5 * float(np.sum(quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1]))
+    if (turns < 0).any() and (turns > 0).any():
+        raise InputError("is not convex (or its corners are out of order: TL, TR, BR, BL)", field="quad")
     if abs(area) < MIN_QUAD_AREA:
         raise InputError(f"is degenerate (area {abs(area):.1f} px^2); give four distinct corners", field="quad")
-    if (turns < 0).all():
+    if area < 0:
         raise InputError(
             "corners go counter-clockwise; give them as top-left, top-right, bottom-right, bottom-left", field="quad"
         )
-    if not (turns > 0).all():
-        raise InputError("is not convex (or corners are out of order: TL, TR, BR, BL)", field="quad")
     return quad
 
 
