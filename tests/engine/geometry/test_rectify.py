@@ -119,7 +119,7 @@ def test_mask_is_carried_along_with_its_hole(tilted_scene: PlaneScene) -> None:
     mask[80:112, 110:150] = False  # a hole inside the region: 2.6% of it
     result, _ = rectify_depth(tilted_scene.image, mask, tilted_scene.depth, "metric", tilted_scene.intrinsics)
     outside = (~result.mask).astype(np.uint8)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(outside, connectivity=4)
+    _, _, stats, _ = cv2.connectedComponentsWithStats(outside, connectivity=4)
     h, w = result.mask.shape
     x0, y0, bw, bh, area = stats[1:].T
     interior = (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h)
