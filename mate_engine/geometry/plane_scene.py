@@ -51,8 +51,8 @@ def tile_texture(spacing: float, seed: int = 0) -> Texture:
         i, j = np.floor(fi).astype(int) % 64, np.floor(fj).astype(int) % 64
         grout = np.minimum(np.abs(fi - np.round(fi)), np.abs(fj - np.round(fj))) < 0.04
         rgb = np.clip(palette[j, i], 0, 1)
-        speckle = 0.04 * np.sin(37.0 * fi) * np.sin(41.0 * fj)
-        rgb = np.clip(rgb + speckle[:, None], 0, 1)
+        glaze = 0.05 * (fi - np.floor(fi)) - 0.05 * (fj - np.floor(fj))  # a soft sheen across each tile
+        rgb = np.clip(rgb + glaze[:, None], 0, 1)
         rgb[grout] = (0.35, 0.33, 0.3)
         return rgb
 
@@ -92,8 +92,9 @@ class PlaneScene:
 
 
 def plane_rotation(tilt_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
-    """3x3: rotate the fronto-parallel frame (X, Y, Z) by `tilt` about X (top away), then `yaw` about Y."""
-    t, y = math.radians(tilt_deg), math.radians(yaw_deg)
+    """3x3: rotate the fronto-parallel frame (X, Y, Z) by `tilt` about X (its top away from the camera, like a floor
+    seen from above), then `yaw` about Y."""
+    t, y = -math.radians(tilt_deg), math.radians(yaw_deg)
     rx = np.array([[1, 0, 0], [0, math.cos(t), -math.sin(t)], [0, math.sin(t), math.cos(t)]])
     ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
     return ry @ rx
