@@ -66,8 +66,8 @@ class ExtractionOptions(BaseModel):
     @field_validator("d_shift")
     @classmethod
     def _positive_shift(cls, d_shift: float | str) -> float | str:
-        if isinstance(d_shift, float | int) and not 0.001 <= float(d_shift) <= 100.0:
-            raise ValueError("d_shift must lie in [0.001, 100] or be 'auto'")
+        if isinstance(d_shift, float | int) and not 0.0 <= float(d_shift) <= 100.0:
+            raise ValueError("d_shift must lie in [0, 100] or be 'auto'")
         return d_shift
 
 
