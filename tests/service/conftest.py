@@ -130,6 +130,7 @@ def client(deployment: Deployment) -> Iterator[httpx.Client]:
 
 def wait_status(client: httpx.Client, job_id: str, headers: dict[str, str], statuses: set[str], timeout_s: float = 60):
     """Poll a job until its status is one of `statuses`; the job."""
+
     def done() -> dict | None:
         job = client.get(f"/v1/extractions/{job_id}", headers=headers).json()
         return job if job["status"] in statuses else None

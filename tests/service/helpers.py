@@ -199,7 +199,9 @@ def wait_for(predicate: Any, timeout_s: float, what: str, interval_s: float = 0.
     raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def sse_events(client: httpx.Client, url: str, headers: dict[str, str], timeout_s: float = 60.0) -> Iterator[tuple[str, str]]:
+def sse_events(
+    client: httpx.Client, url: str, headers: dict[str, str], timeout_s: float = 60.0
+) -> Iterator[tuple[str, str]]:
     """(event, data) pairs of a Server-Sent Events stream, until it ends."""
     with client.stream("GET", url, headers=headers, timeout=timeout_s) as response:
         assert response.status_code == 200, response.read()

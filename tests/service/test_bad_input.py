@@ -115,9 +115,7 @@ def test_json_body_is_malformed(deployment: Deployment) -> None:
             "/v1/extractions", content=b"abc", headers={**AUTH_A, "Content-Type": "multipart/form-data"}
         )
         assert_problem(no_boundary, 400, None)
-        unknown = client.post(
-            "/v1/extractions", files=multipart(PHOTO)[0], data={"colour": "red"}, headers=AUTH_A
-        )
+        unknown = client.post("/v1/extractions", files=multipart(PHOTO)[0], data={"colour": "red"}, headers=AUTH_A)
         assert_problem(unknown, 422, "colour")
         as_text = client.post(
             "/v1/extractions",
@@ -161,7 +159,7 @@ def test_declared_body_over_the_limit_is_refused_before_reading(deployment: Depl
         "Content-Type: multipart/form-data; boundary=b\r\n"
         f"Content-Length: {limit + 1}\r\n\r\n"
     )
-    status, headers, body = _raw_request(deployment.url, head, [])  # not one byte of the body is sent
+    status, headers, _ = _raw_request(deployment.url, head, [])  # not one byte of the body is sent
     assert status == 413
     assert headers["content-type"].startswith("application/problem+json")
     assert (deployment.job_keys(), deployment.job_dirs()) == before
@@ -173,7 +171,7 @@ def test_chunked_body_over_the_limit_is_cut_off(deployment: Deployment) -> None:
     before = (deployment.job_keys(), deployment.job_dirs())
     boundary = "b0undary"
     preamble = (
-        f"--{boundary}\r\nContent-Disposition: form-data; name=\"image\"; filename=\"p.png\"\r\n"
+        f'--{boundary}\r\nContent-Disposition: form-data; name="image"; filename="p.png"\r\n'
         "Content-Type: application/octet-stream\r\n\r\n"
     ).encode()
     block = b"\0" * (1024 * 1024)
