@@ -89,7 +89,9 @@ def check_depth(depth: np.ndarray, mode: DepthMode, region: np.ndarray) -> None:
 def normalize01(values: np.ndarray) -> np.ndarray:
     """Affine-normalise to [0, 1] (N float32)."""
     lo, hi = float(values.min()), float(values.max())
-    return ((values - lo) / max(hi - lo, 1e-12)).astype(np.float32)
+    out = np.subtract(values, np.float32(lo), dtype=np.float32)
+    out *= np.float32(1.0 / max(hi - lo, 1e-12))
+    return out
 
 
 def z_from_depth(values: np.ndarray, mode: DepthMode, shift: float) -> np.ndarray:

@@ -46,16 +46,28 @@ def cloud(values: np.ndarray, xn: np.ndarray, yn: np.ndarray, mode: DepthMode, s
     return np.stack([xn * z, yn * z, z], axis=1)
 
 
+class AffineFit:
+    """Least squares of a value on (xn, yn, 1) for many values over one set of points: the basis is factored once.
+
+    xn, yn: N."""
+
+    def __init__(self, xn: np.ndarray, yn: np.ndarray) -> None:
+        design = np.stack([xn, yn, np.ones_like(xn)], axis=1).astype(np.float64)  # Nx3
+        self.basis, _ = np.linalg.qr(design)  # Nx3, orthonormal columns spanning the affine functions
+
+    def nonplanarity(self, z: np.ndarray) -> float:
+        """sqrt(1 - R^2) of the affine fit of 1 / Z: 0 when the cloud P = Z (xn, yn, 1) is a plane. z: N."""
+        w = 1.0 / z.astype(np.float64)
+        residual = w - self.basis @ (self.basis.T @ w)
+        spread = float(np.sum((w - w.mean()) ** 2))
+        return float(np.sqrt(np.sum(residual**2) / max(spread, 1e-300)))
+
+
 def nonplanarity(z: np.ndarray, xn: np.ndarray, yn: np.ndarray) -> float:
     """sqrt(1 - R^2) of the affine least-squares fit of 1 / Z on (xn, yn): 0 when the cloud is a plane.
 
     z, xn, yn: N."""
-    w = 1.0 / z.astype(np.float64)
-    design = np.stack([xn, yn, np.ones_like(xn)], axis=1).astype(np.float64)  # Nx3
-    coef, *_ = np.linalg.lstsq(design, w, rcond=None)
-    residual = w - design @ coef
-    spread = float(np.sum((w - w.mean()) ** 2))
-    return float(np.sqrt(np.sum(residual**2) / max(spread, 1e-300)))
+    return AffineFit(xn, yn).nonplanarity(z)
 
 
 def fit_plane(points: np.ndarray) -> PlaneFrame:
@@ -100,9 +112,10 @@ def auto_shift(
     """The shift in `bounds` that makes the cloud most planar: a log-spaced scan, then a bounded refinement around
     the lowest interior local minimum. values, xn, yn: N (a subsample of the region)."""
     grid = np.geomspace(bounds[0], bounds[1], AUTO_SHIFT_GRID)
+    fit = AffineFit(xn, yn)
 
     def cost(log_shift: float) -> float:
-        return nonplanarity(z_from_depth(values, mode, float(np.exp(log_shift))), xn, yn)
+        return fit.nonplanarity(z_from_depth(values, mode, float(np.exp(log_shift))))
 
     costs = np.array([cost(float(np.log(s))) for s in grid])
     inner = np.arange(1, len(grid) - 1)

@@ -159,12 +159,12 @@ def fill_hole_planes(
     """Paper eq. 4, repeated, in place: each hole pixel inside `support` with valid neighbours in its k x k window
     takes their mean; valid pixels are never changed. Stops when no hole is left (or none can be reached).
 
-    Single-channel planes, so every step is one SIMD pass of OpenCV (box filter, divide, masked copy).
-    planes: C of hxw float32 (values off `valid` are ignored and set to 0); valid/support: hxw bool
+    Single-channel planes, so every step is one SIMD pass of OpenCV (box filter, divide, masked copy); uint8 planes
+    take the mean rounded to the nearest level.
+    planes: C of hxw uint8 or float32 (values off `valid` are ignored and set to 0); valid/support: hxw bool
     -> hxw bool: valid after filling."""
-    invalid8 = (~valid).view(np.uint8)
     for plane in planes:
-        plane[invalid8.view(bool)] = 0.0  # the box sums below must see only valid pixels
+        np.multiply(plane, valid.view(np.uint8), out=plane)  # the box sums below must see only valid pixels
     valid = valid.copy()
     holes = support & ~valid
     for _ in range(MAX_FILL_ROUNDS):
@@ -177,8 +177,9 @@ def fill_hole_planes(
         fill8 = fill.view(np.uint8)
         np.maximum(count, 1.0, out=count)
         for plane in planes:
-            total = cv2.boxFilter(plane, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-            cv2.copyTo(cv2.divide(total, count), fill8, plane)
+            total = cv2.boxFilter(plane, cv2.CV_32F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+            mean = cv2.divide(total, count)
+            cv2.copyTo(cv2.convertScaleAbs(mean) if plane.dtype == np.uint8 else mean, fill8, plane)
         valid |= fill
         holes &= ~fill
     return valid
@@ -187,9 +188,10 @@ def fill_hole_planes(
 def fill_holes(
     image: np.ndarray, valid: np.ndarray, support: np.ndarray, k: int = HOLE_KERNEL
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`fill_hole_planes` on an image: hxwxC (any real dtype) -> (hxwxC float32, zero off the returned valid;
+    """`fill_hole_planes` on an image: hxwxC uint8 or float32 -> (hxwxC of its dtype, zero off the returned valid;
     hxw bool valid after filling)."""
-    planes = [np.ascontiguousarray(image[..., c], dtype=np.float32) for c in range(image.shape[2])]
+    dtype = np.uint8 if image.dtype == np.uint8 else np.float32
+    planes = [np.ascontiguousarray(image[..., c], dtype=dtype) for c in range(image.shape[2])]
     filled = fill_hole_planes(planes, valid, support, k)
     return cv2.merge(planes).reshape(image.shape), filled
 
@@ -200,9 +202,8 @@ def rgb_words(image: np.ndarray) -> np.ndarray:
 
 
 def word_planes(words: np.ndarray) -> list[np.ndarray]:
-    """hxw uint32 from `rgb_words` -> 3 planes hxw float32 in [0, 255]."""
-    rgba = words.view(np.uint8).reshape(*words.shape, 4)
-    return [p.astype(np.float32) for p in cv2.split(rgba)[:3]]
+    """hxw uint32 from `rgb_words` -> 3 planes hxw uint8 (R, G, B)."""
+    return list(cv2.split(words.view(np.uint8).reshape(*words.shape, 4))[:3])
 
 
 def region_outline(mask: np.ndarray) -> tuple[list[np.ndarray], list[bool]]:
@@ -329,8 +330,7 @@ def rectify_depth(
     support = outline_support(target_outlines, hole_flags, out_w, out_h, covered)
     planes = word_planes(splatted)
     valid = fill_hole_planes(planes, covered, support, k)
-    texture = np.asarray(cv2.merge(planes), dtype=np.float32)
-    texture *= np.float32(1 / 255)
+    texture = np.multiply(cv2.merge(planes), np.float32(1 / 255), dtype=np.float32)
     rect = Rectified(image=texture, mask=valid, method="depth", d_shift=shift, notes=notes)
     return rect, DepthRectification(d_shift=shift, auto_interior=searched, normal=plane.normal)
 
