@@ -24,6 +24,11 @@ def _comma_list(value: object) -> object:
     return value
 
 
+def _blank_to_none(value: object) -> object:
+    """MATE_CHECKPOINT= (set but empty, as compose passes an unset variable) means unset, not the current folder."""
+    return None if isinstance(value, str) and not value.strip() else value
+
+
 class Settings(BaseSettings):
     """Every knob of the service. Field names map to MATE_<NAME> (for example MATE_BROKER_URL)."""
 
@@ -69,6 +74,9 @@ class Settings(BaseSettings):
     redis_prefix: str = "mate"  # key prefix in Redis, so several deployments can share one server
 
     _split_lists = field_validator("api_keys", "cors_origins", mode="before")(_comma_list)
+    _blank_is_unset = field_validator("broker_url", "depth_model", "checkpoint", "training_data_dir", mode="before")(
+        _blank_to_none
+    )
 
     @model_validator(mode="after")
     def _time_limit_below_visibility(self) -> Settings:

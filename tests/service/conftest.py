@@ -99,6 +99,7 @@ def deployment(
         MATE_API_KEYS=f"{KEY_A},{KEY_B}",
         MATE_CHECKPOINT=str(tiny_checkpoint),
         MATE_QUEUE_LIMIT="50",
+        MATE_MAX_STEPS="1000",
         MATE_HEARTBEAT_INTERVAL_S="0.5",
         MATE_PROGRESS_INTERVAL_S="0.05",
         MATE_SSE_POLL_INTERVAL_S="0.05",
