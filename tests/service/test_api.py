@@ -23,8 +23,9 @@ def submit(client: httpx.Client, headers: dict[str, str], options: dict | None =
 
 
 def test_without_a_key_every_v1_call_is_401(client: httpx.Client) -> None:
-    for method, path in [("POST", "/v1/extractions"), ("GET", "/v1/extractions"), ("GET", f"/v1/extractions/{'a' * 32}"),
-                         ("DELETE", f"/v1/extractions/{'a' * 32}")]:  # fmt: skip
+    job = f"/v1/extractions/{'a' * 32}"
+    calls = [("POST", "/v1/extractions"), ("GET", "/v1/extractions"), ("GET", job), ("DELETE", job)]
+    for method, path in calls:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic a2V5LWE="}):
             response = client.request(method, path, headers=headers)
             assert response.status_code == 401, (method, path, headers, response.text)
