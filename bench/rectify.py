@@ -70,8 +70,9 @@ def _speed_rows(repeats: int, threads: int) -> list[dict[str, Any]]:
     for label, (w, h) in SPEED_SIZES.items():
         scene = render_plane(w, h, dot_texture(0.1), tilt_deg=45.0, fov_deg=FOV_DEG, distance=3.0, supersample=1)
         rel = relative_depth(scene)
-        args = (scene.image, scene.hit, rel, "relative", scene.intrinsics)
-        out_h, out_w = rectify_depth(*args, 0.8)[0].mask.shape
+        depth_08 = partial(rectify_depth, scene.image, scene.hit, rel, "relative", scene.intrinsics, 0.8)
+        depth_auto = partial(rectify_depth, scene.image, scene.hit, rel, "relative", scene.intrinsics, "auto")
+        out_h, out_w = depth_08()[0].mask.shape
         # the same photo warped to the same output size: the exact-homography baseline
         quad = scene.quad(1.0, 0.75).astype(np.float32)
         dst = np.array([[0, 0], [out_w - 1, 0], [out_w - 1, out_h - 1], [0, out_h - 1]], np.float32)
@@ -79,8 +80,8 @@ def _speed_rows(repeats: int, threads: int) -> list[dict[str, Any]]:
         times = best_of(
             {
                 "warp": partial(cv2.warpPerspective, scene.image, homography, (out_w, out_h), flags=cv2.INTER_LINEAR),
-                "depth_0.8": partial(rectify_depth, *args, 0.8),
-                "depth_auto": partial(rectify_depth, *args, "auto"),
+                "depth_0.8": depth_08,
+                "depth_auto": depth_auto,
             },
             repeats,
         )

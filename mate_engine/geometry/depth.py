@@ -146,7 +146,10 @@ def make_depth_provider(spec: str | os.PathLike[str] | None) -> DepthProvider | 
         return None
     text = str(spec)
     if text in _REGISTRY:
-        return _REGISTRY[text]()
+        try:
+            return _REGISTRY[text]()
+        except OSError as e:  # e.g. a registered network whose weights are not installed
+            raise InputError(f"depth provider {text!r} is not usable: {e}".splitlines()[0], field="depth_model") from e
     if Path(text).is_dir():
         return TransformersDepthProvider(text)
     known = ", ".join(registered_depth_providers()) or "none registered"

@@ -191,7 +191,7 @@ def fill_holes(
     """`fill_hole_planes` on an image: hxwxC uint8 or float32 -> (hxwxC of its dtype, zero off the returned valid;
     hxw bool valid after filling)."""
     dtype = np.uint8 if image.dtype == np.uint8 else np.float32
-    planes = [np.ascontiguousarray(image[..., c], dtype=dtype) for c in range(image.shape[2])]
+    planes: list[np.ndarray] = [np.ascontiguousarray(image[..., c], dtype=dtype) for c in range(image.shape[2])]
     filled = fill_hole_planes(planes, valid, support, k)
     return cv2.merge(planes).reshape(image.shape), filled
 

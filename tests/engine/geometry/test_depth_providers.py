@@ -95,3 +95,14 @@ def test_registry_builds_named_providers() -> None:
     assert "test-slope" in registered_depth_providers()
     provider = make_depth_provider("test-slope")
     assert isinstance(provider, ConstantSlope)
+
+
+def broken_factory() -> ConstantSlope:
+    raise FileNotFoundError("no weights in /nowhere")
+
+
+def test_registered_provider_that_cannot_load_is_an_input_error() -> None:
+    register_depth_provider("test-broken", broken_factory)
+    with pytest.raises(InputError) as err:
+        make_depth_provider("test-broken")
+    assert err.value.field == "depth_model" and "no weights" in err.value.message
