@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from pathlib import Path
@@ -43,18 +44,18 @@ def test_hdr_and_exr_files_are_read_as_linear_rgb(tmp_path: Path, suffix: str) -
 def test_unreadable_and_misshapen_hdris_are_refused(tmp_path: Path) -> None:
     bad = tmp_path / "bad.hdr"
     bad.write_bytes(b"#?RADIANCE\ngarbage")
-    with pytest.raises(InputError, match="bad.hdr.*not a readable") as err:
+    with pytest.raises(InputError, match=r"bad\.hdr.*not a readable") as err:
         hdri.load_hdri(bad)
     assert err.value.field == "hdri"
     square = tmp_path / "square.exr"
     cv2.imwrite(str(square), np.ones((16, 16, 3), np.float32))
     with pytest.raises(InputError, match="twice as wide"):
         hdri.load_hdri(square)
-    with pytest.raises(InputError, match="bad.hdr"):
+    with pytest.raises(InputError, match=r"bad\.hdr"):
         hdri.validate_hdri_folder(tmp_path)
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(InputError, match="no .hdr or .exr"):
+    with pytest.raises(InputError, match=r"no \.hdr or \.exr"):
         hdri.find_hdris(empty)
 
 
@@ -87,7 +88,7 @@ def test_prefiltering_keeps_energy_and_blurs_more_with_roughness(tmp_path: Path)
         means.append(float((small[0] * solid).sum() / solid.sum()))
         peaks.append(float(level[0].max()))
     assert np.allclose(means, means[0], rtol=0.02)
-    assert all(a >= b - 1e-6 for a, b in zip(peaks, peaks[1:], strict=False))
+    assert all(a >= b - 1e-6 for a, b in itertools.pairwise(peaks))
 
 
 def test_direction_lookup_round_trips_and_rotation_turns_the_map() -> None:

@@ -127,7 +127,7 @@ def test_a_folder_without_albedo_names_the_folder(tmp_path: Path) -> None:
     d = tmp_path / "nothing_here"
     d.mkdir()
     rgb_write(d / "thing_Roughness.png", np.zeros((N, N), np.uint8))
-    with pytest.raises(InputError, match="nothing_here.*albedo") as err:
+    with pytest.raises(InputError, match=r"nothing_here.*albedo") as err:
         scan_material_folder(d)
     assert err.value.field == "materials"
 
