@@ -1,23 +1,43 @@
 """ExtractionPipeline: image + region -> rectified -> latents -> sampled -> MaterialMaps.
 
-Interface fixed by the foundations (the CLI and the service worker call it); issue 4 implements it.
+Interface fixed by the foundations (the CLI and the service worker call it). Stages, each timed and reported through
+`progress(stage, step, total)`: rectifying (geometry), encoding (the condition latent z_c = E(I * m) and, in cached
+mode, the reference U-Net's features), sampling (the denoising loop, one report per step), decoding (the four maps,
+seamless when tileable, in windows when large), packaging (tensors to MaterialMaps and MaterialInfo).
 """
 
 from __future__ import annotations
 
+import hashlib
+import importlib
 import os
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
+import cv2
+import numpy as np
+import torch
+
+from mate_engine.checkpoint import CheckpointInfo, load_codec, load_diffusion_model, resolve_checkpoint
+from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.geometry.rectify import Rectified
-from mate_engine.maps import MaterialInfo, MaterialMaps
+from mate_engine.geometry.rectify import Rectified, rectify_request
+from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
+from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
+from mate_engine.models.dual_unet import DualUNet
+from mate_engine.sampling.sampler import SCHEDULERS, SamplerSettings, sample
+from mate_engine.sampling.tiling import decode_latents
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
 # should_cancel() is polled between diffusion steps; True raises mate_engine.errors.Canceled.
 CancelCheck = Callable[[], bool]
+
+MAX_SIZE = 4096  # output edge limit in pixels
+MAX_STEPS = 1000
 
 
 @dataclass
@@ -30,6 +50,9 @@ class ExtractOptions:
     tileable: bool = True
     normal_convention: Literal["opengl", "directx"] = "opengl"
     guidance: float = 1.0  # classifier-free guidance scale; 1 = no unconditional pass
+    scheduler: str = "ddim"  # a name in mate_engine.sampling.sampler.SCHEDULERS
+    reference_size: int | None = None  # condition image's longest edge in pixels; None: the checkpoint's
+    window: int | None = 512  # outputs larger than this (pixels) are denoised and decoded in overlapping windows
 
 
 @dataclass
@@ -39,19 +62,276 @@ class ExtractionResult:
     info: MaterialInfo  # ready for maps.write_material_zip(path, maps, rectified.rgba(), info)
 
 
+def resolve_device(device: str | None) -> torch.device:
+    """ "cpu", "cuda", "cuda:N", or None/"auto" (CUDA when available). Asking for CUDA without it is an InputError."""
+    if device in (None, "", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(str(device))
+    except RuntimeError:
+        raise InputError(f"{device!r} is not a device; use cpu or cuda", field="device") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError("CUDA is not available on this machine; use --device cpu", field="device")
+    if dev.type not in ("cpu", "cuda"):
+        raise InputError(f"{device!r} is not supported; use cpu or cuda", field="device")
+    return dev
+
+
+def _depth_provider(depth_model: str | os.PathLike[str] | None) -> Any:
+    """A depth provider from a folder (a transformers depth model) or a registered name ("builtin")."""
+    if depth_model is None or str(depth_model) == "":
+        return None
+    from mate_engine.geometry.depth import make_depth_provider
+
+    if str(depth_model) == "builtin":
+        try:  # the built-in network registers itself on import
+            importlib.import_module("mate_engine.models.depth_net")
+        except ImportError:
+            raise InputError(
+                "the built-in depth network is not available in this install", field="depth_model"
+            ) from None
+    return make_depth_provider(depth_model)
+
+
+class _StageClock:
+    """Times the stages and reports them; `timings_ms` is what material.json records."""
+
+    def __init__(self, progress: ProgressCallback | None, should_cancel: CancelCheck | None, sync: bool) -> None:
+        self.progress = progress
+        self.should_cancel = should_cancel
+        self.sync = sync  # wait for CUDA before reading the clock, so stages are not charged each other's work
+        self.timings_ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str, total: int = 1) -> Iterator[None]:
+        if self.should_cancel is not None and self.should_cancel():
+            raise Canceled(f"canceled before {name}")
+        self.report(name, 0, total)
+        start = time.perf_counter()
+        yield
+        if self.sync:
+            torch.cuda.synchronize()
+        self.timings_ms[name] = (time.perf_counter() - start) * 1000.0
+        if name != "sampling":  # sampling reports each step itself
+            self.report(name, 1, 1)
+
+    def report(self, stage: str, step: int, total: int) -> None:
+        if self.progress is not None:
+            self.progress(stage, step, total)
+
+
 class ExtractionPipeline:
-    """Loads a checkpoint once; `run` serves many extractions."""
+    """Loads a checkpoint once; `run` serves many extractions (not concurrently: one pipeline per worker)."""
+
+    def __init__(
+        self,
+        model: DualUNet,
+        codec: Codec,
+        checkpoint: CheckpointInfo,
+        codec_id: str = "",
+        depth_provider: Any = None,
+        reference_size: int | None = None,
+    ) -> None:
+        self.model = model.eval()
+        self.codec = codec.eval()
+        self.checkpoint = checkpoint
+        self.codec_id = codec_id
+        self.depth_provider = depth_provider
+        inference = checkpoint.config.get("inference", {})
+        self.reference_size = int(reference_size or inference.get("reference_size", 256))
+        if codec.latent_channels != model.config.latent_channels:
+            raise InputError(
+                f"the codec has {codec.latent_channels} latent channels but the model was trained on "
+                f"{model.config.latent_channels}; use the codec the checkpoint names",
+                field="codec",
+            )
 
     @classmethod
-    def load(cls, checkpoint: str | os.PathLike[str] | None = None, device: str = "cpu") -> ExtractionPipeline:
-        """Load from a checkpoint folder (None: the shipped default under mate_engine/weights/)."""
-        raise NotImplementedError("issue 4")
+    def load(
+        cls,
+        checkpoint: str | os.PathLike[str] | None = None,
+        device: str = "cpu",
+        *,
+        codec: str | os.PathLike[str] | None = None,
+        depth_model: str | os.PathLike[str] | None = None,
+        depth_provider: Any = None,
+        half: bool | None = None,
+    ) -> ExtractionPipeline:
+        """Load from a checkpoint folder (None: the shipped default under mate_engine/weights/).
 
+        codec: a folder that replaces the checkpoint's codec (a diffusers AutoencoderKL such as SD v1.4's `vae`, or a
+        MatE codec checkpoint). depth_model: a transformers depth model folder or "builtin", used when a request has
+        no depth map (depth_provider: an object instead). half: fp16 U-Nets (default: on CUDA)."""
+        dev = resolve_device(device)
+        folder = resolve_checkpoint(checkpoint)
+        dtype = torch.float16 if (dev.type == "cuda" if half is None else half) else torch.float32
+        model, info = load_diffusion_model(folder, dev, dtype)
+        if codec is not None:
+            codec_model, codec_id = _load_codec_folder(codec)
+        else:
+            codec_model, codec_id = load_codec(info.config["codec"], folder)
+        # The codec stays in float32: decoders are the part most prone to fp16 overflow, and cost little.
+        codec_model = codec_model.to(dev)
+        provider = depth_provider if depth_provider is not None else _depth_provider(depth_model)
+        return cls(model, codec_model, info, codec_id, provider)
+
+    @property
+    def device(self) -> torch.device:
+        return self.model.device
+
+    @property
+    def size_multiple(self) -> int:
+        """Output edges must be multiples of this: the codec's factor times the U-Net's."""
+        return int(self.codec.downsample_factor) * self.model.config.downsample_factor
+
+    # -- checks -----------------------------------------------------------------------------------------------
+
+    def check_options(self, options: ExtractOptions) -> None:
+        """Every option in range, or an InputError naming it (before any work is done)."""
+        m = self.size_multiple
+        if not isinstance(options.size, int) or not (m <= options.size <= MAX_SIZE) or options.size % m:
+            raise InputError(
+                f"size {options.size} is not supported; use a multiple of {m} from {m} to {MAX_SIZE} (e.g. 512)",
+                field="size",
+            )
+        if not isinstance(options.steps, int) or not (1 <= options.steps <= MAX_STEPS):
+            raise InputError(f"steps {options.steps} is out of range; use 1 to {MAX_STEPS}", field="steps")
+        if not isinstance(options.seed, int) or not (0 <= options.seed < 2**63):
+            raise InputError(f"seed {options.seed} is out of range; use an integer from 0 to 2^63 - 1", field="seed")
+        if not (0.0 <= float(options.guidance) <= 30.0):
+            raise InputError(f"guidance {options.guidance} is out of range; use 0 to 30 (1 = none)", field="guidance")
+        if options.scheduler not in SCHEDULERS:
+            raise InputError(
+                f"unknown scheduler {options.scheduler!r}; use one of {', '.join(SCHEDULERS)}", field="scheduler"
+            )
+        if options.normal_convention not in ("opengl", "directx"):
+            raise InputError(f"{options.normal_convention!r} is not opengl or directx", field="normal_convention")
+        if options.reference_size is not None and not (16 <= options.reference_size <= 2048):
+            raise InputError("reference_size must be from 16 to 2048 pixels", field="reference_size")
+        if options.window is not None and options.window < m:
+            raise InputError(f"window must be at least {m} pixels", field="window")
+
+    # -- stages -----------------------------------------------------------------------------------------------
+
+    def condition_tensors(self, rectified: Rectified, reference_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The rectified texture and mask resized so the longest edge is `reference_size` (a multiple of the codec's
+        factor; the aspect kept): (1x3xHxW [0, 1], 1x1xHxW [0, 1]) on the pipeline's device."""
+        h, w = rectified.mask.shape
+        f = int(self.codec.downsample_factor)
+        scale = reference_size / max(h, w)
+        rh, rw = (max(f, round(v * scale / f) * f) for v in (h, w))
+        image = cv2.resize(rectified.image.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(rectified.mask.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
+        image_t = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None]  # 1x3xHxW
+        mask_t = torch.from_numpy(np.ascontiguousarray(mask))[None, None]  # 1x1xHxW
+        return image_t.to(self.device), mask_t.to(self.device)
+
+    def latent_window(self, options: ExtractOptions) -> tuple[int | None, int]:
+        """(window, overlap) in latent cells, multiples of the U-Net's factor; window None: one pass."""
+        if options.window is None:
+            return None, 0
+        align = self.model.config.downsample_factor
+        window = max(align, options.window // int(self.codec.downsample_factor) // align * align)
+        return window, max(align, window // 8 // align * align)
+
+    def sampler_settings(self, options: ExtractOptions) -> SamplerSettings:
+        window, overlap = self.latent_window(options)
+        return SamplerSettings(
+            scheduler=options.scheduler,
+            steps=options.steps,
+            guidance=float(options.guidance),
+            tileable=options.tileable,
+            window=window,
+            overlap=overlap,
+        )
+
+    def decode(self, latents: torch.Tensor, options: ExtractOptions) -> MapTensors:
+        """1x(4C)xhxw -> the four maps, seamless when tileable, in windows when larger than the window."""
+        window, overlap = self.latent_window(options)
+        latents = latents.to(self.device, torch.float32)
+        return decode_maps(
+            self.codec, latents, lambda z: decode_latents(self.codec, z, options.tileable, window, overlap=overlap)
+        )
+
+    @torch.no_grad()
     def run(
         self,
         request: RectifyRequest,
         options: ExtractOptions,
         progress: ProgressCallback | None = None,
         should_cancel: CancelCheck | None = None,
+        *,
+        image_sha256: str | None = None,
     ) -> ExtractionResult:
-        raise NotImplementedError("issue 4")
+        """One extraction. `image_sha256`: the hash of the uploaded file's bytes (else the decoded pixels')."""
+        self.check_options(options)
+        clock = _StageClock(progress, should_cancel, sync=self.device.type == "cuda")
+        with clock.stage("rectifying"):
+            rectified = rectify_request(request, depth_provider=self.depth_provider)
+        with clock.stage("encoding"):
+            image, mask = self.condition_tensors(rectified, options.reference_size or self.reference_size)
+            z_c, latent_mask = encode_condition(self.codec, image, mask)
+        with clock.stage("sampling", options.steps):
+            latent_edge = options.size // int(self.codec.downsample_factor)
+            latents = sample(
+                self.model,
+                z_c,
+                latent_mask,
+                (latent_edge, latent_edge),
+                self.sampler_settings(options),
+                torch.Generator("cpu").manual_seed(options.seed),  # CPU noise: one seed, one result on any device
+                on_step=lambda i, n: clock.report("sampling", i, n),
+                should_cancel=should_cancel,
+            )
+        with clock.stage("decoding"):
+            tensors = self.decode(latents, options)
+        with clock.stage("packaging"):
+            maps = _to_material_maps(tensors)
+            info = MaterialInfo(
+                seed=options.seed,
+                steps=options.steps,
+                tileable=options.tileable,
+                normal_convention=options.normal_convention,
+                model={**self.checkpoint.model_record(), "codec": self.codec_id},
+                image_sha256=image_sha256 or hashlib.sha256(np.ascontiguousarray(request.image).tobytes()).hexdigest(),
+                extra={
+                    "engine": {
+                        "engine": "diffusion",
+                        "scheduler": options.scheduler,
+                        "guidance": float(options.guidance),
+                        "reference_mode": self.model.config.reference_mode,
+                        "rectify": {"method": rectified.method, "d_shift": rectified.d_shift},
+                        "device": str(self.device),
+                    }
+                },
+            )
+        info.timings_ms = dict(clock.timings_ms)
+        return ExtractionResult(maps=maps, rectified=rectified, info=info)
+
+
+def _load_codec_folder(folder: str | os.PathLike[str]) -> tuple[Codec, str]:
+    """A codec folder given by the user: a MatE codec checkpoint, else a diffusers AutoencoderKL."""
+    from pathlib import Path
+
+    from mate_engine.checkpoint import CHECKPOINT_FORMAT
+
+    path = Path(folder)
+    config = path / "config.json"
+    if config.is_file() and CHECKPOINT_FORMAT in config.read_text():
+        return load_codec({"kind": "small_autoencoder", "path": str(path)})
+    codec = SDVAECodec.from_folder(path)
+    return codec, str(codec.path)
+
+
+def _to_material_maps(tensors: MapTensors) -> MaterialMaps:
+    """Batch-1 tensors -> MaterialMaps in maps.py's conventions: normals unit length, scalars clamped to [0, 1]."""
+
+    def hwc(t: torch.Tensor) -> np.ndarray:
+        return t[0].permute(1, 2, 0).float().cpu().numpy()
+
+    return MaterialMaps(
+        albedo=np.clip(hwc(tensors.albedo), 0.0, 1.0),
+        normal=normalize_normals(hwc(tensors.normal)),
+        roughness=np.clip(hwc(tensors.roughness)[..., 0], 0.0, 1.0),
+        height=np.clip(hwc(tensors.height)[..., 0], 0.0, 1.0),
+    )

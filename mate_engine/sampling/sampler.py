@@ -1,0 +1,167 @@
+"""The denoising loop, written out once: a diffusers scheduler chosen by name around the dual U-Net.
+
+Per step: check for cancellation; (tileable) roll the latent by a random offset; predict the noise of the main U-Net
+(over windows when the latent is larger than one, with classifier-free guidance when asked); roll the prediction
+back; let the scheduler step; report progress. The reference's features are computed once before the loop in
+`cached` mode, inside it at each step's timestep in `per_step` mode.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from diffusers import (
+    DDIMScheduler,
+    DDPMScheduler,
+    DPMSolverMultistepScheduler,
+    EulerAncestralDiscreteScheduler,
+    EulerDiscreteScheduler,
+    HeunDiscreteScheduler,
+    PNDMScheduler,
+    UniPCMultistepScheduler,
+)
+
+from mate_engine.errors import Canceled
+from mate_engine.models.dual_unet import DualUNet, NoiseScheduleConfig, ReferenceFeatures
+from mate_engine.sampling.tiling import blend_windows, circular_padding, random_shift, roll, unroll
+
+SCHEDULERS: dict[str, Any] = {
+    "ddim": DDIMScheduler,
+    "ddpm": DDPMScheduler,
+    "euler": EulerDiscreteScheduler,
+    "euler_a": EulerAncestralDiscreteScheduler,
+    "heun": HeunDiscreteScheduler,
+    "dpm++": DPMSolverMultistepScheduler,
+    "unipc": UniPCMultistepScheduler,
+    "pndm": PNDMScheduler,
+}
+
+StepCallback = Callable[[int, int], None]  # (step done, total)
+CancelCheck = Callable[[], bool]
+
+
+def make_scheduler(name: str, schedule: NoiseScheduleConfig) -> Any:
+    """A diffusers scheduler by name (see SCHEDULERS) for the model's noise schedule. "trailing" timestep spacing,
+    so few-step sampling starts from pure noise; no sample clipping (latents are not bounded)."""
+    if name not in SCHEDULERS:
+        raise ValueError(f"unknown scheduler {name!r}; choose one of {', '.join(SCHEDULERS)}")
+    cls = SCHEDULERS[name]
+    options: dict[str, Any] = {
+        "num_train_timesteps": schedule.num_train_timesteps,
+        "beta_start": schedule.beta_start,
+        "beta_end": schedule.beta_end,
+        "beta_schedule": schedule.beta_schedule,
+        "prediction_type": schedule.prediction_type,
+        "timestep_spacing": "trailing",
+        "clip_sample": False,
+        "set_alpha_to_one": False,
+    }
+    accepted = inspect.signature(cls.__init__).parameters
+    return cls(**{k: v for k, v in options.items() if k in accepted})
+
+
+@dataclass
+class SamplerSettings:
+    """How to sample; the pipeline fills it from ExtractOptions."""
+
+    scheduler: str = "ddim"
+    steps: int = 20
+    guidance: float = 1.0  # classifier-free guidance scale; 1: conditional only (no unconditional pass)
+    tileable: bool = True  # noise rolling (and circular padding, below)
+    circular_unet: bool = True  # tileable, one window: the main U-Net pads circularly (it then works on a torus)
+    window: int | None = None  # latent window edge for windowed denoising; None: the whole latent at once
+    overlap: int = 8  # latent cells shared by neighbouring windows (blended with a ramp)
+    eta: float = 0.0  # DDIM's stochasticity (0: deterministic)
+
+
+def _step_kwargs(scheduler: Any, generator: torch.Generator, eta: float) -> dict[str, Any]:
+    accepted = inspect.signature(scheduler.step).parameters
+    kwargs: dict[str, Any] = {}
+    if "generator" in accepted:
+        kwargs["generator"] = generator
+    if "eta" in accepted:
+        kwargs["eta"] = eta
+    return kwargs
+
+
+def predict_noise(
+    model: DualUNet,
+    x: torch.Tensor,  # 1x(4C)xhxw, the scheduler-scaled latent (in the rolled frame)
+    t: torch.Tensor,  # scalar timestep
+    features: ReferenceFeatures,  # batch 1, or 2 (conditional, unconditional) for guidance
+    concat: torch.Tensor | None,  # BxCxhxw condition aligned with x (concat_reference), else None
+    settings: SamplerSettings,
+) -> torch.Tensor:
+    """The model's prediction for x, over windows when x is larger than one, guided when features has two rows."""
+    guided = features.batch_size == 2
+    align = model.config.downsample_factor
+
+    def one_window(xw: torch.Tensor, sy: tuple[int, int], sx: tuple[int, int]) -> torch.Tensor:
+        xb = torch.cat([xw, xw]) if guided else xw
+        cw = None if concat is None else concat[..., sy[0] : sy[1], sx[0] : sx[1]]
+        return model.denoise(xb, t, features, cw)
+
+    out = blend_windows(one_window, x, settings.window, settings.overlap, align)  # Bx(4C)xhxw
+    if not guided:
+        return out
+    cond, uncond = out.chunk(2)
+    return uncond + settings.guidance * (cond - uncond)
+
+
+@torch.no_grad()
+def sample(
+    model: DualUNet,
+    reference: torch.Tensor,  # 1xCxh'xw' condition latent z_c
+    ref_mask: torch.Tensor | None,  # 1x1xh'xw' in [0, 1], or None
+    latent_size: tuple[int, int],  # (h, w) of the output latent; multiples of model.config.downsample_factor
+    settings: SamplerSettings,
+    generator: torch.Generator,
+    on_step: StepCallback | None = None,
+    should_cancel: CancelCheck | None = None,
+) -> torch.Tensor:
+    """Sample the maps' latents, 1x(4C)xhxw, conditioned on the reference. Seeded by `generator` alone."""
+    h, w = latent_size
+    factor = model.config.downsample_factor
+    if h % factor or w % factor:
+        raise ValueError(f"latent size {latent_size} must be a multiple of {factor}")
+    dtype, device = model.dtype, model.device
+    reference = reference.to(device=device, dtype=dtype)
+    ref_mask = None if ref_mask is None else ref_mask.to(device=device, dtype=dtype)
+    guided = settings.guidance != 1.0
+    scheduler = make_scheduler(settings.scheduler, model.config.schedule)
+    scheduler.set_timesteps(settings.steps, device=device)
+    step_kwargs = _step_kwargs(scheduler, generator, settings.eta)
+
+    def reference_features(t: torch.Tensor | None) -> ReferenceFeatures:
+        """The conditional features, joined by the unconditional ones (a zeroed reference) when guiding."""
+        cond = model.encode_reference(reference, ref_mask, t)
+        if not guided:
+            return cond
+        return ReferenceFeatures.cat([cond, model.encode_reference(torch.zeros_like(reference), None, t)])
+
+    per_step = model.config.reference_mode == "per_step"
+    cached = None if per_step else reference_features(None)
+    one_window = settings.window is None or (h <= settings.window and w <= settings.window)
+    circular = settings.tileable and settings.circular_unet and one_window
+
+    noise = torch.randn((1, model.config.map_channels, h, w), generator=generator, device=generator.device)
+    latents = noise.to(device=device, dtype=torch.float32) * scheduler.init_noise_sigma
+    timesteps = scheduler.timesteps
+    with circular_padding(model.main, circular):
+        for i, t in enumerate(timesteps):
+            if should_cancel is not None and should_cancel():
+                raise Canceled(f"canceled at step {i} of {len(timesteps)}")
+            features = reference_features(t) if per_step or cached is None else cached
+            concat = model.concat_condition(features, (h, w)) if model.config.concat_reference else None
+            shift = random_shift(generator, (h, w)) if settings.tileable else (0, 0)
+            x = scheduler.scale_model_input(roll(latents, shift), t).to(dtype)
+            concat = None if concat is None else roll(concat, shift)
+            eps = unroll(predict_noise(model, x, t, features, concat, settings), shift).float()
+            latents = scheduler.step(eps, t, latents, **step_kwargs).prev_sample
+            if on_step is not None:
+                on_step(i + 1, len(timesteps))
+    return latents
