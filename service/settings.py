@@ -64,6 +64,7 @@ class Settings(BaseSettings):
     # --- Workers
     device: str = "auto"  # cpu, cuda, cuda:1 ... ; auto = cuda when available
     concurrency: int = Field(default=1, ge=1)  # worker processes per `mate worker` (one per GPU is the usual choice)
+    preload_engine: bool = True  # import torch and the engine in the worker's parent (code only, never weights)
     heartbeat_interval_s: float = Field(default=5.0, gt=0)  # how often a worker says it is alive
     progress_interval_s: float = Field(default=0.25, gt=0)  # progress is written at most this often
     training_data_dir: Path | None = None  # where `mate trainer` reads data sets named by relative path

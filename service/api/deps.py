@@ -43,7 +43,7 @@ class ServiceState:
             self.jobs.store.close()
 
 
-def get_state(request: Request) -> ServiceState:
+async def get_state(request: Request) -> ServiceState:
     state: ServiceState = request.app.state.service
     return state
 
@@ -53,9 +53,11 @@ State = Annotated[ServiceState, Depends(get_state)]
 _bearer = HTTPBearer(auto_error=False, description="An API key from MATE_API_KEYS (only when it is set).")
 
 
-def get_owner(state: State, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> str:
+async def get_owner(
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> str:
     """The caller's owner id; 401 when keys are configured and the request has none of them."""
-    keys = state.settings.api_keys
+    keys = request.app.state.service.settings.api_keys
     if not keys:
         return owner_of(None)
     presented = credentials.credentials if credentials is not None else ""
@@ -73,9 +75,11 @@ def get_owner(state: State, credentials: Annotated[HTTPAuthorizationCredentials 
 Owner = Annotated[str, Depends(get_owner)]
 
 
-def get_job(job_id: str, state: State, owner: Owner) -> JobRecord:
+async def get_job(job_id: str, request: Request, owner: Owner) -> JobRecord:
     """The job named by the path, if it exists and is the caller's; 404 otherwise, whatever the id's form."""
-    record = state.jobs.visible(job_id, owner) if is_job_id(job_id) else None
+    # request.app.state rather than the State dependency: one level less to solve on the hottest route.
+    state: ServiceState = request.app.state.service
+    record = await state.jobs.avisible(job_id, owner) if is_job_id(job_id) else None
     if record is None:
         raise ApiProblem("not-found", f"no extraction {job_id!r}")
     return record

@@ -85,6 +85,13 @@ class Jobs:
             return None
         return record
 
+    async def avisible(self, job_id: str, owner: str) -> JobRecord | None:
+        """`visible` for the gateway's event loop."""
+        record = await self.store.aget(job_id)
+        if record is None or record.owner != owner:
+            return None
+        return record
+
     def cancel(self, record: JobRecord) -> JobRecord:
         """DELETE: a queued job is canceled at once; a running one is asked to stop at its next step; a finished
         one loses its artefacts. Repeating it changes nothing more."""

@@ -19,6 +19,7 @@ import json
 from typing import Any
 
 import redis
+import redis.asyncio
 
 from service.jobs.record import JobRecord
 from service.jobs.store import STAGE_BUCKETS, QueueFull, StageStats, WorkerBeat, stage_stats_from_flat
@@ -82,7 +83,9 @@ class RedisJobStore:
     """JobStore on one Redis server (the broker's, or any other)."""
 
     def __init__(self, url: str, prefix: str = "mate") -> None:
+        self.url = url
         self.redis = redis.Redis.from_url(url, decode_responses=True, socket_timeout=5, socket_connect_timeout=2)
+        self._async: redis.asyncio.Redis | None = None  # made on first use, inside the gateway's event loop
         self.p = prefix
         self._create = self.redis.register_script(_CREATE)
         self._transition = self.redis.register_script(_TRANSITION)
@@ -130,6 +133,14 @@ class RedisJobStore:
 
     def get(self, job_id: str) -> JobRecord | None:
         flat = self.redis.hgetall(self._job(job_id))
+        return JobRecord.from_flat(flat) if flat else None  # type: ignore[arg-type]
+
+    async def aget(self, job_id: str) -> JobRecord | None:
+        if self._async is None:
+            self._async = redis.asyncio.Redis.from_url(
+                self.url, decode_responses=True, socket_timeout=5, socket_connect_timeout=2
+            )
+        flat = await self._async.hgetall(self._job(job_id))  # type: ignore[misc]
         return JobRecord.from_flat(flat) if flat else None  # type: ignore[arg-type]
 
     def transition(

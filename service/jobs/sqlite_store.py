@@ -120,6 +120,9 @@ class SqliteJobStore:
     def get(self, job_id: str) -> JobRecord | None:
         return self._load(self._db(), job_id)
 
+    async def aget(self, job_id: str) -> JobRecord | None:
+        return self.get(job_id)  # a local file read of microseconds: not worth a thread hop
+
     def _set(self, db: sqlite3.Connection, job_id: str, fields: dict[str, str]) -> JobRecord | None:
         row = db.execute("SELECT data FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if row is None:

@@ -69,6 +69,9 @@ class JobStore(Protocol):
 
     def get(self, job_id: str) -> JobRecord | None: ...
 
+    async def aget(self, job_id: str) -> JobRecord | None:
+        """`get` for the gateway's event loop (the hot path of status polls and event streams)."""
+
     def transition(
         self, job_id: str, allowed: frozenset[JobStatus], to: JobStatus, fields: dict[str, str]
     ) -> JobRecord | None:

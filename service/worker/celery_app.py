@@ -11,7 +11,7 @@ import threading
 import time
 from typing import Any
 
-from celery.signals import worker_ready, worker_shutdown
+from celery.signals import worker_init, worker_ready, worker_shutdown
 
 from service.settings import EXTRACT_QUEUE, Settings, get_settings
 from service.worker.celery_config import EXTRACT_TASK, TRAIN_TASK, make_celery
@@ -22,6 +22,18 @@ __all__ = ["EXTRACT_TASK", "TRAIN_TASK", "app"]
 
 # `celery -A service.worker.celery_app:app worker` and `mate worker` use this one.
 app = make_celery(get_settings())
+
+
+@worker_init.connect
+def _preload_engine_code(**_: Any) -> None:
+    """Import the engine's code (torch, diffusers) once in the parent, so each forked child starts its first job
+    without a many-second import. Code only: the model is loaded by each child on its first job (engine.py)."""
+    if get_settings().preload_engine:
+        started = time.perf_counter()
+        from service.worker import engine
+
+        engine.preload()
+        log.info("engine code imported in %.1f s", time.perf_counter() - started)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -26,12 +26,19 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Canceled", "InputError", "extract", "resolve_device", "train"]
+__all__ = ["Canceled", "InputError", "extract", "preload", "resolve_device", "train"]
 
 ProgressCallback = Callable[[str, int, int], None]
 
 _lock = threading.Lock()
 _loaded: tuple[int, ExtractionPipeline] | None = None  # (pid, pipeline): a forked child never reuses its parent's
+
+
+def preload() -> None:
+    """Import the pipeline's modules (no weights, no CUDA): what the Celery parent may do before it forks."""
+    import mate_engine.geometry.inputs
+    import mate_engine.maps
+    import mate_engine.pipeline  # noqa: F401
 
 
 def resolve_device(setting: str) -> str:

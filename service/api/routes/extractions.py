@@ -153,8 +153,10 @@ def list_extractions(
     summary="An extraction's status, progress and result links",
     responses=responses(401, 404),
 )
-def get_extraction(record: JobDep) -> Job:
-    return to_schema(record)
+async def get_extraction(record: JobDep) -> Response:
+    # Serialised once, here: returning the model would have FastAPI validate it a second time (status polls are
+    # the hottest route).
+    return Response(to_schema(record).model_dump_json(), media_type="application/json")
 
 
 def _artifact(record: JobRecord, path: Path) -> Path:
@@ -176,7 +178,7 @@ def _artifact(record: JobRecord, path: Path) -> Path:
     "section 4).",
     responses={200: {"content": {"application/zip": {}}, "description": "The zip."}, **responses(401, 404, 409, 410)},
 )
-def get_result(record: JobDep, state: State) -> FileResponse:
+async def get_result(record: JobDep, state: State) -> FileResponse:
     path = _artifact(record, state.jobs.artifacts.result_zip(record.id))
     return FileResponse(path, media_type="application/zip", filename=f"mate-{record.id}.zip")
 
@@ -188,7 +190,7 @@ def get_result(record: JobDep, state: State) -> FileResponse:
     description=f"name: one of {', '.join(MAP_NAMES)}.",
     responses={200: {"content": {"image/png": {}}, "description": "The PNG."}, **responses(401, 404, 409, 410)},
 )
-def get_map(record: JobDep, state: State, name: str) -> FileResponse:
+async def get_map(record: JobDep, state: State, name: str) -> FileResponse:
     if name not in MAP_NAMES:
         raise ApiProblem("not-found", f"no map {name!r}; the maps are {', '.join(MAP_NAMES)}")
     path = _artifact(record, state.jobs.artifacts.map_png(record.id, name))
@@ -217,7 +219,7 @@ async def job_events(state: ServiceState, record: JobRecord, owner: str) -> Asyn
         if current.status.terminal:
             return
         await asyncio.sleep(settings.sse_poll_interval_s)
-        current = await run_in_threadpool(state.jobs.visible, record.id, owner)
+        current = await state.jobs.avisible(record.id, owner)
     yield "event: gone\ndata: {}\n\n"  # the record was purged while we watched
 
 
@@ -229,7 +231,7 @@ async def job_events(state: ServiceState, record: JobRecord, owner: str) -> Asyn
     "job reaches succeeded, failed or canceled. `: keep-alive` comments while nothing changes.",
     responses={200: {"content": {"text/event-stream": {}}, "description": "The event stream."}, **responses(401, 404)},
 )
-def get_events(record: JobDep, state: State, owner: Owner) -> StreamingResponse:
+async def get_events(record: JobDep, state: State, owner: Owner) -> StreamingResponse:
     return StreamingResponse(
         job_events(state, record, owner),
         media_type="text/event-stream",
