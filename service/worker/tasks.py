@@ -7,6 +7,8 @@ same job and a message of a canceled or expired job is skipped on arrival.
 from __future__ import annotations
 
 import logging
+import os
+import signal
 import time
 from typing import Any
 
@@ -47,6 +49,15 @@ def result_summary(job_id: str, material: dict[str, Any], zip_bytes: int, zip_sh
     }
 
 
+def _crash_if_poisoned(seed: int) -> None:
+    """Test hook, inert unless MATE_TEST_CRASH_SEED is set (tests/service/reliability/test_faults.py): a job with
+    that seed SIGKILLs its own worker process, as the kernel's OOM killer would, so the redelivery limit can be shown
+    on real processes. Never set it in a deployment."""
+    poison = os.environ.get("MATE_TEST_CRASH_SEED")
+    if poison and seed == int(poison):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def run_extraction(job_id: str) -> str:
     """One extraction, start to finish; the job's final status (or "skipped")."""
     import hashlib
@@ -62,6 +73,7 @@ def run_extraction(job_id: str) -> str:
     started = time.perf_counter()
     try:
         spec = jobs.artifacts.read_spec(job_id)
+        _crash_if_poisoned(spec.options.seed)
         material = engine.extract(
             settings, jobs.artifacts.inputs_dir(job_id), spec, scratch, reporter, CancelPoll(jobs, job_id)
         )
