@@ -33,6 +33,7 @@ CHROMIUM_ARGS = [
 ]
 MATE = Path(sys.executable).with_name("mate")
 SERVER_START_S = 180.0  # a cold start imports torch and loads the checkpoint on a shared 2-core machine
+API_KEY = "web-test-key"  # the service under test requires it: the page must send it on every call, streams too
 
 
 @dataclass
@@ -42,7 +43,8 @@ class Server:
     log: Path
 
     def get_json(self, path: str) -> dict:
-        with urllib.request.urlopen(self.url + path, timeout=10) as response:
+        request = urllib.request.Request(self.url + path, headers={"Authorization": f"Bearer {API_KEY}"})
+        with urllib.request.urlopen(request, timeout=10) as response:
             return json.loads(response.read())
 
     def log_tail(self) -> str:
@@ -118,7 +120,7 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def mate_server(tmp_path_factory: pytest.TempPathFactory, tiny_checkpoint: Path) -> Iterator[Server]:
-    server = start_server(tmp_path_factory.mktemp("serve"), tiny_checkpoint)
+    server = start_server(tmp_path_factory.mktemp("serve"), tiny_checkpoint, {"MATE_API_KEYS": API_KEY})
     yield server
     stop_server(server)
 
@@ -136,9 +138,11 @@ def browser(playwright: Playwright) -> Iterator[Browser]:
     browser.close()
 
 
-@pytest.fixture
-def web(browser: Browser) -> Iterator[BrowserPage]:
+def new_page(browser: Browser, api_key: str | None) -> Iterator[BrowserPage]:
     context = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    if api_key is not None:
+        # As if the user had entered it once: the page keeps the key in localStorage.
+        context.add_init_script(f"localStorage.setItem('mate.apiKey', {json.dumps(api_key)})")
     page = context.new_page()
     page.set_default_timeout(20_000)
     watched = BrowserPage(page)
@@ -146,6 +150,18 @@ def web(browser: Browser) -> Iterator[BrowserPage]:
     yield watched
     context.close()
     assert not watched.errors, f"JavaScript errors on the page: {watched.errors}"
+
+
+@pytest.fixture
+def web(browser: Browser) -> Iterator[BrowserPage]:
+    """A fresh page whose browser has the service's API key stored."""
+    yield from new_page(browser, API_KEY)
+
+
+@pytest.fixture
+def web_without_key(browser: Browser) -> Iterator[BrowserPage]:
+    """A fresh page in a browser that has never been given a key."""
+    yield from new_page(browser, None)
 
 
 def textured_photo(width: int = 160, height: int = 120, seed: int = 0) -> np.ndarray:

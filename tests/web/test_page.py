@@ -13,11 +13,12 @@ import pytest
 from PIL import Image
 from playwright.sync_api import FloatRect, Page, expect
 
-from tests.web.conftest import BrowserPage, Server
+from tests.web.conftest import API_KEY, BrowserPage, Server
 
 pytestmark = pytest.mark.browser
 
 JOB_S = 120_000  # ms: a whole extraction (the first one also loads the model in the worker)
+LONG_JOB = {"size": 256, "steps": 200}  # runs long enough on the tiny model to be canceled mid-way
 MAP_ALTS = ["albedo map", "normal map", "roughness map", "height map"]
 
 
@@ -67,6 +68,18 @@ def api_log(page: Page) -> str:
     return "\n".join(page.locator("#api-log li").all_text_contents())
 
 
+def submitted_job(page: Page, server: Server) -> dict:
+    """The job the page just submitted, as the service reports it."""
+    expect(page.locator("#job-id")).not_to_have_text("–")
+    return server.get_json(f"/v1/extractions/{page.locator('#job-id').inner_text()}")
+
+
+def cancel_and_wait(page: Page) -> None:
+    page.get_by_role("button", name="Cancel").click()
+    expect(page.locator("#job-status")).to_have_text("canceled", timeout=30_000)
+
+
+@pytest.mark.slow
 def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
     web: BrowserPage, mate_server: Server, photo_png: Path
 ) -> None:
@@ -99,6 +112,8 @@ def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
     assert f"GET /v1/extractions/{job_id}/events → 200" in api_log(page)
 
     # The preview renders the maps: not one colour, and tiling 2x2 changes it (it would not with flat textures).
+    preview = page.locator("#preview-canvas")
+    preview.scroll_into_view_if_needed()
     next_frame(page)
     single = canvas_pixels(page, "#preview-canvas")
     assert single.reshape(-1, 3).std(axis=0).max() > 5
@@ -108,6 +123,23 @@ def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
     tiled = canvas_pixels(page, "#preview-canvas")
     assert np.abs(tiled.astype(int) - single.astype(int)).mean() > 1
 
+    # Dragging on the preview moves the light and relights it; so do the arrow keys.
+    light_before = page.locator("#light-value").inner_text()
+    area = preview.bounding_box()
+    assert area is not None
+    page.mouse.move(area["x"] + area["width"] * 0.5, area["y"] + area["height"] * 0.5)
+    page.mouse.down()
+    page.mouse.move(area["x"] + area["width"] * 0.8, area["y"] + area["height"] * 0.4, steps=5)
+    page.mouse.up()
+    next_frame(page)
+    relit = canvas_pixels(page, "#preview-canvas")
+    assert page.locator("#light-value").inner_text() != light_before
+    assert np.abs(relit.astype(int) - tiled.astype(int)).mean() > 1
+    preview.focus()
+    light_dragged = page.locator("#light-value").inner_text()
+    page.keyboard.press("ArrowLeft")
+    assert page.locator("#light-value").inner_text() != light_dragged
+
     with page.expect_download() as download_info:
         page.get_by_role("link", name="Download").click()
     with zipfile.ZipFile(download_info.value.path()) as archive:
@@ -115,35 +147,6 @@ def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
         assert {"albedo.png", "normal.png", "roughness.png", "height.png", "material.json"} <= names
         albedo = Image.open(io.BytesIO(archive.read("albedo.png")))
         assert albedo.size == (64, 64) and albedo.mode == "RGB"
-
-
-def test_dragging_the_light_relights_the_preview(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
-    page = web.page
-    open_page(page, mate_server)
-    choose_photo(page, photo_png)
-    set_options(page, size=64, steps=1)
-    page.get_by_role("button", name="Extract").click()
-    expect(page.get_by_alt_text("albedo map", exact=True)).to_be_visible(timeout=JOB_S)
-    preview = page.locator("#preview-canvas")
-    preview.scroll_into_view_if_needed()
-    next_frame(page)
-    before = canvas_pixels(page, "#preview-canvas")
-    light_before = page.locator("#light-value").inner_text()
-    box = preview.bounding_box()
-    assert box is not None
-    page.mouse.move(box["x"] + box["width"] * 0.5, box["y"] + box["height"] * 0.5)
-    page.mouse.down()
-    page.mouse.move(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.4, steps=5)
-    page.mouse.up()
-    next_frame(page)
-    after = canvas_pixels(page, "#preview-canvas")
-    assert page.locator("#light-value").inner_text() != light_before
-    assert np.abs(after.astype(int) - before.astype(int)).mean() > 1
-    # The keyboard moves it too.
-    preview.focus()
-    light_dragged = page.locator("#light-value").inner_text()
-    page.keyboard.press("ArrowLeft")
-    assert page.locator("#light-value").inner_text() != light_dragged
 
 
 def test_a_file_that_is_not_an_image_is_refused_next_to_the_photo_field(web: BrowserPage, mate_server: Server) -> None:
@@ -186,13 +189,12 @@ def test_cancel_ends_a_running_job_as_canceled(web: BrowserPage, mate_server: Se
     page = web.page
     open_page(page, mate_server)
     choose_photo(page, photo_png)
-    set_options(page, size=256, steps=200)
+    set_options(page, **LONG_JOB)
     page.get_by_role("button", name="Extract").click()
     # Progress comes from the events: the stage by name, and the step.
     expect(page.locator("#progress-text")).to_have_text(re.compile(r"Sampling: step \d+ of 200"), timeout=JOB_S)
     assert float(page.locator("#progress").get_attribute("value") or 0) > 0
-    page.get_by_role("button", name="Cancel").click()
-    expect(page.locator("#job-status")).to_have_text("canceled", timeout=30_000)
+    cancel_and_wait(page)
     expect(page.locator("#progress-text")).to_have_text("Canceled.")
     expect(page.get_by_role("button", name="Extract")).to_be_enabled()
     job_id = page.locator("#job-id").inner_text()
@@ -213,18 +215,18 @@ def test_box_and_brush_regions_reach_the_service(
     page.mouse.down()
     page.mouse.move(x0 + box["width"] * 0.5, y0 + box["height"] * 0.5, steps=8)
     page.mouse.up()
-    set_options(page, size=64, steps=1)
+    summary = page.locator("#region-summary")
     if tool == "Box":
-        summary = page.locator("#region-summary")
         expect(summary).to_have_text(re.compile(r"^box \d+,\d+,\d+,\d+$"))
         x_lo, y_lo, x_hi, y_hi = map(int, summary.inner_text().removeprefix("box ").split(","))
         assert abs(x_lo - 40) <= 2 and abs(y_lo - 30) <= 2 and abs(x_hi - 120) <= 2 and abs(y_hi - 90) <= 2
     else:
-        expect(page.locator("#region-summary")).to_have_text("mask painted")
+        expect(summary).to_have_text("mask painted")
+    set_options(page, **LONG_JOB)
     page.get_by_role("button", name="Extract").click()
-    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
-    job = mate_server.get_json(f"/v1/extractions/{page.locator('#job-id').inner_text()}")
-    assert job["region"] == tool.lower().replace("brush", "mask")
+    # Accepted (202): the service checked the region at the door (a mask of the photo's size, not empty).
+    assert submitted_job(page, mate_server)["region"] == ("box" if tool == "Box" else "mask")
+    cancel_and_wait(page)
 
 
 def test_an_erased_mask_is_refused_next_to_the_region_tools(
@@ -261,7 +263,7 @@ def test_keyboard_alone_marks_a_quad_extracts_and_cancels(
             page.keyboard.press(f"Shift+{key}")
         page.keyboard.press("Enter")
     expect(page.locator("#region-summary")).to_have_text("quad 64,44,96,44,96,76,64,76")
-    set_options(page, size=256, steps=200)
+    set_options(page, **LONG_JOB)
     page.get_by_role("button", name="Extract").focus()
     page.keyboard.press("Enter")
     expect(page.locator("#job-status")).to_have_text(re.compile("queued|running"), timeout=JOB_S)
@@ -270,10 +272,13 @@ def test_keyboard_alone_marks_a_quad_extracts_and_cancels(
     expect(page.locator("#job-status")).to_have_text("canceled", timeout=30_000)
 
 
-def test_a_dropped_photo_is_shown_and_the_api_key_is_kept_and_sent(web: BrowserPage, mate_server: Server) -> None:
-    page = web.page
+def test_without_the_key_the_refusal_is_shown_at_the_key_field_and_the_key_entered_is_kept_and_sent(
+    web_without_key: BrowserPage, mate_server: Server
+) -> None:
+    page = web_without_key.page
     open_page(page, mate_server)
     photo = png_bytes(np.random.default_rng(1).integers(0, 255, (40, 60, 3), dtype=np.uint8))
+    # A photo dropped on the canvas is taken like a chosen one.
     transfer = page.evaluate_handle(
         """b64 => {
             const bytes = Uint8Array.from(atob(b64), c => c.charCodeAt(0));
@@ -287,16 +292,22 @@ def test_a_dropped_photo_is_shown_and_the_api_key_is_kept_and_sent(web: BrowserP
     expect(page.locator("#region-summary")).to_have_text("Whole photo (60 × 40)")
     assert page.get_by_label("Photo", exact=True).evaluate("input => input.files[0].name") == "dropped.png"
 
-    page.get_by_text("API key", exact=True).click()
-    page.get_by_label("API key (optional)").fill("key-123")
+    page.get_by_role("button", name="Extract").click()
+    key_field = page.get_by_label("API key (optional)")
+    expect(page.locator("#api-key-error")).to_be_visible()  # the key's <details> opens to show it
+    expect(key_field).to_have_attribute("aria-invalid", "true")
+    assert "POST /v1/extractions → 401" in api_log(page)
+
+    key_field.fill(API_KEY)
     page.reload()
-    expect(page.get_by_label("API key (optional)")).to_have_value("key-123")
+    expect(page.get_by_label("API key (optional)")).to_have_value(API_KEY)
     page.get_by_label("Photo", exact=True).set_input_files({"name": "p.png", "mimeType": "image/png", "buffer": photo})
-    set_options(page, size=64, steps=1)
+    set_options(page, **LONG_JOB)
     with page.expect_request(lambda r: r.url.endswith("/events")) as events_info:
         page.get_by_role("button", name="Extract").click()
-    assert events_info.value.all_headers().get("authorization") == "Bearer key-123"
-    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    assert events_info.value.all_headers().get("authorization") == f"Bearer {API_KEY}"
+    expect(page.locator("#job-status")).to_have_text(re.compile("queued|running"))
+    cancel_and_wait(page)
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
