@@ -191,15 +191,15 @@ class ExtractionPipeline:
         m = self.size_multiple
         if not isinstance(options.size, int) or not (m <= options.size <= MAX_SIZE) or options.size % m:
             raise InputError(
-                f"size {options.size} is not supported; use a multiple of {m} from {m} to {MAX_SIZE} (e.g. 512)",
+                f"{options.size} px is not supported; use a multiple of {m} from {m} to {MAX_SIZE} (e.g. 512)",
                 field="size",
             )
         if not isinstance(options.steps, int) or not (1 <= options.steps <= MAX_STEPS):
-            raise InputError(f"steps {options.steps} is out of range; use 1 to {MAX_STEPS}", field="steps")
+            raise InputError(f"{options.steps} is out of range; use 1 to {MAX_STEPS}", field="steps")
         if not isinstance(options.seed, int) or not (0 <= options.seed < 2**63):
-            raise InputError(f"seed {options.seed} is out of range; use an integer from 0 to 2^63 - 1", field="seed")
+            raise InputError(f"{options.seed} is out of range; use an integer from 0 to 2^63 - 1", field="seed")
         if not (0.0 <= float(options.guidance) <= 30.0):
-            raise InputError(f"guidance {options.guidance} is out of range; use 0 to 30 (1 = none)", field="guidance")
+            raise InputError(f"{options.guidance} is out of range; use 0 to 30 (1 = none)", field="guidance")
         if options.scheduler not in SCHEDULERS:
             raise InputError(
                 f"unknown scheduler {options.scheduler!r}; use one of {', '.join(SCHEDULERS)}", field="scheduler"

@@ -1,9 +1,206 @@
-"""`mate extract` (DESIGN section 2)."""
+"""`mate extract` (DESIGN section 2): a photo and a region -> the result zip of tileable PBR maps (section 4)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Any
 
 import click
 
+from mate_engine.cli.common import handles_input_errors, region_options
+from mate_engine.errors import InputError
+
+STAGES = ("rectifying", "encoding", "sampling", "decoding", "packaging")
+
+
+def output_zip(path: str) -> str:
+    """Check the output names a .zip (before any work is done)."""
+    if not path.lower().endswith(".zip"):
+        raise InputError(f"{path!r} must end in .zip (the output is the result zip)", field="output")
+    return path
+
 
 @click.command("extract")
-def extract_command() -> None:
-    """Not built yet."""
-    raise click.ClickException("mate extract is not built yet")
+@click.argument("image", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output zip (DESIGN section 4).")
+@region_options
+@click.option("--size", type=int, default=512, show_default=True, help="Output edge in pixels.")
+@click.option("--steps", type=int, default=20, show_default=True, help="Denoising steps.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed: same seed, same maps.")
+@click.option("--tileable/--no-tileable", default=True, show_default=True, help="Seamless, wrap-around maps.")
+@click.option(
+    "--normal-convention",
+    type=click.Choice(["opengl", "directx"]),
+    default="opengl",
+    show_default=True,
+    help="Green channel +Y up (OpenGL, Blender, glTF) or down (DirectX, Unreal).",
+)
+@click.option(
+    "--checkpoint",
+    default=lambda: os.environ.get("MATE_CHECKPOINT") or None,
+    help="Diffusion checkpoint folder [default: $MATE_CHECKPOINT, else the shipped weights].",
+)
+@click.option(
+    "--device",
+    type=click.Choice(["auto", "cpu", "cuda"]),
+    default="auto",
+    show_default=True,
+    help="auto: CUDA when available (half precision), else CPU.",
+)
+@click.option(
+    "--engine",
+    type=click.Choice(["diffusion", "classical"]),
+    default="diffusion",
+    show_default=True,
+    help="diffusion: the model; classical: the hand-made baseline (no model needed).",
+)
+@click.option("--guidance", type=float, default=1.0, show_default=True, help="Classifier-free guidance (1: none).")
+@click.option("--scheduler", default="ddim", show_default=True, help="ddim, ddpm, euler, euler_a, heun, dpm++, unipc.")
+@click.option(
+    "--codec",
+    default=None,
+    help="Codec folder replacing the checkpoint's (e.g. the 'vae' folder of Stable Diffusion v1.4 on disk).",
+)
+@click.option(
+    "--depth-model",
+    default=lambda: os.environ.get("MATE_DEPTH_MODEL") or None,
+    help="Folder of a transformers depth model (e.g. Depth Anything V2), or 'builtin' [default: $MATE_DEPTH_MODEL].",
+)
+@click.option("--d-shift", default="auto", show_default=True, help="Depth shift on [0, 1] depth, or 'auto'.")
+@handles_input_errors
+def extract_command(
+    image: str,
+    output: str,
+    mask: str | None,
+    quad: str | None,
+    box: str | None,
+    depth: str | None,
+    depth_mode: str,
+    rectify_mode: str,
+    size: int,
+    steps: int,
+    seed: int,
+    tileable: bool,
+    normal_convention: str,
+    checkpoint: str | None,
+    device: str,
+    engine: str,
+    guidance: float,
+    scheduler: str,
+    codec: str | None,
+    depth_model: str | None,
+    d_shift: str,
+) -> None:
+    """Extract tileable PBR maps (albedo, normal, roughness, height) from IMAGE's region into a zip."""
+    from mate_engine.geometry.inputs import load_inputs
+    from mate_engine.maps import write_material_zip
+
+    out_path = output_zip(output)
+    image_sha256 = hashlib.sha256(Path(image).read_bytes()).hexdigest() if Path(image).is_file() else ""
+    request = load_inputs(
+        image,
+        mask=mask,
+        quad=quad,
+        box=box,
+        depth=depth,
+        depth_mode=depth_mode,  # type: ignore[arg-type]
+        mode=rectify_mode,  # type: ignore[arg-type]
+        d_shift=d_shift,
+    )
+    if engine == "classical":
+        maps, rgba, info, notes = _classical(request, depth_model, tileable, normal_convention, image_sha256)
+    else:
+        result = _diffusion(
+            request,
+            checkpoint=checkpoint,
+            device=device,
+            codec=codec,
+            depth_model=depth_model,
+            options={
+                "size": size,
+                "steps": steps,
+                "seed": seed,
+                "tileable": tileable,
+                "normal_convention": normal_convention,
+                "guidance": guidance,
+                "scheduler": scheduler,
+            },
+            image_sha256=image_sha256,
+        )
+        maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.rectified.notes
+    write_material_zip(out_path, maps, rgba, info)
+    for note in notes:
+        click.echo(f"note: {note}", err=True)
+    timings = ", ".join(f"{k} {v / 1000:.2f} s" for k, v in info.timings_ms.items())
+    w, h = maps.size
+    click.echo(f"wrote {out_path} ({w}x{h}; {timings})", err=True)
+
+
+def _diffusion(
+    request: Any,
+    *,
+    checkpoint: str | None,
+    device: str,
+    codec: str | None,
+    depth_model: str | None,
+    options: dict[str, Any],
+    image_sha256: str,
+) -> Any:
+    """Load the pipeline and run it with a progress bar over the stages and the steps (stderr)."""
+    from tqdm import tqdm
+
+    from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+
+    extract_options = ExtractOptions(**options)
+    needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
+    pipeline = ExtractionPipeline.load(
+        checkpoint, device=device, codec=codec, depth_model=depth_model if needs_depth else None
+    )
+    pipeline.check_options(extract_options)
+    with tqdm(total=extract_options.steps, desc="rectifying", unit="step", leave=False, disable=None) as bar:
+
+        def progress(stage: str, step: int, total: int) -> None:
+            bar.set_description_str(stage)
+            if stage == "sampling" and step > 0:
+                bar.total = total
+                bar.n = step
+                bar.refresh()
+
+        return pipeline.run(request, extract_options, progress=progress, image_sha256=image_sha256)
+
+
+def _classical(
+    request: Any, depth_model: str | None, tileable: bool, normal_convention: str, image_sha256: str
+) -> tuple[Any, Any, Any, list[str]]:
+    """The hand-made baseline on the rectified region (no model); its zip has the same contract."""
+    import time
+
+    from mate_engine.geometry.rectify import rectify_request
+    from mate_engine.maps import MaterialInfo
+
+    try:
+        from mate_engine.evaluation.baselines import classical_maps
+    except ImportError:
+        raise click.ClickException("the classical engine is not available in this install") from None
+    from mate_engine.cli.common import load_depth_provider
+
+    needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
+    provider = load_depth_provider(depth_model) if needs_depth else None
+    start = time.perf_counter()
+    rectified = rectify_request(request, depth_provider=provider)
+    rectify_ms = (time.perf_counter() - start) * 1000.0
+    start = time.perf_counter()
+    maps = classical_maps(rectified.image, rectified.mask)
+    info = MaterialInfo(
+        seed=None,
+        steps=None,
+        tileable=False,
+        normal_convention=normal_convention,  # type: ignore[arg-type]
+        model={"name": "classical", "version": "1", "sha256": ""},
+        timings_ms={"rectifying": rectify_ms, "classical": (time.perf_counter() - start) * 1000.0},
+        image_sha256=image_sha256,
+        extra={"engine": {"engine": "classical", "tileable_requested": tileable}},
+    )
+    return maps, rectified.rgba(), info, rectified.notes

@@ -140,29 +140,32 @@ def decode_latents(
     codec: nn.Module,  # a Codec: .decode(BxCxhxw) -> Bx3x(h*f)x(w*f), .downsample_factor
     z: torch.Tensor,  # BxCxhxw
     seamless: bool,
-    window: int | None = None,  # latent window edge for tiled decoding; None: one pass
-    overlap: int = 8,  # latent cells two neighbouring windows share (blended with a ramp)
-    margin: int = 8,  # latent cells of context decoded around each window and cropped away
+    window: int | None = None,  # latent edge of one decoded tile, context included; None: one pass
+    overlap: int = 8,  # latent cells two neighbouring tiles' cores share (blended with a ramp)
+    margin: int = 16,  # latent cells of context decoded around each core and cropped away
 ) -> torch.Tensor:
     """Decode BxCxhxw -> Bx3x(h*f)x(w*f) with the codec.
 
     seamless: the decoder pads circularly at every convolution in one pass (a periodic latent gives an exactly
-    periodic image); over windows the latent is padded circularly by `margin` and each window decoded with that much
-    context, then cropped. Otherwise the outer border is decoded as the codec would (no context beyond the image)."""
+    periodic image); over windows the latent is padded circularly by `margin` and each core decoded with that much
+    context, then cropped. Otherwise the outer border is decoded as the codec would (no context beyond the image).
+    Cores are window - 2 * margin cells, so a decoded tile stays within `window` (memory bounded by it); the margin
+    must cover the decoder's reach, or tile borders show (16 cells suffice for the small codec)."""
     decode: Callable[[torch.Tensor], torch.Tensor] = codec.decode  # type: ignore[assignment]
     factor = int(codec.downsample_factor)  # type: ignore[arg-type]
     h, w = z.shape[-2:]
     if window is None or (h <= window and w <= window):
         with circular_padding(codec, seamless):
             return decode(z)
-    margin = min(margin, h, w) if seamless else margin  # circular padding wraps at most once
+    margin = min(margin, h, w, max(0, (window - 8) // 2))  # circular padding wraps at most once; cores >= 8
+    core = window - 2 * margin
     offset = margin if seamless else 0
     padded = F.pad(z, (margin, margin, margin, margin), mode="circular") if seamless else z
     ph, pw = padded.shape[-2:]
     out: torch.Tensor | None = None
     total: torch.Tensor | None = None
-    for y0, y1 in window_spans(h, window, overlap):
-        for x0, x1 in window_spans(w, window, overlap):
+    for y0, y1 in window_spans(h, core, overlap):
+        for x0, x1 in window_spans(w, core, overlap):
             cy0, cy1 = max(0, y0 + offset - margin), min(ph, y1 + offset + margin)
             cx0, cx1 = max(0, x0 + offset - margin), min(pw, x1 + offset + margin)
             decoded = decode(padded[..., cy0:cy1, cx0:cx1])

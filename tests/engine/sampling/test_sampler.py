@@ -1,0 +1,176 @@
+"""The denoising loop: schedulers by name, seeding, guidance, cached vs per-step reference, cancellation, windows,
+and the seams of tileable sampling."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from mate_engine.errors import Canceled
+from mate_engine.models.codec import MapTensors, SmallAutoencoder, codec_preset, decode_maps
+from mate_engine.models.dual_unet import DualUNet, DualUNetConfig, NoiseScheduleConfig, preset_config
+from mate_engine.sampling.sampler import SCHEDULERS, SamplerSettings, make_scheduler, sample
+from mate_engine.sampling.tiling import decode_latents, seam_ratio
+
+
+def tiny(**overrides: object) -> DualUNet:
+    torch.manual_seed(0)
+    return DualUNet(preset_config("tiny", **overrides)).eval()
+
+
+class Calls:
+    """Counts forward passes of a module and the batch sizes it saw (a plain forward hook, nothing replaced)."""
+
+    def __init__(self, module: torch.nn.Module) -> None:
+        self.batches: list[int] = []
+        module.register_forward_hook(lambda m, args, out: self.batches.append(int(args[0].shape[0])))
+
+
+@pytest.mark.parametrize("name", sorted(SCHEDULERS))
+def test_every_scheduler_builds_and_steps(name: str) -> None:
+    scheduler = make_scheduler(name, NoiseScheduleConfig())
+    scheduler.set_timesteps(4)
+    x = torch.randn(1, 4, 4, 4)
+    t = scheduler.timesteps[0]
+    out = scheduler.step(torch.zeros_like(x), t, scheduler.scale_model_input(x, t)).prev_sample
+    assert out.shape == x.shape and torch.isfinite(out).all()
+
+
+def test_unknown_scheduler() -> None:
+    with pytest.raises(ValueError, match="unknown scheduler"):
+        make_scheduler("magic", NoiseScheduleConfig())
+
+
+def test_seeded_and_one_pass_per_step_without_guidance() -> None:
+    model = tiny()
+    main, ref = Calls(model.main), Calls(model.reference)
+    reference = torch.randn(1, 4, 8, 8)
+    settings = SamplerSettings(steps=3)
+    a = sample(model, reference, None, (16, 16), settings, torch.Generator().manual_seed(5))
+    b = sample(model, reference, None, (16, 16), settings, torch.Generator().manual_seed(5))
+    c = sample(model, reference, None, (16, 16), settings, torch.Generator().manual_seed(6))
+    assert a.shape == (1, 16, 16, 16) and torch.equal(a, b) and not torch.allclose(a, c)
+    assert main.batches == [1] * 9  # three runs of three steps, one pass each
+    assert ref.batches == [1] * 3  # cached: the reference once per run
+
+
+def test_guidance_adds_the_zeroed_reference_in_the_same_batch() -> None:
+    model = tiny()
+    main = Calls(model.main)
+    reference = torch.randn(1, 4, 8, 8)
+    gen = torch.Generator().manual_seed(1)
+    guided = sample(model, reference, None, (16, 16), SamplerSettings(steps=2, guidance=3.0), gen)
+    plain = sample(model, reference, None, (16, 16), SamplerSettings(steps=2), torch.Generator().manual_seed(1))
+    assert main.batches == [2, 2, 1, 1]
+    assert not torch.allclose(guided, plain)
+
+
+def test_per_step_reference_runs_every_step() -> None:
+    model = tiny(reference_mode="per_step")
+    ref = Calls(model.reference)
+    sample(model, torch.randn(1, 4, 8, 8), None, (16, 16), SamplerSettings(steps=4), torch.Generator())
+    assert ref.batches == [1] * 4
+
+
+def test_progress_and_cancellation_between_steps() -> None:
+    model = tiny()
+    seen: list[tuple[int, int]] = []
+    on_step = lambda i, n: seen.append((i, n))  # noqa: E731
+    sample(model, torch.randn(1, 4, 8, 8), None, (16, 16), SamplerSettings(steps=3), torch.Generator(), on_step)
+    assert seen == [(1, 3), (2, 3), (3, 3)]
+    main = Calls(model.main)
+    with pytest.raises(Canceled):
+        sample(
+            model,
+            torch.randn(1, 4, 8, 8),
+            None,
+            (16, 16),
+            SamplerSettings(steps=5),
+            torch.Generator(),
+            should_cancel=lambda: len(main.batches) >= 2,
+        )
+    assert len(main.batches) == 2  # stopped before the third step
+
+
+def test_windowed_denoising_bounds_the_pass_size() -> None:
+    model = tiny()
+    sizes: list[tuple[int, int]] = []
+    model.main.register_forward_hook(lambda m, args, out: sizes.append(tuple(args[0].shape[-2:])))
+    settings = SamplerSettings(steps=2, window=16, overlap=4)
+    out = sample(model, torch.randn(1, 4, 8, 8), None, (32, 48), settings, torch.Generator())
+    assert out.shape == (1, 16, 32, 48) and torch.isfinite(out).all()
+    assert len(sizes) == 2 * 2 * 3 and max(max(s) for s in sizes) <= 16 + 4 + 4
+
+
+def test_latent_size_must_fit_the_unet() -> None:
+    with pytest.raises(ValueError, match="multiple"):
+        sample(tiny(), torch.randn(1, 4, 8, 8), None, (18, 16), SamplerSettings(steps=1), torch.Generator())
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Seams. A random-init U-Net predicts white noise, in which no seam can show; so this fits a small dual U-Net for
+# a few dozen steps to denoise smooth periodic fields (what a trained model does: smooth content, and at a zero-
+# padded border an edge). The fitted model predicts x0 ("sample"), which it learns fastest.
+
+
+def smooth_fields(batch: int, channels: int, size: int, generator: torch.Generator) -> torch.Tensor:
+    yy, xx = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    out = torch.zeros(batch, channels, size, size)
+    for _ in range(3):
+        fy, fx = torch.randint(0, 3, (2, batch, channels, 1, 1), generator=generator)
+        phase = torch.rand(batch, channels, 1, 1, generator=generator) * 2 * math.pi
+        out += torch.cos(2 * math.pi * (fy * yy / size + fx * xx / size) + phase)
+    return out / 2
+
+
+@pytest.fixture(scope="module")
+def fitted() -> DualUNet:
+    torch.manual_seed(0)
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)
+    config = DualUNetConfig(
+        block_out_channels=(16, 32),
+        attention_heads=1,
+        norm_num_groups=4,
+        schedule=NoiseScheduleConfig(prediction_type="sample"),
+    )
+    model = DualUNet(config)
+    noising = make_scheduler("ddpm", config.schedule)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    data = torch.Generator().manual_seed(0)
+    reference = torch.zeros(4, 4, 8, 8)
+    for _ in range(30):
+        x0 = smooth_fields(4, 16, 16, data)
+        t = torch.randint(0, 1000, (4,), generator=data)
+        noisy = noising.add_noise(x0, torch.randn(x0.shape, generator=data), t)
+        loss = (model(noisy, t, reference) - x0).square().mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    torch.set_num_threads(saved)
+    return model.eval()
+
+
+def sampled_seams(model: DualUNet, settings: SamplerSettings, seamless: bool) -> tuple[float, float]:
+    """(latent seam ratio, pixel seam ratio) pooled over four seeds and the four maps."""
+    torch.manual_seed(1)
+    codec = SmallAutoencoder(codec_preset("tiny")).eval()
+    latents, pixels = [], []
+    for seed in range(4):
+        z = sample(model, torch.zeros(1, 4, 8, 8), None, (16, 16), settings, torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            maps: MapTensors = decode_maps(codec, z, lambda x: decode_latents(codec, x, seamless))
+        latents.append(z)
+        pixels += [maps.albedo, maps.normal, maps.roughness.expand(-1, 3, -1, -1), maps.height.expand(-1, 3, -1, -1)]
+    return seam_ratio(torch.cat(latents)), seam_ratio(torch.cat(pixels), period=codec.downsample_factor)
+
+
+def test_tileable_sampling_has_no_wrap_seam(fitted: DualUNet) -> None:
+    tile_latent, tile_pixels = sampled_seams(fitted, SamplerSettings(steps=8, tileable=True), seamless=True)
+    plain_latent, plain_pixels = sampled_seams(fitted, SamplerSettings(steps=8, tileable=False), seamless=False)
+    roll_latent, _ = sampled_seams(fitted, SamplerSettings(steps=8, tileable=True, circular_unet=False), True)
+    assert tile_latent <= 1.1 and tile_pixels <= 1.1
+    assert plain_latent >= 1.3 and plain_pixels >= 1.5
+    assert roll_latent < plain_latent  # noise rolling alone already moves toward seamless
