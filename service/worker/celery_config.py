@@ -45,7 +45,14 @@ def celery_config(settings: Settings) -> dict[str, Any]:
         }
     else:
         broker = str(settings.broker_url)
-        transport_options = {"visibility_timeout": settings.visibility_timeout_s}
+        transport_options = {
+            "visibility_timeout": settings.visibility_timeout_s,
+            # kombu looks for the unacked messages of dead workers only every interval x throttle seconds (10 x 10
+            # by default), so a job whose worker died came back up to 100 s after its visibility timeout; scan on
+            # every tick instead (one ZRANGE on a small sorted set).
+            "unacked_restore_interval": max(1, min(10, settings.visibility_timeout_s // 4)),
+            "unacked_restore_throttle": 1,
+        }
     return {
         "broker_url": broker,
         "broker_transport_options": transport_options,
