@@ -10,6 +10,7 @@ import logging
 from http import HTTPStatus
 from typing import Any
 
+import redis.exceptions
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -116,6 +117,13 @@ async def _on_http_exception(request: Request, exc: Exception) -> JSONResponse:
     return problem_response(exc.status_code, None, detail, None, request.url.path, headers)
 
 
+async def _on_store_unreachable(request: Request, exc: Exception) -> JSONResponse:
+    # The job store (Redis) is down or restarting: the client should retry, not report a bug.
+    log.warning("job store unreachable on %s %s: %s", request.method, request.url.path, type(exc).__name__)
+    detail = "the job store is unreachable; retry in a few seconds"
+    return problem_response(503, "unavailable", detail, None, request.url.path, {"Retry-After": "5"})
+
+
 async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal", "an unexpected error happened; it has been logged", None, request.url.path)
@@ -125,6 +133,9 @@ def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ApiProblem, _on_api_problem)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(StarletteHTTPException, _on_http_exception)
+    # ConnectionError covers BusyLoadingError (a restarted Redis still reading its append-only file).
+    app.add_exception_handler(redis.exceptions.ConnectionError, _on_store_unreachable)
+    app.add_exception_handler(redis.exceptions.TimeoutError, _on_store_unreachable)
     app.add_exception_handler(Exception, _on_unexpected)
 
 
