@@ -158,14 +158,14 @@ def decode_latents(
         with circular_padding(codec, seamless):
             return decode(z)
     margin = min(margin, h, w, max(0, (window - 8) // 2))  # circular padding wraps at most once; cores >= 8
-    core = window - 2 * margin
+    core_size = window - 2 * margin
     offset = margin if seamless else 0
     padded = F.pad(z, (margin, margin, margin, margin), mode="circular") if seamless else z
     ph, pw = padded.shape[-2:]
     out: torch.Tensor | None = None
     total: torch.Tensor | None = None
-    for y0, y1 in window_spans(h, core, overlap):
-        for x0, x1 in window_spans(w, core, overlap):
+    for y0, y1 in window_spans(h, core_size, overlap):
+        for x0, x1 in window_spans(w, core_size, overlap):
             cy0, cy1 = max(0, y0 + offset - margin), min(ph, y1 + offset + margin)
             cx0, cx1 = max(0, x0 + offset - margin), min(pw, x1 + offset + margin)
             decoded = decode(padded[..., cy0:cy1, cx0:cx1])

@@ -1,0 +1,120 @@
+"""`mate extract` (DESIGN section 2): a zip on success, exit 2 and one line on bad input, nothing half-written."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from mate_engine import checkpoint as C
+from mate_engine.cli import engine
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(saved)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("cli")
+    rng = np.random.default_rng(0)
+    image = root / "photo.png"
+    cv2.imwrite(str(image), (rng.random((48, 64, 3)) * 255).astype(np.uint8))
+    mask = root / "mask.png"
+    m = np.zeros((48, 64), np.uint8)
+    m[8:40, 8:56] = 255
+    cv2.imwrite(str(mask), m)
+    small_mask = root / "small_mask.png"
+    cv2.imwrite(str(small_mask), m[:20, :20])
+    return {"image": image, "mask": mask, "small_mask": small_mask, "checkpoint": C.save_random_checkpoint(root / "ck")}
+
+
+def run(*args: str | Path) -> tuple[int, str]:
+    result = CliRunner().invoke(engine, ["extract", *map(str, args)])
+    return result.exit_code, result.stderr if hasattr(result, "stderr") else result.output
+
+
+def test_extract_writes_the_zip(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "mat.zip"
+    code, err = run(
+        files["image"], "-o", out, "--mask", files["mask"], "--checkpoint", files["checkpoint"],
+        "--size", "32", "--steps", "2", "--seed", "4", "--normal-convention", "directx", "--device", "cpu",
+    )  # fmt: skip
+    assert code == 0, err
+    assert "wrote" in err
+    with zipfile.ZipFile(out) as zf:
+        meta = json.loads(zf.read("material.json"))
+        assert {"albedo.png", "normal.png", "roughness.png", "height.png", "rectified.png"} <= set(zf.namelist())
+    assert meta["size"] == [32, 32] and meta["seed"] == 4 and meta["steps"] == 2
+    assert meta["normal_convention"] == "directx" and meta["model"]["name"] == "random-tiny"
+    assert meta["source"]["image_sha256"] == C.file_sha256(files["image"])  # the file's bytes
+
+
+def test_no_tileable_flag_is_recorded(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "mat.zip"
+    code, err = run(files["image"], "-o", out, "--checkpoint", files["checkpoint"], "--size", "32", "--steps", "1",
+                    "--no-tileable")  # fmt: skip
+    assert code == 0, err
+    with zipfile.ZipFile(out) as zf:
+        assert json.loads(zf.read("material.json"))["tileable"] is False
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--size", "30"], "size"),
+        (["--steps", "0"], "steps"),
+        (["--quad", "1,2,3"], "quad"),
+        (["--mask", "MISSING.png"], "mask"),
+        (["--mask", "SMALL"], "mask"),
+        (["--device", "cuda"], "device"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(files: dict[str, Path], tmp_path: Path, extra: list[str], needle: str) -> None:
+    if needle == "device" and torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    named = {"SMALL": str(files["small_mask"]), "MISSING.png": str(tmp_path / "MISSING.png")}
+    extra = [named.get(e, e) for e in extra]
+    out = tmp_path / "mat.zip"
+    code, err = run(files["image"], "-o", out, "--checkpoint", files["checkpoint"], *extra)
+    assert code == 2
+    lines = [line for line in err.strip().splitlines() if line]
+    assert len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
+    assert not out.exists() and not list(tmp_path.glob(".mat.zip.*"))  # nothing half-written
+
+
+def test_missing_image_and_wrong_output_name(files: dict[str, Path], tmp_path: Path) -> None:
+    code, err = run(tmp_path / "nope.jpg", "-o", tmp_path / "m.zip", "--checkpoint", files["checkpoint"])
+    assert code == 2 and "image" in err
+    code, err = run(files["image"], "-o", tmp_path / "m.png", "--checkpoint", files["checkpoint"])
+    assert code == 2 and ".zip" in err
+
+
+def test_no_default_checkpoint_says_pass_checkpoint(
+    files: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(C, "DEFAULT_WEIGHTS_DIR", tmp_path)
+    monkeypatch.delenv("MATE_CHECKPOINT", raising=False)
+    code, err = run(files["image"], "-o", tmp_path / "m.zip")
+    assert code == 2 and "--checkpoint" in err and len(err.strip().splitlines()) == 1
+
+
+def test_classical_engine_needs_no_model(files: dict[str, Path], tmp_path: Path) -> None:
+    pytest.importorskip("mate_engine.evaluation.baselines")
+    out = tmp_path / "classical.zip"
+    code, err = run(files["image"], "-o", out, "--mask", files["mask"], "--engine", "classical")
+    assert code == 0, err
+    with zipfile.ZipFile(out) as zf:
+        meta = json.loads(zf.read("material.json"))
+    assert meta["model"]["name"] == "classical" and meta["format"] == "mate-material/1"

@@ -1,0 +1,163 @@
+"""ExtractionPipeline end to end on a tiny random-init checkpoint: shapes, conventions, stages, info, zip, errors."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mate_engine import checkpoint as C
+from mate_engine.errors import Canceled, InputError
+from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.maps import read_material_zip, write_material_zip
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
+from tests.engine.models.test_codec import tiny_vae_folder
+
+STAGES = ["rectifying", "encoding", "sampling", "decoding", "packaging"]
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(saved)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return C.save_random_checkpoint(tmp_path_factory.mktemp("ck") / "tiny", seed=0)
+
+
+@pytest.fixture(scope="module")
+def pipeline(checkpoint: Path) -> ExtractionPipeline:
+    return ExtractionPipeline.load(checkpoint)
+
+
+def request(h: int = 40, w: int = 56, seed: int = 0) -> RectifyRequest:
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((h, w), bool)
+    mask[4:-4, 6:-6] = True
+    return RectifyRequest(image=(rng.random((h, w, 3)) * 255).astype(np.uint8), mask=mask, mode="none")
+
+
+def test_run_gives_maps_in_their_conventions_with_stages_and_info(pipeline: ExtractionPipeline) -> None:
+    events: list[tuple[str, int, int]] = []
+    result = pipeline.run(request(), ExtractOptions(size=32, steps=3, seed=7), progress=lambda *e: events.append(e))
+    maps = result.maps
+    assert maps.size == (32, 32) and maps.albedo.shape == (32, 32, 3)
+    assert np.allclose(np.linalg.norm(maps.normal, axis=-1), 1, atol=1e-4)
+    for scalar in (maps.albedo, maps.roughness, maps.height):
+        assert scalar.min() >= 0 and scalar.max() <= 1
+    assert [e[0] for e in events if e[1] == 0] == STAGES  # each stage announced, in order
+    assert [e for e in events if e[0] == "sampling" and e[1] > 0] == [("sampling", i, 3) for i in (1, 2, 3)]
+    info = result.info
+    assert list(info.timings_ms) == STAGES and all(v >= 0 for v in info.timings_ms.values())
+    assert (info.seed, info.steps, info.tileable) == (7, 3, True)
+    assert info.model["name"] == "random-tiny" and info.model["sha256"] == pipeline.checkpoint.sha256
+    assert len(info.image_sha256) == 64
+    assert result.rectified.method == "none"
+
+
+def test_seed_decides_the_result(pipeline: ExtractionPipeline) -> None:
+    a = pipeline.run(request(), ExtractOptions(size=32, steps=2, seed=1)).maps
+    b = pipeline.run(request(), ExtractOptions(size=32, steps=2, seed=1)).maps
+    c = pipeline.run(request(), ExtractOptions(size=32, steps=2, seed=2)).maps
+    assert np.array_equal(a.albedo, b.albedo) and not np.array_equal(a.albedo, c.albedo)
+
+
+def test_output_size_is_free_of_the_reference(pipeline: ExtractionPipeline) -> None:
+    for size, shape in [(32, (24, 80)), (48, (64, 40)), (64, (40, 56))]:
+        options = ExtractOptions(size=size, steps=1, reference_size=max(shape))
+        assert pipeline.run(request(*shape), options).maps.size == (size, size)
+
+
+def test_a_different_photo_gives_different_maps(pipeline: ExtractionPipeline) -> None:
+    options = ExtractOptions(size=32, steps=2)
+    a = pipeline.run(request(seed=0), options).maps
+    b = pipeline.run(request(seed=1), options).maps
+    assert not np.allclose(a.albedo, b.albedo)
+
+
+def test_large_outputs_go_through_windows(pipeline: ExtractionPipeline) -> None:
+    sizes: list[tuple[int, int]] = []
+    hook = pipeline.model.main.register_forward_hook(lambda m, a, o: sizes.append(tuple(a[0].shape[-2:])))
+    try:
+        result = pipeline.run(request(), ExtractOptions(size=128, steps=1, window=64))
+    finally:
+        hook.remove()
+    assert result.maps.size == (128, 128)
+    assert len(sizes) == 4 and max(max(s) for s in sizes) <= 16 + 4  # 2x2 windows of 64 px (16 latent cells)
+
+
+def test_zip_matches_the_contract(pipeline: ExtractionPipeline, tmp_path: Path) -> None:
+    result = pipeline.run(request(), ExtractOptions(size=32, steps=2, seed=3, normal_convention="directx"))
+    out = tmp_path / "out.zip"
+    write_material_zip(out, result.maps, result.rectified.rgba(), result.info)
+    with zipfile.ZipFile(out) as zf:
+        names = set(zf.namelist())
+        meta = json.loads(zf.read("material.json"))
+    required = {"albedo.png", "normal.png", "roughness.png", "height.png", "rectified.png", "material.json"}
+    assert required | {"material.gltf", "metallic_roughness.png"} <= names
+    assert meta["format"] == "mate-material/1" and meta["size"] == [32, 32]
+    assert meta["normal_convention"] == "directx" and meta["tileable"] is True
+    assert (meta["seed"], meta["steps"]) == (3, 2)
+    assert meta["model"]["sha256"] == C.file_sha256(pipeline.checkpoint.path / "model.safetensors")
+    assert set(meta["timings_ms"]) == set(STAGES)
+    assert meta["source"]["image_sha256"] == result.info.image_sha256
+    maps, _ = read_material_zip(out)
+    # DirectX on disk, OpenGL in memory again: the green channel round-trips.
+    assert np.abs(maps.normal[..., 1] - result.maps.normal[..., 1]).mean() < 0.02
+
+
+def test_cancel_between_steps(pipeline: ExtractionPipeline) -> None:
+    events: list[tuple[str, int, int]] = []
+
+    def should_cancel() -> bool:
+        return any(e[0] == "sampling" and e[1] == 1 for e in events)
+
+    with pytest.raises(Canceled):
+        pipeline.run(request(), ExtractOptions(size=32, steps=5), lambda *e: events.append(e), should_cancel)
+    assert max(e[1] for e in events if e[0] == "sampling") == 1
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        (ExtractOptions(size=30), "size"),
+        (ExtractOptions(size=8192), "size"),
+        (ExtractOptions(steps=0), "steps"),
+        (ExtractOptions(seed=-1), "seed"),
+        (ExtractOptions(guidance=-2.0), "guidance"),
+        (ExtractOptions(scheduler="magic"), "scheduler"),
+    ],
+)
+def test_bad_options_are_input_errors(pipeline: ExtractionPipeline, options: ExtractOptions, field: str) -> None:
+    with pytest.raises(InputError) as info:
+        pipeline.run(request(), options)
+    assert info.value.field == field
+
+
+def test_load_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(C, "DEFAULT_WEIGHTS_DIR", tmp_path)
+    with pytest.raises(InputError, match="--checkpoint") as info:
+        ExtractionPipeline.load(None)
+    assert info.value.field == "checkpoint"
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="CUDA is not available"):
+            resolve_device("cuda")
+    with pytest.raises(InputError):
+        resolve_device("tpu")
+
+
+def test_codec_override_with_an_sd_vae_folder(checkpoint: Path, tmp_path: Path) -> None:
+    vae = tiny_vae_folder(tmp_path)  # 2x, 4 latent channels: a stand-in for SD v1.4's vae folder
+    pipe = ExtractionPipeline.load(checkpoint, codec=vae)
+    assert pipe.size_multiple == 2 * 4 and pipe.codec_id == str(vae)
+    result = pipe.run(request(), ExtractOptions(size=24, steps=1))
+    assert result.maps.size == (24, 24) and result.info.model["codec"] == str(vae)
