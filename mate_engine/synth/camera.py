@@ -80,9 +80,9 @@ class RigConfig:
 
     radius: float = 4.0  # the camera sphere, centred on the surface's centroid
     target_radius: float = 0.6  # the sphere the look-at point lies on
-    min_elevation_deg: float = 30.0  # above the plane, so the surface is seen from its front
+    min_elevation_deg: float = 40.0  # above the plane: the surface is seen from its front, not edge-on
     max_elevation_deg: float = 90.0
-    fov_deg: tuple[float, float] = (30.0, 65.0)
+    fov_deg: tuple[float, float] = (25.0, 55.0)
 
 
 def sample_camera(rng: SampleRng, size: int, rig: RigConfig | None = None) -> Camera:

@@ -25,7 +25,8 @@ TONE_CURVES = ("aces", "filmic", "reinhard")
 class FilmSettings:
     key: float = 0.18  # target log-mean luminance of the material after exposure
     ev_offset: float = 0.0
-    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # the camera's error, on top of its auto WB
+    auto_white_balance: float = 0.0  # 0: none; 1: the light's colour fully neutralised (grey world on the light)
     vignette: float = 0.0  # darkening at the corners, fraction
     blur_sigma: float = 0.0  # pixels
     read_noise: float = 0.0  # std, linear units after exposure
@@ -42,6 +43,7 @@ def sample_film(rng: SampleRng) -> FilmSettings:
         key=rng.uniform(0.14, 0.24),
         ev_offset=rng.uniform(-0.7, 0.7),
         white_balance=tuple(float(x) for x in np.clip(1 + rng.np.normal(0, 0.04, 3), 0.85, 1.15)),  # type: ignore[arg-type]
+        auto_white_balance=rng.uniform(0.5, 1.0),
         vignette=rng.uniform(0.0, 0.35) if rng.chance(0.7) else 0.0,
         blur_sigma=rng.uniform(0.2, 0.9) if rng.chance(0.5) else 0.0,
         read_noise=rng.log_uniform(0.0005, 0.006),
@@ -107,12 +109,19 @@ def _gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
 
 
 def develop(
-    radiance: torch.Tensor, mask: torch.Tensor, film: FilmSettings, gen: torch.Generator
+    radiance: torch.Tensor,
+    mask: torch.Tensor,
+    film: FilmSettings,
+    gen: torch.Generator,
+    illuminant: tuple[float, float, float] = (1.0, 1.0, 1.0),
 ) -> tuple[np.ndarray, float]:
-    """One photo: radiance 3xHxW (linear), mask HxW bool (where auto-exposure meters) -> (HxWx3 uint8 sRGB, the
-    exposure scale used)."""
-    exposure = auto_exposure(radiance, mask, film.key, film.ev_offset)
-    x = radiance * exposure * torch.tensor(film.white_balance, device=radiance.device).view(3, 1, 1)
+    """One photo: radiance 3xHxW (linear), mask HxW bool (where auto-exposure meters), the light's colour (for the
+    auto white balance) -> (HxWx3 uint8 sRGB, the exposure scale used)."""
+    light = torch.tensor(illuminant, dtype=torch.float32).clamp_min(1e-6)
+    awb = (light / light.mean()) ** (-film.auto_white_balance)
+    gains = (awb * torch.tensor(film.white_balance)).to(radiance.device).view(3, 1, 1)
+    exposure = auto_exposure(radiance * gains, mask, film.key, film.ev_offset)
+    x = radiance * gains * exposure
     size = x.shape[-1]
     if film.vignette > 0:
         c = (torch.arange(size, device=x.device, dtype=x.dtype) - (size - 1) / 2) / (size / 2)

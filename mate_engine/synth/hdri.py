@@ -70,6 +70,7 @@ class PrefilteredEnvironment:
     background: torch.Tensor  # 3xHxW: the environment as seen behind the surface
     sun: Sun | None = None
     mean_radiance: float = field(default=1.0)
+    zenith_irradiance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # E(+Z) / pi: the light on the plane, RGB
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -226,7 +227,8 @@ def prefilter(env: Environment) -> PrefilteredEnvironment:
     background = resample_equirect(radiance, min(512, radiance.shape[-2]))
     _, solid = equirect_directions(IRRADIANCE_ROWS)
     mean = float((resample_equirect(radiance, IRRADIANCE_ROWS).mean(0) * solid).sum() / solid.sum())
-    return PrefilteredEnvironment(env.name, specular, irradiance, background, env.sun, mean)
+    zenith = tuple(float(c) for c in irradiance[:, 0].mean(dim=1))
+    return PrefilteredEnvironment(env.name, specular, irradiance, background, env.sun, mean, zenith)  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------------------------------------------

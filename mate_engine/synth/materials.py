@@ -358,7 +358,7 @@ def planks(rng: SampleRng, n: int, device: str = "cpu") -> MaterialTextures:
         seg = torch.where(in_row, count, seg)
         dist_cut = torch.where(in_row, nearest, dist_cut)
     ids = row * 4 + seg
-    gap = rng.uniform(0.004, 0.015)
+    gap = rng.uniform(0.0015, 0.006)
     edge = torch.minimum(torch.minimum(ly, 1 - ly) / rows, dist_cut)
     board = smoothstep(gap * 0.5, gap * 1.5, edge)
 
@@ -372,11 +372,12 @@ def planks(rng: SampleRng, n: int, device: str = "cpu") -> MaterialTextures:
     light, dark = WOOD_COLORS[rng.integer(0, len(WOOD_COLORS) - 1)]
     tint = rng.uniform(0.85, 1.15)
     light_t, dark_t = torch.tensor(light) * tint, torch.tensor(dark) * tint
-    wood = _mix(_field(light_t, n, device), _field(dark_t, n, device), (0.7 * rings + 0.15 * streak).clamp(0, 1))
+    grain = (0.85 * rings + 0.25 * streak).clamp(0, 1)
+    wood = _mix(_field(light_t, n, device), _field(dark_t, n, device), grain)
     wood = wood * _per_element(rng, rows * 4, rng.uniform(0.05, 0.2), device)[ids].permute(2, 0, 1)
     cup = 0.05 * (2 * ly - 1) ** 2
     height = board * (0.8 - cup + 0.03 * rings + 0.01 * streak)
-    albedo = _mix(_field(torch.tensor(dark) * 0.35, n, device), wood, board)
+    albedo = _mix(_field(torch.tensor(dark) * 0.55, n, device), wood, board)
     varnish = rng.uniform(0.25, 0.75)
     roughness = _mix(torch.full_like(board, 0.9), varnish + 0.1 * rings, board)
     albedo = albedo * _grime(rng, height, n, device, rng.uniform(0.0, 0.3))
@@ -595,12 +596,15 @@ def marble(rng: SampleRng, n: int, device: str = "cpu") -> MaterialTextures:
     fx, fy = rng.integer(1, 3), rng.integer(0, 2)
     turb = fbm(rng.torch, n, 2, 6, persistence=0.55, device=device)[0]
     t = fx * x + fy * y + rng.uniform(0.6, 1.5) * turb  # integer frequencies: the bands wrap
-    veins = (1 - torch.abs(torch.sin(math.pi * t * rng.integer(1, 3)))) ** rng.uniform(6, 20)
-    fine = (1 - torch.abs(torch.sin(math.pi * (t * 5 + 0.5 * fbm(rng.torch, n, 8, 4, device=device)[0])))) ** 30
+    # Broad, soft bands from a warped sine, and a network of thin veins from ridged noise (1 - |noise|).
+    bands = (1 - torch.abs(torch.sin(math.pi * t * rng.integer(1, 3)))) ** rng.uniform(2, 5)
+    ridged = 1 - fbm(rng.torch, n, rng.integer(2, 4), 6, persistence=0.5, device=device)[0].abs() / 2.5
+    veins = ridged.clamp(0, 1) ** rng.uniform(12, 40)
     base, vein = MARBLE_COLORS[rng.integer(0, len(MARBLE_COLORS) - 1)]
     cloud = fbm(rng.torch, n, 4, 5, device=device)
-    rgb = _field(torch.tensor(base), n, device) * (1 + 0.05 * cloud)
-    rgb = _mix(rgb, _field(torch.tensor(vein), n, device), (veins + 0.4 * fine).clamp(0, 1))
+    rgb = _field(torch.tensor(base), n, device) * (1 + 0.06 * cloud)
+    strength = (rng.uniform(0.15, 0.45) * bands + rng.uniform(0.6, 1.0) * veins).clamp(0, 1)
+    rgb = _mix(rgb, _field(torch.tensor(vein), n, device), strength)
     height = 0.5 + 0.02 * veins + 0.01 * cloud[0]
     roughness = rng.uniform(0.03, 0.25) + 0.05 * veins
     grout = torch.zeros_like(x)

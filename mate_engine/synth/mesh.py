@@ -111,53 +111,60 @@ class Hits:
 
 
 def intersect(
-    origins: torch.Tensor, dirs: torch.Tensor, grids: torch.Tensor, half: torch.Tensor, steps: int = 12
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    grids: torch.Tensor,
+    half: torch.Tensor,
+    safe_steps: int = 6,
+    newton_steps: int = 5,
+    tolerance: float = 1e-4,
 ) -> Hits:
-    """First intersection of rays o + t d (origins Bx3, dirs Bx3xHxW) with the height fields (grids Bx3xGxG)."""
-    b, _, h, w = dirs.shape
-    oz = origins[:, 2].view(b, 1, 1)
+    """First intersection of rays o + t d (origins Bx3, dirs Bx3xHxW) with the height fields (grids Bx3xGxG).
+
+    Safe steps first: the gap g = z - h(x, y) between ray and surface shrinks along the ray no faster than
+    L = |d_z| + s |d_xy| (s: the field's steepest slope), so stepping by g / L never passes the first crossing.
+    Newton's method on g(t) then lands on it from the near side; a ray whose gap is not closed is a miss.
+    """
+    b = dirs.shape[0]
+    o = origins.view(b, 3, 1, 1)
     dz = dirs[:, 2]
-    top = grids[:, 0].amax(dim=(1, 2)).view(b, 1, 1) + 1e-4
-    bottom = grids[:, 0].amin(dim=(1, 2)).view(b, 1, 1) - 1e-4
+    dxy = torch.sqrt(dirs[:, 0] ** 2 + dirs[:, 1] ** 2)
+    height = grids[:, 0]
+    top = height.amax(dim=(1, 2)).view(b, 1, 1) + 1e-4
+    bottom = height.amin(dim=(1, 2)).view(b, 1, 1) - 1e-4
+    cell = 2 * half.view(b, 1, 1) / (grids.shape[-1] - 1)
+    steep = (
+        torch.maximum(height.diff(dim=-1).abs().amax(dim=(1, 2)), height.diff(dim=-2).abs().amax(dim=(1, 2))).view(
+            b, 1, 1
+        )
+        / cell
+    )  # the bilinear surface is no steeper than its steepest grid edge
+    rate = dz.abs() + steep * 1.02 * dxy + 1e-9
     down = dz < -1e-8
     safe_dz = torch.where(down, dz, torch.full_like(dz, -1.0))
-    t0 = ((top - oz) / safe_dz).clamp_min(0)
-    t1 = ((bottom - oz) / safe_dz).clamp_min(0)
+    t = ((top - o[:, 2]) / safe_dz).clamp_min(0)
+    t_exit = ((bottom - o[:, 2]) / safe_dz).clamp_min(0)
 
-    def gap(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Height of the ray above the surface at t (BxKxHxW; K ray samples), and whether it is over the plane."""
-        px = origins[:, 0].view(b, 1, 1, 1) + t * dirs[:, 0:1]
-        py = origins[:, 1].view(b, 1, 1, 1) + t * dirs[:, 1:2]
-        pz = oz.view(b, 1, 1, 1) + t * dirs[:, 2:3]
-        kk = t.shape[1]
-        surf = surface_lookup(grids, half, px.reshape(b, kk * h, w), py.reshape(b, kk * h, w))[:, 0]
-        inside = (px.abs() <= half.view(b, 1, 1, 1)) & (py.abs() <= half.view(b, 1, 1, 1))
-        return pz - surf.view(b, kk, h, w), inside
+    def probe(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gap above the surface (BxHxW) and the surface's (h, dh/dx, dh/dy) at the ray point o + t d."""
+        p = o + t[:, None] * dirs
+        surf = surface_lookup(grids, half, p[:, 0], p[:, 1])
+        return p[:, 2] - surf[:, 0], surf
 
-    frac = torch.linspace(0, 1, steps + 1, device=dirs.device).view(1, -1, 1, 1)
-    ts = t0[:, None] + (t1 - t0)[:, None] * frac  # Bx(S+1)xHxW
-    g, inside = gap(ts)
-    below = (g <= 0) & inside
-    # A front hit: the first sample below the surface whose predecessor was above it, over the plane.
-    first = torch.where(below.any(dim=1), below.float().argmax(dim=1), torch.zeros_like(t0, dtype=torch.long))
-    prev = (first - 1).clamp_min(0)
-    g_prev = g.gather(1, prev[:, None])[:, 0]
-    in_prev = inside.gather(1, prev[:, None])[:, 0]
-    hit = below.any(dim=1) & (first > 0) & in_prev & (g_prev > 0) & down
-    lo = ts.gather(1, prev[:, None])[:, 0]
-    hi = ts.gather(1, first[:, None])[:, 0]
-    g_lo, g_hi = g_prev, g.gather(1, first[:, None])[:, 0]
-    for _ in range(5):  # bisection keeps the bracket [lo above, hi below]
-        mid = 0.5 * (lo + hi)
-        g_mid, _ = gap(mid[:, None])
-        g_mid = g_mid[:, 0]
-        above = g_mid > 0
-        lo, g_lo = torch.where(above, mid, lo), torch.where(above, g_mid, g_lo)
-        hi, g_hi = torch.where(above, hi, mid), torch.where(above, g_hi, g_mid)
-    # Final secant step inside the bracket: exact where the surface is locally planar.
-    denom = (g_lo - g_hi).clamp_min(1e-12)
-    t = lo + (hi - lo) * (g_lo / denom).clamp(0, 1)
+    for _ in range(safe_steps):
+        g, _ = probe(t)
+        t = torch.minimum(t + g.clamp_min(0) / rate, t_exit)
+    for _ in range(newton_steps):
+        g, surf = probe(t)
+        slope = dz - (surf[:, 1] * dirs[:, 0] + surf[:, 2] * dirs[:, 1])  # dg/dt; < 0 where the ray goes in
+        newton = t - g / torch.where(slope < -1e-6, slope, torch.full_like(slope, -1e-6))
+        t = torch.where(slope < -1e-6, newton, t + g.clamp_min(0) / rate).clamp_min(0)
+        t = torch.minimum(t, t_exit)
+    g, _ = probe(t)
+    position = o + t[:, None] * dirs
+    inside = (position[:, 0].abs() <= half.view(b, 1, 1)) & (position[:, 1].abs() <= half.view(b, 1, 1))
+    hit = down & inside & (g.abs() < tolerance * (1 + t))
     t = torch.where(hit, t, torch.zeros_like(t))
-    position = origins.view(b, 3, 1, 1) + t[:, None] * dirs
+    position = o + t[:, None] * dirs
     lookup = surface_lookup(grids, half, position[:, 0], position[:, 1])
     return Hits(t=t, hit=hit, position=position, gradient=lookup[:, 1:3])

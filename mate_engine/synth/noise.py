@@ -147,33 +147,38 @@ def voronoi(
     site = 0.5 + jitter * (rand(gen, 2, cells, cells, device=device) - 0.5)  # 2xCxC: offset inside its cell
     x, y = texel_grid(n, device)
     px, py = x * cells, y * cells
-    ix, iy = torch.floor(px), torch.floor(py)
-    cand_x, cand_y, cand_id = [], [], []
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            cx, cy = ix + dx, iy + dy
-            wx, wy = cx.long() % cells, cy.long() % cells
-            cand_x.append(cx + site[0][wy, wx])
-            cand_y.append(cy + site[1][wy, wx])
-            cand_id.append(wy * cells + wx)
-    sx, sy, ids = torch.stack(cand_x), torch.stack(cand_y), torch.stack(cand_id)  # 9xNxN each
-    ddx, ddy = (sx - px) / stretch, sy - py
-    dist = torch.sqrt(ddx**2 + ddy**2)  # 9xNxN
-    nearest = dist.argmin(dim=0, keepdim=True)
-    ax, ay = sx.gather(0, nearest), sy.gather(0, nearest)  # 1xNxN: the nearest site
-    # Distance to each bisector between the nearest site a and another site b: ((p - (a+b)/2) . (b - a)) / |b - a|,
-    # in the stretched metric so the borders are the true cell borders.
-    bx, by = (sx - ax) / stretch, sy - ay
-    mx, my = (px - (ax + sx) / 2) / stretch, py - (ay + sy) / 2
-    blen = torch.sqrt(bx**2 + by**2)
-    to_border = -(mx * bx + my * by) / blen.clamp_min(1e-6)
-    to_border = torch.where(blen < 1e-6, torch.full_like(to_border, 1e3), to_border)
+    ix, iy = torch.floor(px).long(), torch.floor(py).long()
+    offsets = [(dx, dy) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+
+    def candidate(dx: int, dy: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Site of the neighbouring cell (dx, dy), unwrapped so distances are plain, and its id."""
+        wx, wy = (ix + dx) % cells, (iy + dy) % cells
+        return (ix + dx) + site[0][wy, wx], (iy + dy) + site[1][wy, wx], wy * cells + wx
+
+    # Pass 1: the nearest site (running minimum; no 9xNxN stacks).
+    best = torch.full_like(px, 1e9)
+    ax, ay, cell = torch.zeros_like(px), torch.zeros_like(py), torch.zeros_like(ix)
+    for dx, dy in offsets:
+        sx, sy, ids = candidate(dx, dy)
+        dist = torch.sqrt(((sx - px) / stretch) ** 2 + (sy - py) ** 2)
+        closer = dist < best
+        best = torch.where(closer, dist, best)
+        ax, ay, cell = torch.where(closer, sx, ax), torch.where(closer, sy, ay), torch.where(closer, ids, cell)
+    # Pass 2: distance to the nearest bisector between that site a and any other site b, in the stretched metric:
+    # ((p - (a + b) / 2) . (b - a)) / |b - a|.
+    edge = torch.full_like(px, 1e3)
+    for dx, dy in offsets:
+        sx, sy, _ = candidate(dx, dy)
+        bx, by = (sx - ax) / stretch, sy - ay
+        blen = torch.sqrt(bx**2 + by**2)
+        to_border = -(((px - (ax + sx) / 2) / stretch) * bx + (py - (ay + sy) / 2) * by) / blen.clamp_min(1e-6)
+        edge = torch.where(blen > 1e-6, torch.minimum(edge, to_border), edge)
     return {
-        "f1": dist.gather(0, nearest)[0],
-        "edge": to_border.amin(dim=0).clamp_min(0.0),
-        "cell": ids.gather(0, nearest)[0],
-        "local_x": (px - ax[0]) / stretch,
-        "local_y": py - ay[0],
+        "f1": best,
+        "edge": edge.clamp_min(0.0),
+        "cell": cell,
+        "local_x": (px - ax) / stretch,
+        "local_y": py - ay,
     }
 
 

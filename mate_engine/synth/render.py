@@ -51,15 +51,16 @@ class SynthConfig:
     """What a data set varies and by how much (the defaults are the shipped data recipe)."""
 
     size: int = 256  # image edge = GT map edge, pixels
-    texture_resolution: int | None = None  # material texels; None: 2 x size within [256, 1024]
+    texture_resolution: int | None = None  # material texels; None: the image size within [256, 1024]
     real_material_chance: float = 0.7  # with a materials folder: share of samples drawn from it
     real_hdri_chance: float = 0.8  # with an HDRI folder: share lit by it (the rest: procedural skies)
     sky_pool: int = 32  # procedural skies per data set seed (each is prefiltered once, then reused)
     sky_rows: int = 128  # procedural sky resolution (rows; columns = 2 x rows)
     views_per_material: int = 4  # consecutive samples sharing one material (the paper renders 20 views of each)
     sub_mask_chance: float = 0.4  # share whose mask is a random blob inside the visible material
-    half_size: tuple[float, float] = (1.5, 5.0)  # surface half-size range (world units)
-    tiles_across_view: tuple[float, float] = (0.6, 3.0)  # material tiles across the view's footprint
+    half_size: tuple[float, float] = (3.0, 8.0)  # surface half-size range (world units; the camera is 4 away)
+    tiles_across_view: tuple[float, float] = (1.0, 3.5)  # material tiles across the view's footprint (>= 1 keeps
+    # a tile within the image's width, so `size` texels a tile are enough)
     uv_rotation: bool = True  # random UV rotation in [0, 360)
     flat_chance: float = 0.1  # share of undeformed planes
     min_mask_fraction: float = 0.03  # scenes whose mask is smaller are redrawn
@@ -69,7 +70,7 @@ class SynthConfig:
     def texels(self) -> int:
         if self.texture_resolution is not None:
             return self.texture_resolution
-        return int(min(1024, max(256, 2 * self.size)))
+        return int(min(1024, max(256, self.size)))
 
 
 @dataclass
@@ -131,16 +132,21 @@ def mip_pyramid(stack: torch.Tensor, smallest: int = 4) -> list[torch.Tensor]:
 
 
 def sample_mip(levels: list[torch.Tensor], u: torch.Tensor, v: torch.Tensor, lod: torch.Tensor) -> torch.Tensor:
-    """Trilinear lookup of a tileable pyramid at UV (v up; HxW each, any real values) and level of detail (HxW)."""
+    """Trilinear lookup of a tileable pyramid at UV (v up; HxW each, any real values) and level of detail (HxW).
+
+    Each level is read only at the pixels that use it (two levels per pixel), not over the whole image."""
     lod = lod.clamp(0, len(levels) - 1)
-    x, y = u, -v  # texture rows grow downward
-    out = torch.zeros(levels[0].shape[0], *u.shape, device=u.device)
+    x, y = u.flatten(), -v.flatten()  # texture rows grow downward
+    flat_lod = lod.flatten()
+    out = torch.zeros(levels[0].shape[0], x.numel(), device=u.device)
     for k, level in enumerate(levels):
-        weight = (1 - (lod - k).abs()).clamp_min(0)
-        if not bool((weight > 0).any()):
+        weight = (1 - (flat_lod - k).abs()).clamp_min(0)
+        active = torch.nonzero(weight > 0).flatten()
+        if active.numel() == 0:
             continue
-        out += weight * noise.sample_periodic(level, x, y)
-    return out
+        values = noise.sample_periodic(level, x[active].view(1, -1), y[active].view(1, -1))[:, 0]  # CxM
+        out[:, active] += weight[active] * values
+    return out.view(-1, *u.shape)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -186,6 +192,18 @@ class SynthRenderer:
                 self._env_cache.popitem(last=False)
         env_p = self._env_cache[key]
         return env_p, env_p.name
+
+    def warm_up(self) -> None:
+        """Prefilter every HDRI and every procedural sky of the pool now (otherwise each is done on first use)."""
+        for path in self.hdri_files:
+            key = f"file:{path}"
+            if key not in self._env_cache:
+                self._env_cache[key] = hdri.prefilter(hdri.load_hdri(path))
+        for sky in range(self.config.sky_pool):
+            key = f"sky:{sky}"
+            if key not in self._env_cache:
+                env = hdri.procedural_sky(SampleRng(self.seed, 7_000_000 + sky), self.config.sky_rows)
+                self._env_cache[key] = hdri.prefilter(env)
 
     def _material(self, index: int) -> tuple[MaterialTextures, list[torch.Tensor]]:
         """The material of sample `index` and its mip pyramid: one per `views_per_material` consecutive samples."""
@@ -442,7 +460,12 @@ def _render(scenes: list[Scene], device: torch.device, keep_radiance: bool) -> l
             if blob is not None and blob.sum() >= 0.05 * mask.sum():
                 mask = blob
         mask_t = torch.from_numpy(mask).to(device)
-        image, exposure = film.develop(radiance, mask_t, scene.film, scene.rng.torch)
+        light = list(env.zenith_irradiance)
+        if env.sun is not None:
+            light = [
+                c + e * max(env.sun.direction[2], 0.0) / math.pi for c, e in zip(light, env.sun.irradiance, strict=True)
+            ]
+        image, exposure = film.develop(radiance, mask_t, scene.film, scene.rng.torch, (light[0], light[1], light[2]))
         maps, region = ground_truth(scene, pos, mask_t, levels, size)
         depth = torch.where(hit, hits.t[b], torch.zeros_like(hits.t[b]))
         cam = scene.camera

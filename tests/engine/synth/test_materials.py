@@ -43,14 +43,24 @@ def test_maps_follow_the_conventions(family_material) -> None:
 
 
 def test_every_family_tiles(family_material) -> None:
-    """Across the seam the maps change no more than between neighbouring interior texels."""
+    """The step across the seam is no bigger than the biggest step between neighbouring interior rows (or
+    columns): structure may line up with the seam, a discontinuity may not."""
     _, mat = family_material
     for t in (mat.albedo, mat.height, mat.roughness):
         for dim in (-1, -2):
             steps = (t - torch.roll(t, 1, dims=dim)).abs()  # the roll puts the seam at index 0
-            seam = steps.select(dim, 0).mean()
-            interior = steps.mean()
-            assert float(seam) <= 3 * float(interior) + 1e-3
+            other = -2 if dim == -1 else -1
+            per_line = steps.mean(dim=(0, other))  # one value per row boundary (or column boundary)
+            assert float(per_line[0]) <= 1.1 * float(per_line[1:].max()) + 1e-3
+
+
+def test_a_texture_that_does_not_tile_fails_the_seam_check() -> None:
+    """The check above can fail: a crop of a larger noise field has a visible seam."""
+    gen = torch.Generator().manual_seed(0)
+    big = noise.value_noise(gen, 128, 8)
+    crop = big[:, :48, :48]
+    steps = (crop - torch.roll(crop, 1, dims=-1)).abs().mean(dim=(0, 1))
+    assert float(steps[0]) > 1.1 * float(steps[1:].max())
 
 
 def test_normals_come_from_the_height(family_material) -> None:
