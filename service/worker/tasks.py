@@ -12,8 +12,9 @@ import signal
 import time
 from typing import Any
 
+import redis.exceptions
 from celery import Task
-from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
+from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 from celery.signals import task_failure
 
 from service.jobs import Jobs, open_jobs
@@ -27,6 +28,9 @@ from service.worker.progress import CancelPoll, ProgressReporter
 log = logging.getLogger(__name__)
 
 _jobs: Jobs | None = None
+
+# The job store (Redis) went away: an outage of the deployment, not a failure of the job.
+STORE_UNREACHABLE = (redis.exceptions.ConnectionError, redis.exceptions.TimeoutError)
 
 
 def worker_jobs() -> Jobs:
@@ -91,6 +95,8 @@ def run_extraction(job_id: str) -> str:
         limit = settings.soft_time_limit_s
         jobs.fail(job_id, JobError(code="timeout", message=f"the job ran past its time limit of {limit} s"))
         outcome = "failed"
+    except STORE_UNREACHABLE:
+        raise
     except Exception as e:
         log.exception("job %s failed", job_id)
         jobs.fail(job_id, JobError(code="internal", message=f"{type(e).__name__}: {e}"[:500]))
@@ -104,7 +110,14 @@ def run_extraction(job_id: str) -> str:
 
 @app.task(name=EXTRACT_TASK, bind=True)
 def extract(self: Task, job_id: str) -> str:
-    return run_extraction(job_id)
+    try:
+        return run_extraction(job_id)
+    except STORE_UNREACHABLE as e:
+        # Nothing could be recorded, so the message must not be acknowledged (acks_late acks failed tasks too):
+        # requeued, or with the broker down as well redelivered after its visibility timeout, the job runs again
+        # instead of staying `running` forever.
+        log.warning("job %s: the job store is unreachable (%s); requeued", job_id, type(e).__name__)
+        raise Reject(requeue=True) from e
 
 
 @task_failure.connect
