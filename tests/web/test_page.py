@@ -310,6 +310,27 @@ def test_without_the_key_the_refusal_is_shown_at_the_key_field_and_the_key_enter
     cancel_and_wait(page)
 
 
+def test_the_page_fits_a_phone_and_every_control_has_a_name(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    page = web.page
+    page.set_viewport_size({"width": 375, "height": 740})
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    assert box["width"] <= 375 - 16
+    assert page.evaluate("document.documentElement.scrollWidth") <= 375  # no sideways scrolling
+    source = page.locator("section.source").bounding_box()
+    options = page.locator("section.options").bounding_box()
+    assert source is not None and options is not None
+    assert options["y"] >= source["y"] + source["height"]  # one column: the options come below the photo
+    unnamed = page.evaluate(
+        """() => [...document.querySelectorAll("input, select, button, canvas[tabindex]")]
+            .filter(el => !(el.labels?.length || el.getAttribute("aria-label") || el.textContent.trim()))
+            .map(el => el.id || el.outerHTML)"""
+    )
+    assert unnamed == []
+
+
 def png_bytes(rgb: np.ndarray) -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(rgb).save(buffer, format="PNG")
