@@ -37,13 +37,15 @@ from mate_engine.synth.render import Sample, SynthConfig, SynthRenderer  # noqa:
 REAL = Path("/work/shared/data/real")
 
 
-def throughput(renderer: SynthRenderer, start: int, count: int, batch: int) -> float:
-    """Samples per second over `count` new samples rendered `batch` at a time and encoded as the writer does."""
-    t0 = time.perf_counter()
+def throughput(renderer: SynthRenderer, start: int, count: int, batch: int) -> tuple[float, float]:
+    """(samples per wall-clock second, samples per CPU second of this process) over `count` new samples rendered
+    `batch` at a time and encoded as the writer does. With one thread on a busy shared CPU, the second is what an
+    idle core would give; the first is what this machine gave at the time."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(start, start + count, batch):
         for sample in renderer.render(list(range(i, min(i + batch, start + count)))):
             encode_sample(sample)
-    return count / (time.perf_counter() - t0)
+    return count / (time.perf_counter() - t0), count / (time.process_time() - c0)
 
 
 def sheet_row(sample: Sample, tile: int) -> np.ndarray:
@@ -83,7 +85,8 @@ def main() -> None:
     if args.materials and args.hdri:
         sources.append(("real", args.materials, args.hdri))
     results: list[dict[str, Any]] = []
-    print(f"{'size':>5} {'data':>11} {'batch 4 /s':>11} {'batch 1 /s':>11} {'caches s':>9} {'load':>5}")
+    columns = ("wall /s", "CPU /s", "b1 wall", "b1 CPU")
+    print(f"{'size':>5} {'data':>11} " + " ".join(f"{c:>8}" for c in columns) + f" {'caches s':>9} {'load':>5}")
     for size in args.sizes:
         for name, mats, hdris in sources:
             renderer = SynthRenderer(SynthConfig(size=size), args.seed, mats, hdris)
@@ -91,14 +94,18 @@ def main() -> None:
             renderer.warm_up()
             caches = time.perf_counter() - t0
             throughput(renderer, 0, 4, 4)  # first materials, LUTs
-            fast = throughput(renderer, 1000, args.count, 4)
-            slow = throughput(renderer, 2000, args.count, 1)
+            fast, fast_cpu = throughput(renderer, 1000, args.count, 4)
+            slow, slow_cpu = throughput(renderer, 2000, args.count, 1)
             load = os.getloadavg()[0]
             results.append(
-                {"size": size, "data": name, "samples_per_s_batch4": fast, "samples_per_s_batch1": slow,
-                 "cache_fill_s": caches, "count": args.count, "load_average": load}
+                {"size": size, "data": name, "samples_per_s_batch4": fast, "samples_per_cpu_s_batch4": fast_cpu,
+                 "samples_per_s_batch1": slow, "samples_per_cpu_s_batch1": slow_cpu, "cache_fill_s": caches,
+                 "count": args.count, "load_average_1min": load}
             )  # fmt: skip
-            print(f"{size:>5} {name:>11} {fast:>11.2f} {slow:>11.2f} {caches:>9.1f} {load:>5.1f}")
+            print(
+                f"{size:>5} {name:>11} {fast:>8.2f} {fast_cpu:>8.2f} {slow:>8.2f} {slow_cpu:>8.2f} {caches:>9.1f}"
+                f" {load:>5.1f}"
+            )
 
     # Contact sheet: 16 samples at 256, half procedural, half real when available.
     tile = 160

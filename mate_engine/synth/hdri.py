@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")  # before cv2 is first imported (cv2 reads it lazily too)
@@ -173,45 +174,50 @@ def resample_equirect(radiance: torch.Tensor, rows: int) -> torch.Tensor:
     return F.interpolate(radiance[None], size=(rows, 2 * rows), mode=mode, **kwargs)[0]
 
 
-def _correlate_rows(radiance: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
-    """out[c, o, j] = sum_i sum_k kernel[o, i, k] radiance[c, i, (j + k) mod W] / sum_(i, k) kernel[o, i, k]."""
-    spectrum = torch.fft.rfft(radiance.double(), dim=-1)  # C x rows x F
-    k_spec = torch.fft.rfft(kernel.double(), dim=-1)  # rows_o x rows_i x F
-    out_spec = torch.einsum("oif,cif->cof", k_spec.conj(), spectrum)
+def _correlate_rows(radiance: torch.Tensor, kernel: tuple[torch.Tensor, torch.Tensor]) -> torch.Tensor:
+    """out[c, o, j] = sum_i sum_k K[o, i, k] radiance[c, i, (j + k) mod W] / sum_(i, k) K[o, i, k], with `kernel`
+    the (spectrum, normaliser) pair of K from `_kernel`."""
+    k_spec, norm = kernel
+    spectrum = torch.fft.rfft(radiance.float(), dim=-1)  # C x rows x F
+    out_spec = torch.einsum("oif,cif->cof", k_spec, spectrum)
     out = torch.fft.irfft(out_spec, n=radiance.shape[-1], dim=-1)
-    norm = kernel.double().sum(dim=(1, 2)).clamp_min(1e-30).view(1, -1, 1)
     return (out / norm).float().clamp_min(0.0)
 
 
-def _angle_cosines(rows: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """cos of the angle between output texel (o, column 0) and input texel (i, column k): rows x rows x cols, and
-    the input solid angles broadcast to the same shape."""
+@lru_cache(maxsize=32)
+def _kernel(rows: int, roughness: float | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The azimuthal spectrum (conjugated, rows x rows x F) and the per-row normaliser (1 x rows x 1) of the GGX
+    lobe of `roughness` (None: the cosine lobe of irradiance) between texel rows of a rows x 2 rows map.
+
+    K[o, i, k] weighs input texel (row i, column k) for the output texel (row o, column 0); it depends only on the
+    angle between the two directions, so it is shared by every environment and cached."""
     cols = 2 * rows
     theta = (torch.arange(rows, dtype=torch.float64) + 0.5) / rows * math.pi
     dphi = torch.arange(cols, dtype=torch.float64) / cols * 2 * math.pi
     st, ct = torch.sin(theta), torch.cos(theta)
     cosang = ct.view(-1, 1, 1) * ct.view(1, -1, 1) + st.view(-1, 1, 1) * st.view(1, -1, 1) * torch.cos(dphi)
-    solid = (st * (math.pi / rows) * (2 * math.pi / cols)).view(1, -1, 1).expand_as(cosang)
-    return cosang, solid
+    solid = (st * (math.pi / rows) * (2 * math.pi / cols)).view(1, -1, 1)
+    if roughness is None:
+        kernel = cosang.clamp_min(0) * solid
+    else:
+        alpha2 = roughness**4  # alpha = roughness^2
+        n_dot_h2 = ((1 + cosang) / 2).clamp_min(0)  # (R.h)^2 with h the half vector of R and L
+        d = alpha2 / (math.pi * (n_dot_h2 * (alpha2 - 1) + 1) ** 2)
+        kernel = d * cosang.clamp_min(0) * solid
+    norm = kernel.sum(dim=(1, 2)).clamp_min(1e-30).view(1, -1, 1)
+    return torch.fft.rfft(kernel, dim=-1).conj().to(torch.complex64), norm.float()
 
 
 def ggx_prefilter(radiance: torch.Tensor, roughness: float) -> torch.Tensor:
     """The environment (3 x rows x 2 rows) convolved with the GGX lobe of `roughness` around R (N = V = R)."""
-    rows = radiance.shape[-2]
     if roughness <= 0.0:
         return radiance.clone()
-    cosang, solid = _angle_cosines(rows)
-    alpha2 = roughness**4  # alpha = roughness^2
-    n_dot_h2 = ((1 + cosang) / 2).clamp_min(0)  # (R.h)^2 with h the half vector of R and L
-    d = alpha2 / (math.pi * (n_dot_h2 * (alpha2 - 1) + 1) ** 2)
-    kernel = d * cosang.clamp_min(0) * solid
-    return _correlate_rows(radiance, kernel)
+    return _correlate_rows(radiance, _kernel(radiance.shape[-2], float(roughness)))
 
 
 def irradiance_map(radiance: torch.Tensor) -> torch.Tensor:
     """E(n) / pi for every direction n of the map (3 x rows x 2 rows): the cosine-weighted mean radiance."""
-    cosang, solid = _angle_cosines(radiance.shape[-2])
-    return _correlate_rows(radiance, cosang.clamp_min(0) * solid)
+    return _correlate_rows(radiance, _kernel(radiance.shape[-2], None))
 
 
 def prefilter(env: Environment) -> PrefilteredEnvironment:

@@ -125,28 +125,34 @@ def texture_stack(mat: MaterialTextures) -> torch.Tensor:
 
 
 def mip_pyramid(stack: torch.Tensor, smallest: int = 4) -> list[torch.Tensor]:
+    """The box-filtered levels of a tileable CxNxN stack, each padded by one wrapped texel on every side (so lookups
+    need no padding per call): CxN+2xN+2, Cx(N/2+2)x(N/2+2), ... down to `smallest` texels."""
     levels = [stack]
     while levels[-1].shape[-1] // 2 >= smallest:
         levels.append(F.avg_pool2d(levels[-1][None], 2)[0])
-    return levels
+    return [F.pad(level[None], (1, 1, 1, 1), mode="circular")[0] for level in levels]
+
+
+def _lookup_padded(padded: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Bilinear, wrapping lookup in one padded level (C x n+2 x n+2) at texture coordinates x, y (HxW, y down)."""
+    n = padded.shape[-1] - 2
+    gx = (noise.fract(x) * n + 1) / (n + 2) * 2 - 1
+    gy = (noise.fract(y) * n + 1) / (n + 2) * 2 - 1
+    grid = torch.stack([gx, gy], dim=-1)[None]
+    return F.grid_sample(padded[None], grid, mode="bilinear", padding_mode="border", align_corners=False)[0]
 
 
 def sample_mip(levels: list[torch.Tensor], u: torch.Tensor, v: torch.Tensor, lod: torch.Tensor) -> torch.Tensor:
-    """Trilinear lookup of a tileable pyramid at UV (v up; HxW each, any real values) and level of detail (HxW).
-
-    Each level is read only at the pixels that use it (two levels per pixel), not over the whole image."""
+    """Trilinear lookup of a padded tileable pyramid (`mip_pyramid`) at UV (v up; HxW each, any real values) and
+    level of detail (HxW): CxHxW. Only the levels some pixel uses are read."""
     lod = lod.clamp(0, len(levels) - 1)
-    x, y = u.flatten(), -v.flatten()  # texture rows grow downward
-    flat_lod = lod.flatten()
-    out = torch.zeros(levels[0].shape[0], x.numel(), device=u.device)
-    for k, level in enumerate(levels):
-        weight = (1 - (flat_lod - k).abs()).clamp_min(0)
-        active = torch.nonzero(weight > 0).flatten()
-        if active.numel() == 0:
-            continue
-        values = noise.sample_periodic(level, x[active].view(1, -1), y[active].view(1, -1))[:, 0]  # CxM
-        out[:, active] += weight[active] * values
-    return out.view(-1, *u.shape)
+    x, y = u, -v  # texture rows grow downward
+    lo, hi = int(torch.floor(lod.min())), int(torch.ceil(lod.max()))
+    out = torch.zeros(levels[0].shape[0], *u.shape, device=u.device)
+    for k in range(lo, hi + 1):
+        weight = (1 - (lod - k).abs()).clamp_min(0)
+        out += weight * _lookup_padded(levels[k], x, y)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -516,7 +522,7 @@ def ground_truth(
     right, up = scene.camera.plane_axes
     px, py = position[0][mask], position[1][mask]
     if px.numel() == 0:
-        px, py = torch.zeros(1), torch.zeros(1)
+        px = py = torch.zeros(1, device=position.device)
     a = px * right[0] + py * right[1]
     b = px * up[0] + py * up[1]
     a0, a1, b0, b1 = float(a.min()), float(a.max()), float(b.min()), float(b.max())
