@@ -16,6 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.jobs.artifacts import refused_by_volume
 from service.schemas import FieldProblem, Problem
 
 log = logging.getLogger(__name__)
@@ -124,6 +125,15 @@ async def _on_store_unreachable(request: Request, exc: Exception) -> JSONRespons
     return problem_response(503, "unavailable", detail, None, request.url.path, {"Retry-After": "5"})
 
 
+async def _on_os_error(request: Request, exc: Exception) -> JSONResponse:
+    if not refused_by_volume(exc):
+        return await _on_unexpected(request, exc)
+    # A full or read-only artefact volume: nothing was kept (inputs are staged, then renamed), and it is ours to mend.
+    log.error("the artefact volume refused a write on %s %s: %s", request.method, request.url.path, exc)
+    detail = "the artefact volume refuses writes (full or read-only); retry later"
+    return problem_response(503, "unavailable", detail, None, request.url.path, {"Retry-After": "30"})
+
+
 async def _on_unexpected(request: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal", "an unexpected error happened; it has been logged", None, request.url.path)
@@ -136,6 +146,7 @@ def install_problem_handlers(app: FastAPI) -> None:
     # ConnectionError covers BusyLoadingError (a restarted Redis still reading its append-only file).
     app.add_exception_handler(redis.exceptions.ConnectionError, _on_store_unreachable)
     app.add_exception_handler(redis.exceptions.TimeoutError, _on_store_unreachable)
+    app.add_exception_handler(OSError, _on_os_error)
     app.add_exception_handler(Exception, _on_unexpected)
 
 

@@ -10,6 +10,7 @@ temporary name and renamed, so nobody ever reads half a job. Results never go th
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
@@ -18,6 +19,14 @@ from pathlib import Path
 
 from service.jobs.record import is_job_id
 from service.schemas import MAP_NAMES, ExtractionSpec
+
+# errno values of a volume that refuses writes (full, read-only after an I/O error, over quota, failing, denied): the
+# deployment's fault, told to clients as such (a 503, a job error naming the volume), never as a bug of theirs.
+VOLUME_REFUSALS = frozenset({errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EIO, errno.EACCES, errno.EPERM})
+
+
+def refused_by_volume(error: BaseException) -> bool:
+    return isinstance(error, OSError) and error.errno in VOLUME_REFUSALS
 
 
 def write_atomically(target: Path, data: bytes) -> None:

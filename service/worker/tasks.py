@@ -6,6 +6,7 @@ same job and a message of a canceled or expired job is skipped on arrival.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -18,6 +19,7 @@ from celery.exceptions import Reject, SoftTimeLimitExceeded, TimeLimitExceeded
 from celery.signals import task_failure
 
 from service.jobs import Jobs, open_jobs
+from service.jobs.artifacts import refused_by_volume
 from service.schemas import MAP_NAMES, JobError, TrainingSpec
 from service.settings import get_settings
 from service.worker import engine
@@ -98,11 +100,18 @@ def run_extraction(job_id: str) -> str:
     except STORE_UNREACHABLE:
         raise
     except Exception as e:
-        log.exception("job %s failed", job_id)
-        jobs.fail(job_id, JobError(code="internal", message=f"{type(e).__name__}: {e}"[:500]))
+        if isinstance(e, OSError) and refused_by_volume(e):
+            log.error("job %s: the artefact volume refused a write: %s", job_id, e)
+            # The message names the cause, never the server's paths.
+            message = f"the artefact volume refused the result ({e.strerror}); retry when it is writable again"
+        else:
+            log.exception("job %s failed", job_id)
+            message = f"{type(e).__name__}: {e}"[:500]
+        jobs.fail(job_id, JobError(code="internal", message=message))
         outcome = "failed"
     finally:
-        scratch.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # a read-only volume refuses the unlink too
+            scratch.unlink(missing_ok=True)
         reporter.finish()
     log.info("job %s %s in %.2f s", job_id, outcome, time.perf_counter() - started)
     return outcome
