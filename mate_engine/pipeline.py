@@ -214,14 +214,15 @@ class ExtractionPipeline:
     # -- stages -----------------------------------------------------------------------------------------------
 
     def condition_tensors(self, rectified: Rectified, reference_size: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The rectified texture and mask resized so the longest edge is `reference_size` (a multiple of the codec's
-        factor; the aspect kept): (1x3xHxW [0, 1], 1x1xHxW [0, 1]) on the pipeline's device."""
-        h, w = rectified.mask.shape
+        """The rectified texture and mask, letterboxed to a centred square (as in training), resized so the edge is
+        `reference_size` (a multiple of the codec's factor): (1x3xHxW [0, 1], 1x1xHxW [0, 1]) on the device."""
+        square_image, square_mask = letterbox_square(rectified.image, rectified.mask)
+        h, w = square_mask.shape
         f = int(self.codec.downsample_factor)
         scale = reference_size / max(h, w)
         rh, rw = (max(f, round(v * scale / f) * f) for v in (h, w))
-        image = cv2.resize(rectified.image.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(rectified.mask.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
+        image = cv2.resize(square_image, (rw, rh), interpolation=cv2.INTER_AREA)
+        mask = cv2.resize(square_mask.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA)
         image_t = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None]  # 1x3xHxW
         mask_t = torch.from_numpy(np.ascontiguousarray(mask))[None, None]  # 1x1xHxW
         return image_t.to(self.device), mask_t.to(self.device)
@@ -307,6 +308,21 @@ class ExtractionPipeline:
             )
         info.timings_ms = dict(clock.timings_ms)
         return ExtractionResult(maps=maps, rectified=rectified, info=info)
+
+
+def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pad a rectified hxwx3 image and hxw mask to a centred square, the padding masked out (aspect kept).
+
+    The synthetic ground truth covers the bounding square of the masked surface, centred on it (synth/render.py);
+    training letterboxes the rectified photo the same way, so the condition lines up with the maps."""
+    h, w = mask.shape
+    side = max(h, w)
+    y0, x0 = (side - h) // 2, (side - w) // 2
+    square = np.zeros((side, side, 3), np.float32)
+    square_mask = np.zeros((side, side), bool)
+    square[y0 : y0 + h, x0 : x0 + w] = image
+    square_mask[y0 : y0 + h, x0 : x0 + w] = mask
+    return square, square_mask
 
 
 def _load_codec_folder(folder: str | os.PathLike[str]) -> tuple[Codec, str]:
