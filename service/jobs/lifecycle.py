@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import shutil
+import socket
 import time
 from dataclasses import dataclass
 
@@ -161,7 +163,14 @@ class Jobs:
             job_id,
             frozenset({JobStatus.queued, JobStatus.running}),
             JobStatus.running,
-            flat_fields(started_at=time.time(), stage=None, step=0, total=0, fraction=0.0),
+            flat_fields(
+                started_at=time.time(),
+                stage=None,
+                step=0,
+                total=0,
+                fraction=0.0,
+                extra={"worker": f"{socket.gethostname()}:{os.getpid()}"},  # who runs it (logs, debugging)
+            ),
         )
 
     def progress(self, job_id: str, stage: Stage, step: int, total: int, fraction: float) -> None:

@@ -108,7 +108,9 @@ def deployment(
     redis_server.client.flushdb()
     gateway, url = start_gateway(env, logs / "gateway.log")
     worker = start_worker(env, logs / "worker.log")
-    deployment = Deployment(url, artifact_dir, redis_server.client, env, gateway, [worker])
+    # A client of its own on db 0: a shared one could have been switched to another database by a test.
+    store = redis.Redis.from_url(redis_server.db_url(0), decode_responses=True)
+    deployment = Deployment(url, artifact_dir, store, env, gateway, [worker])
     try:
         wait_for(lambda: _ready(url, worker), 60, "a worker heartbeat on /readyz", interval_s=0.2)
         yield deployment

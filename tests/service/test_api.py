@@ -74,7 +74,6 @@ def test_idempotency_key_gives_the_same_job(client: httpx.Client, deployment: De
 @pytest.fixture
 def small_queue_gateway(redis_server: RedisServer, tmp_path: Path) -> Iterator[tuple[str, Path]]:
     """A gateway with a queue limit of 2 and no worker at all, on a Redis database of its own."""
-    redis_server.client.execute_command("SELECT", 1)
     artifacts = tmp_path / "artifacts"
     env = service_env(MATE_BROKER_URL=redis_server.db_url(1), MATE_ARTIFACT_DIR=str(artifacts), MATE_QUEUE_LIMIT="2",
                       MATE_RETRY_AFTER_S="17")  # fmt: skip

@@ -138,3 +138,25 @@ def test_cancel_running_and_queued_jobs(client: httpx.Client, deployment: Deploy
     skipped = client.get(f"/v1/extractions/{queued['id']}", headers=AUTH_A).json()
     assert skipped["status"] == "canceled" and skipped["started_at"] is None
     client.delete(f"/v1/extractions/{probe['id']}", headers=AUTH_A)
+
+
+def test_a_job_whose_worker_process_dies_is_delivered_again(client: httpx.Client, deployment: Deployment) -> None:
+    """Late acks + reject on worker lost: SIGKILL the pool process running a job and the job comes back to a
+    fresh pool process, its delivery counter up by one (a job that kills every worker fails after N)."""
+    import os
+    import signal
+
+    job = submit(client, {"size": 64, "steps": 400})
+    key = f"mate:job:{job['id']}"
+    wait_for(lambda: deployment.redis.hget(key, "stage") == "sampling", 120, "the job to be sampling")
+    assert deployment.redis.hget(key, "deliveries") == "1"
+    worker = json.loads(deployment.redis.hget(key, "extra"))["worker"]
+    pid = int(worker.rsplit(":", 1)[1])
+    assert pid != deployment.workers[0].popen.pid  # a pool child, not the Celery parent
+    os.kill(pid, signal.SIGKILL)
+    wait_for(lambda: deployment.redis.hget(key, "deliveries") == "2", 60, "the job to be delivered again")
+    wait_for(lambda: deployment.redis.hget(key, "status") == "running", 30, "the job to run again")
+    new_pid = int(json.loads(deployment.redis.hget(key, "extra"))["worker"].rsplit(":", 1)[1])
+    assert new_pid != pid
+    assert client.delete(f"/v1/extractions/{job['id']}", headers=AUTH_A).status_code == 202
+    assert wait_status(client, job["id"], AUTH_A, {"canceled", "failed", "succeeded"})["status"] == "canceled"

@@ -22,7 +22,6 @@ DB = 5  # a Redis database of its own, flushed per test
 def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[JobStore]:
     if request.param == "redis":
         server: RedisServer = request.getfixturevalue("redis_server")
-        server.client.execute_command("SELECT", DB)
         redis_store = RedisJobStore(server.db_url(DB), prefix="t")
         redis_store.redis.flushdb()
         yield redis_store
