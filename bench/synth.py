@@ -27,6 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -125,9 +126,11 @@ def main() -> None:
     out_dir = ROOT / "bench" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out_dir / "synth_sheet.png"), sheet[..., ::-1])
-    small = cv2.resize(sheet, (sheet.shape[1] * 11 // 20, sheet.shape[0] * 11 // 20), interpolation=cv2.INTER_AREA)
+    # The README copy: half size, a 256-colour palette (photos survive it well), under 500 KB.
+    small = Image.fromarray(sheet).resize((sheet.shape[1] // 2, sheet.shape[0] // 2), Image.Resampling.LANCZOS)
     (ROOT / "docs" / "images").mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(ROOT / "docs" / "images" / "synth_sheet.png"), small[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    palette = small.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    palette.save(ROOT / "docs" / "images" / "synth_sheet.png", optimize=True)
     meta = {
         "platform": platform.platform(),
         "cpus": os.cpu_count(),

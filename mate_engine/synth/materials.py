@@ -539,8 +539,9 @@ def plaster(rng: SampleRng, n: int, device: str = "cpu") -> MaterialTextures:
     stains = fbm(rng.torch, n, 2, 5, device=device)
     height = 0.5 + 0.1 * grain
     if style == "stucco":
-        blobs = fbm(rng.torch, n, rng.integer(8, 20), 4, device=device)[0]
-        height = height + 0.6 * smoothstep(0.0, 1.2, blobs)
+        # Knock-down stucco: rough noise cut at a random level into flattened, irregular splats.
+        blobs = fbm(rng.torch, n, rng.integer(6, 14), 5, persistence=0.65, device=device)[0]
+        height = height + 0.5 * smoothstep(rng.uniform(-0.2, 0.4), 1.2, blobs).sqrt()
     elif style == "troweled":
         swirl = fbm(rng.torch, n, 3, 5, aspect=(2, 1), device=device)[0]
         height = height + 0.3 * torch.tanh(2 * swirl)

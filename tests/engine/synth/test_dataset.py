@@ -144,3 +144,28 @@ def test_cli_writes_a_data_set(tmp_path: Path) -> None:
     result = run_cli("--out", str(tmp_path / "d"), "--count", "2", "--size", "32", "--seed", "7")
     assert result.exit_code == 0, result.stderr
     assert len(SynthDataset(tmp_path / "d")) == 2
+
+
+def test_real_materials_and_hdris_flow_into_the_samples(tmp_path: Path) -> None:
+    mat = tmp_path / "materials" / "red_tiles"
+    mat.mkdir(parents=True)
+    cv2.imwrite(str(mat / "red_tiles_Color.png"), np.full((32, 32, 3), (40, 40, 200), np.uint8))  # BGR: red
+    cv2.imwrite(str(mat / "red_tiles_Roughness.png"), np.full((32, 32), 200, np.uint8))
+    hdris = tmp_path / "hdri"
+    hdris.mkdir()
+    sky = np.full((16, 32, 3), 0.2, np.float32)
+    sky[:8] = 1.5
+    assert cv2.imwrite(str(hdris / "test_sky.hdr"), sky)
+    cfg = small_config()
+    cfg.real_material_chance = cfg.real_hdri_chance = 1.0
+    write_dataset(tmp_path / "d", 2, size=40, seed=0, materials_dir=tmp_path / "materials", hdri_dir=hdris, config=cfg)
+    manifest = json.loads((tmp_path / "d" / "manifest.json").read_text())
+    assert manifest["material_names"] == ["red_tiles"] and manifest["hdri_names"] == ["test_sky.hdr"]
+    data = SynthDataset(tmp_path / "d")
+    meta = data.meta(0)
+    assert meta["material"] == {"name": "red_tiles", "family": "real"} and meta["hdri"] == "test_sky.hdr"
+    item = data[0]
+    assert torch.allclose(item["albedo"][:, 5, 5], torch.tensor([200, 40, 40]) / 255.0, atol=2 / 255)
+    assert float(item["roughness"].mean()) == pytest.approx(200 / 255, abs=2 / 255)
+    photo = item["image"][:, item["mask"][0] > 0]
+    assert float(photo[0].mean()) > float(photo[1].mean())  # a red material looks red
