@@ -259,10 +259,13 @@ def parse_options(text: str | None, settings: Settings) -> ResolvedOptions:
             raw = json.loads(text)
         except json.JSONDecodeError as e:
             raise ApiProblem.field("malformed-request", "options", f"is not valid JSON ({e.msg})") from None
+        except RecursionError:  # json's C parser recurses once per nesting level
+            raise ApiProblem.field("malformed-request", "options", "is nested too deeply to be options") from None
     if not isinstance(raw, dict):
         raise ApiProblem.field("invalid-input", "options", "must be a JSON object")
     try:
-        options = ExtractionOptions.model_validate(raw)
+        # Strict: JSON types as the schema gives them (true is not 1 step, "yes" is not tileable).
+        options = ExtractionOptions.model_validate(raw, strict=True)
     except ValidationError as e:
         errors = [
             FieldProblem(field=".".join(["options", *(str(p) for p in err["loc"])]), message=err["msg"])
