@@ -15,6 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from service.jobs.artifacts import refused_by_volume
 from service.schemas import FieldProblem, Problem
@@ -115,7 +116,18 @@ async def _on_http_exception(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     detail = exc.detail if isinstance(exc.detail, str) and exc.detail != HTTPStatus(exc.status_code).phrase else None
     headers = dict(exc.headers) if exc.headers else None
+    if exc.status_code == 405:
+        # Starlette answers from the first route matching the path, which lists only its own methods; RFC 9110
+        # wants every method of the resource (GET and DELETE on /v1/extractions/{id}).
+        headers = {**(headers or {}), "Allow": _allowed_methods(request)}
     return problem_response(exc.status_code, None, detail, None, request.url.path, headers)
+
+
+def _allowed_methods(request: Request) -> str:
+    methods = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+    routes = request.app.router.routes
+    allowed = [m for m in methods if any(r.matches({**request.scope, "method": m})[0] == Match.FULL for r in routes)]
+    return ", ".join(allowed)
 
 
 async def _on_store_unreachable(request: Request, exc: Exception) -> JSONResponse:
