@@ -161,7 +161,8 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=64)
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--submits", type=int, default=20)
-    parser.add_argument("--jobs", type=int, default=8)
+    parser.add_argument("--jobs", type=int, default=8, help="jobs for the gateway-time part (0: skip it)")
+    parser.add_argument("--gateway-workers", type=int, default=1, help="uvicorn processes (mate api --workers)")
     args = parser.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="mate-bench-api-"))
@@ -171,7 +172,11 @@ def main() -> int:
         stdout=subprocess.DEVNULL,
     )
     processes: list[Process] = []
-    results: dict[str, Any] = {"machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "clients": args.clients}
+    results: dict[str, Any] = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}",
+        "clients": args.clients,
+        "gateway_workers": args.gateway_workers,
+    }
     try:
         env = service_env(
             MATE_BROKER_URL=f"redis://127.0.0.1:{port}/0",
@@ -181,7 +186,7 @@ def main() -> int:
             MATE_HEARTBEAT_INTERVAL_S="1",
             MATE_PROGRESS_INTERVAL_S="0.25",
         )
-        gateway, url = start_gateway(env, work / "gateway.log")
+        gateway, url = start_gateway(env, work / "gateway.log", workers=args.gateway_workers)
         processes.append(gateway)
         with httpx.Client(base_url=url) as client:
             job_id = submit(client, photo_png(96, 80), {"size": 64, "steps": 1}).json()["id"]  # stays queued
@@ -194,6 +199,8 @@ def main() -> int:
 
         # The last part needs a worker and the engine's tiny random-init checkpoint.
         try:
+            if args.jobs <= 0:
+                raise RuntimeError("skipped (--jobs 0)")
             from mate_engine.checkpoint import save_random_checkpoint
 
             checkpoint = save_random_checkpoint(work / "checkpoint", preset="tiny", seed=0)
@@ -224,7 +231,8 @@ def main() -> int:
 
 
 def print_table(r: dict[str, Any]) -> None:
-    print(f"\nMatE gateway, {r['machine']}, {r['clients']} concurrent keep-alive clients, one uvicorn process\n")
+    workers = r["gateway_workers"]
+    print(f"\nMatE gateway, {r['machine']}, {r['clients']} keep-alive clients, {workers} uvicorn process(es)\n")
     print(f"{'measure':<44} {'value':>12} {'p50 ms':>9} {'p99 ms':>9}")
     for name, key in (("GET /livez (baseline) per s", "livez"), ("GET /v1/extractions/{id} per s", "status_poll")):
         row = r[key]

@@ -142,12 +142,16 @@ def train(spec: TrainingSpec, settings: Settings) -> None:
         args += ["--steps", str(spec.steps)]
     if spec.resume:
         args.append("--resume")
+    import click
+
     try:
         train_command.main(args=args, prog_name="mate train", standalone_mode=False)
     except SystemExit as e:  # the CLI's exit-2 contract for bad input
         if e.code not in (0, None):
             raise InputError(f"mate train {' '.join(args)} exited {e.code}", field="spec") from None
+    except click.ClickException as e:  # an option the command refuses (click's own checks)
+        raise InputError(e.format_message(), field="spec") from None
+    except InputError:
+        raise
     except Exception as e:
-        if isinstance(e, InputError):
-            raise
         raise RuntimeError(f"training failed: {type(e).__name__}: {e}") from e

@@ -159,9 +159,10 @@ def service_env(**values: str) -> dict[str, str]:
     return env
 
 
-def start_gateway(env: dict[str, str], log: Path, timeout_s: float = 30.0) -> tuple[Process, str]:
+def start_gateway(env: dict[str, str], log: Path, timeout_s: float = 30.0, workers: int = 1) -> tuple[Process, str]:
     port = free_port()
     argv = [sys.executable, "-m", "service.cli", "api", "--host", "127.0.0.1", "--port", str(port)]
+    argv += ["--workers", str(workers)]
     process = Process(argv, env, log)
     url = f"http://127.0.0.1:{port}"
     wait_http(url + "/livez", process, timeout_s)

@@ -44,6 +44,7 @@ _MULTIPART_BODY = {
                 "schema": {
                     "type": "object",
                     "required": ["image"],
+                    "additionalProperties": False,  # other fields are refused (422)
                     "properties": {
                         "image": _part("The photo: PNG, JPEG, WebP, TIFF or BMP.", binary=True),
                         "mask": _part("The region: image-sized, nonzero = material.", binary=True),
@@ -57,6 +58,15 @@ _MULTIPART_BODY = {
             }
         },
     }
+}  # fmt: skip
+
+
+# Where the new job's id leads (OpenAPI links: generated clients and stateful API tests follow them).
+_JOB_LINKS = {
+    name: {"operationRef": f"#/paths/~1v1~1extractions~1{{job_id}}{suffix}/{method}",
+           "parameters": {"job_id": "$response.body#/id"}}
+    for name, suffix, method in [("GetExtraction", "", "get"), ("GetResult", "~1result", "get"),
+                                 ("GetEvents", "~1events", "get"), ("DeleteExtraction", "", "delete")]
 }  # fmt: skip
 
 
@@ -80,7 +90,10 @@ def _queue_full(state: ServiceState) -> ApiProblem:
     summary="Submit an extraction",
     description="Multipart upload of a photo and its region; answers 202 with the queued job and its Location. "
     "With an Idempotency-Key already used by this caller, answers with that job instead of making another.",
-    responses=responses(400, 401, 413, 415, 422, 429, 503),
+    responses={
+        202: {"description": "The queued job.", "links": _JOB_LINKS},
+        **responses(400, 401, 413, 415, 422, 429, 503),
+    },
     openapi_extra=_MULTIPART_BODY,
 )
 async def create_extraction(
