@@ -253,6 +253,8 @@ def load_diffusion_model(
     info, weights = read_checkpoint(folder, "diffusion")
     config = DualUNetConfig.from_dict(info.config["model"])
     model = DualUNet(config)
+    # Checkpoints written before the reference was pruned hold weights it no longer has: drop exactly those.
+    weights = {k: v for k, v in weights.items() if not k.startswith(tuple(model.pruned_prefixes))}
     missing, unexpected = model.load_state_dict(weights, strict=False)
     if missing or unexpected:
         raise InputError(

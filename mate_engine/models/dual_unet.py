@@ -258,6 +258,25 @@ def injected_attention(
     return out / attn.rescale_output_factor
 
 
+class _ReferenceDone(Exception):
+    """Raised by FinalCapture: the reference's pass has given everything the main U-Net reads."""
+
+
+class FinalCapture(nn.Module):
+    """Stands in for the reference's last self-attention: records its input (the block's norm1 output) and ends the
+    reference's pass, so the unused remainder is neither computed nor kept as parameters without gradients."""
+
+    def __init__(self, bank: _FeatureBank, path: str) -> None:
+        super().__init__()
+        self.bank = bank
+        self.path = path
+
+    def forward(self, hidden_states: torch.Tensor, *args: Any, **kwargs: Any) -> torch.Tensor:
+        if self.bank.capturing is not None:
+            self.bank.capturing[self.path] = hidden_states
+        raise _ReferenceDone
+
+
 class InjectionProcessor:
     """On the main U-Net's attn2: keys and values from the paired reference block instead of text embeddings."""
 
@@ -327,8 +346,10 @@ class DualUNet(nn.Module):
         main_in = config.map_channels + (config.latent_channels if config.concat_reference else 0)
         self.main: Any = _unet(config, main_in, config.map_channels)  # a UNet2DConditionModel
         self.reference: Any = _unet(config, config.latent_channels, config.latent_channels)
-        self._strip_reference()
-        self.block_paths = [name for name, _ in _transformer_blocks(self.main)]
+        # Transformer blocks by module path, in execution order: down, mid, up (diffusers registers mid last).
+        order = {"down_blocks": 0, "mid_block": 1, "up_blocks": 2}
+        paths = [name for name, _ in _transformer_blocks(self.main)]
+        self.block_paths = sorted(paths, key=lambda p: order[p.split(".")[0]])  # stable: keeps order within a group
         self.main.set_attn_processor(
             {
                 f"{path}.{layer}.processor": InjectionProcessor(self._bank, path)
@@ -338,18 +359,41 @@ class DualUNet(nn.Module):
                 for layer in ("attn1", "attn2")
             }
         )
+        self.pruned_prefixes = self._strip_reference()
         self.reference.set_attn_processor(
-            {f"{path}.attn1.processor": CaptureProcessor(self._bank, path) for path in self.block_paths}
+            {f"{path}.attn1.processor": CaptureProcessor(self._bank, path) for path in self.block_paths[:-1]}
         )
 
-    def _strip_reference(self) -> None:
-        """Remove what the reference never uses: its cross-attention (the paper) and its output head."""
+    def _strip_reference(self) -> list[str]:
+        """Remove what the reference never uses, so every parameter it keeps gets a gradient (DDP needs that):
+        its cross-attention (the paper), its output head, and everything after the last capture (the last block's
+        self-attention on is replaced by a FinalCapture that ends the pass). Returns the state-dict prefixes
+        removed after construction (older checkpoints may hold them; loading ignores them)."""
         for _, block in _transformer_blocks(self.reference):
             block.attn2 = None  # type: ignore[assignment]  # BasicTransformerBlock skips attn2 when None
             block.norm2 = None  # type: ignore[assignment]
         self.reference.conv_norm_out = None
         self.reference.conv_act = None
         self.reference.conv_out = nn.Identity()
+        # Execution order is down, mid, up: the last transformer block runs last in the last up level.
+        levels = len(self.reference.up_blocks)
+        last_attention = f"up_blocks.{levels - 1}.attentions.{len(self.reference.up_blocks[-1].attentions) - 1}"
+        transformer = self.reference.get_submodule(last_attention)
+        last_path = f"{last_attention}.transformer_blocks.{len(transformer.transformer_blocks) - 1}"
+        assert last_path == self.block_paths[-1], (last_path, self.block_paths[-1])
+        block = transformer.transformer_blocks[-1]
+        block.attn1 = FinalCapture(self._bank, last_path)
+        block.ff = None
+        block.norm3 = None
+        transformer.proj_out = nn.Identity()
+        return [
+            f"reference.{last_path}.attn1.",
+            f"reference.{last_path}.ff.",
+            f"reference.{last_path}.norm3.",
+            f"reference.{last_attention}.proj_out.",
+            "reference.conv_norm_out.",
+            "reference.conv_out.",
+        ]
 
     @property
     def dtype(self) -> torch.dtype:
@@ -377,8 +421,12 @@ class DualUNet(nn.Module):
         self._bank.capturing = captured
         try:
             self.reference(reference, t, encoder_hidden_states=None)
+        except _ReferenceDone:
+            pass  # the last capture ends the pass: nothing after it is used
         finally:
             self._bank.capturing = None
+        if len(captured) != len(self.block_paths):
+            raise RuntimeError(f"the reference captured {len(captured)} of {len(self.block_paths)} blocks")
         bias = None
         if ref_mask is not None and self.config.mask_attention:
             if ref_mask.shape[0] != reference.shape[0] or ref_mask.shape[-2:] != reference.shape[-2:]:

@@ -162,13 +162,28 @@ def test_batch_broadcast_and_cat_of_features() -> None:
         assert torch.allclose(broadcast[1:], model.denoise(noisy[1:], 50, cond), atol=1e-5)
 
 
-def test_gradients_reach_both_branches() -> None:
+def test_every_parameter_gets_a_gradient() -> None:
+    """What the reference computes after its last capture is pruned, so DDP needs no find_unused_parameters."""
     model = tiny_model().train()
     loss = model(torch.randn(2, 16, 16, 16), torch.tensor([10, 900]), torch.randn(2, 4, 16, 16)).square().mean()
     loss.backward()
-    ref_grads = [p.grad for n, p in model.reference.named_parameters() if "down_blocks.0" in n]
-    assert all(g is not None and g.abs().sum() > 0 for g in ref_grads)
-    assert model.main.conv_in.weight.grad is not None
+    unused = [name for name, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+    assert unused == []
+
+
+def test_checkpoints_with_the_unpruned_reference_still_load(tmp_path) -> None:
+    from mate_engine import checkpoint as C
+
+    model = tiny_model()
+    weights = dict(model.state_dict())
+    path = model.block_paths[-1]
+    weights[f"reference.{path}.attn1.to_q.weight"] = torch.zeros(32, 32)  # as an older layout saved it
+    C.write_checkpoint(
+        tmp_path, kind="diffusion", name="old", version="0", weights=weights, model_config=model.config.to_dict(),
+        extra={"codec": {"kind": "small_autoencoder", "path": "codec"}},
+    )  # fmt: skip
+    loaded, _ = C.load_diffusion_model(tmp_path)
+    assert torch.equal(loaded.state_dict()["main.conv_in.weight"], weights["main.conv_in.weight"])
 
 
 def test_config_roundtrip_and_preset_sizes() -> None:
