@@ -554,7 +554,7 @@ def plaster(rng: SampleRng, n: int, device: str = "cpu") -> MaterialTextures:
     albedo = _field(base, n, device) * (1 + rng.uniform(0.04, 0.15) * stains) * (1 + 0.03 * grain)
     albedo = albedo * (1 - 0.25 * pits)
     roughness = 0.85 + 0.05 * grain + rng.uniform(-0.15, 0.1)
-    return _finish(rng, "plaster", albedo, height, roughness, depth=rng.uniform(0.002, 0.008))
+    return _finish(rng, "plaster", albedo, height, roughness, depth=rng.uniform(0.004, 0.015))
 
 
 SOIL_COLORS: list[Color] = [(0.42, 0.33, 0.24), (0.55, 0.47, 0.36), (0.33, 0.26, 0.20), (0.65, 0.57, 0.44)]

@@ -115,8 +115,8 @@ def intersect(
     dirs: torch.Tensor,
     grids: torch.Tensor,
     half: torch.Tensor,
-    safe_steps: int = 6,
-    newton_steps: int = 5,
+    safe_steps: int = 4,
+    newton_steps: int = 4,
     tolerance: float = 1e-4,
 ) -> Hits:
     """First intersection of rays o + t d (origins Bx3, dirs Bx3xHxW) with the height fields (grids Bx3xGxG).
