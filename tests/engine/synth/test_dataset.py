@@ -37,6 +37,17 @@ def test_the_same_seed_writes_the_same_bytes_and_another_seed_does_not(tmp_path:
     assert fa["samples/000000/image.png"] != fc["samples/000000/image.png"]
 
 
+def test_a_sample_does_not_depend_on_its_batch_or_on_the_samples_before_it() -> None:
+    from mate_engine.synth.render import SynthRenderer
+
+    together = SynthRenderer(small_config(), 9).render([0, 1, 2])
+    alone = SynthRenderer(small_config(), 9)
+    apart = [alone.render([i])[0] for i in (2, 1, 0)][::-1]
+    for x, y in zip(together, apart, strict=True):
+        assert np.array_equal(x.image, y.image) and np.array_equal(x.depth, y.depth)
+        assert np.array_equal(x.maps.normal, y.maps.normal) and np.array_equal(x.mask, y.mask)
+
+
 def test_the_format_holds_what_the_docs_promise(tmp_path: Path) -> None:
     write_dataset(tmp_path, 2, size=40, seed=1, config=small_config())
     manifest = json.loads((tmp_path / "manifest.json").read_text())
