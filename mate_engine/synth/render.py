@@ -161,7 +161,7 @@ def sample_mip(levels: list[torch.Tensor], u: torch.Tensor, v: torch.Tensor, lod
 
 class SynthRenderer:
     """Draws and renders the samples of one data set: `render([i, j, ...])` gives the same samples for the same
-    seed, config and folders, whatever the batch they are rendered in (up to float rounding across batch sizes)."""
+    seed, config and folders, whatever the batch they are rendered in (bit for bit on the CPU; tested)."""
 
     def __init__(
         self,
