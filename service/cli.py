@@ -11,6 +11,7 @@ The service commands import their stacks inside the command, so `mate extract` n
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -94,43 +95,64 @@ def api_command(host: str, port: int, workers: int) -> None:
     uvicorn.run("service.api.app:create_app", factory=True, host=host, port=port, workers=workers, log_level="info")
 
 
+def _die_with_parent() -> None:
+    """In the worker child, before exec: ask Linux to SIGTERM it when `mate serve` dies, even by SIGKILL."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: stop() still ends it on every ordinary exit
+
+
 class EmbeddedWorker:
-    """`mate worker` as a child process of `mate serve`, restarted if it dies while the gateway runs."""
+    """`mate worker` as a child of `mate serve`, in a process group of its own (so stopping it stops its pool
+    processes too), restarted if it dies while the gateway runs."""
 
     def __init__(self, concurrency: int | None) -> None:
         self.argv = [sys.executable, "-m", "service.cli", "worker", "--loglevel", "WARNING"]
         if concurrency:
             self.argv += ["--concurrency", str(concurrency)]
         self.process: subprocess.Popen[bytes] | None = None
-        self._stopping = threading.Event()
+        self._lock = threading.Lock()  # a restart and a stop never interleave
+        self._stopping = False
         self._watcher = threading.Thread(target=self._watch, name="mate-embedded-worker", daemon=True)
 
+    def _spawn(self) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(self.argv, start_new_session=True, preexec_fn=_die_with_parent)
+
     def start(self) -> None:
-        self.process = subprocess.Popen(self.argv)
+        with self._lock:
+            self.process = self._spawn()
         self._watcher.start()
 
     def _watch(self) -> None:
-        while not self._stopping.is_set():
-            assert self.process is not None
-            code = self.process.wait()
-            if self._stopping.is_set():
-                return
-            click.echo(f"mate serve: the worker exited with {code}; restarting it", err=True)
+        while True:
+            process = self.process
+            assert process is not None
+            code = process.wait()
             time.sleep(1.0)
-            if not self._stopping.is_set():
-                self.process = subprocess.Popen(self.argv)
+            with self._lock:
+                if self._stopping:
+                    return
+                click.echo(f"mate serve: the worker exited with {code}; restarting it", err=True)
+                self.process = self._spawn()
 
     def stop(self, grace_s: float = 10.0) -> None:
-        self._stopping.set()
-        process = self.process
-        if process is None or process.poll() is not None:
+        with self._lock:
+            self._stopping = True
+            process = self.process
+        if process is None:
             return
-        process.send_signal(signal.SIGTERM)  # Celery's warm shutdown: the running job is requeued (late ack)
-        try:
+        # Celery's warm shutdown: a running job is requeued (late ack) and its pool processes end with it. The
+        # whole group, even if the main process is gone already: a pool process must not outlive `mate serve`.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
             process.wait(timeout=grace_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
 
 
 @main.command("serve")

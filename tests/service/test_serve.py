@@ -64,5 +64,21 @@ def test_serve_runs_jobs_without_redis(tmp_path: Path, tiny_checkpoint: Path) ->
         assert (artifacts / job["id"] / "result.zip").is_file()
         assert not (artifacts / long_job["id"]).exists()
     finally:
-        serve.stop(grace_s=20)
+        serve.stop(grace_s=30)
     assert not serve.alive()
+    wait_for(lambda: not _processes_using(artifacts), 15, "the embedded worker and its pool to exit")
+
+
+def _processes_using(artifacts: Path) -> list[int]:
+    """Live processes whose environment names this test's artefact folder (the embedded worker, its pool)."""
+    marker = f"MATE_ARTIFACT_DIR={artifacts}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if marker in (entry / "environ").read_bytes().split(b"\0"):
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
