@@ -43,6 +43,13 @@ class Submission:
     region: str
     idempotency_key: str | None = None
 
+    def fingerprint(self) -> str:
+        """What makes two submissions the same request: the spec (options, region, file names) and the files' bytes."""
+        digest = hashlib.sha256(self.spec.model_dump_json().encode())
+        for name in sorted(self.files):
+            digest.update(name.encode() + hashlib.sha256(self.files[name]).digest())
+        return digest.hexdigest()
+
 
 class Jobs:
     def __init__(self, store: JobStore, artifacts: ArtifactStore, retention_s: int, max_deliveries: int) -> None:
@@ -68,6 +75,7 @@ class Jobs:
             options=submission.spec.options.model_dump(mode="json"),
             region=submission.region,
             created_at=time.time(),
+            request_sha256=submission.fingerprint(),
         )
         self.artifacts.write_inputs(record.id, submission.files, submission.spec)
         key = idempotency_hash(submission.idempotency_key) if submission.idempotency_key else None

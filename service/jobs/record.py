@@ -60,6 +60,7 @@ class JobRecord:
     cancel_requested: bool = False
     deliveries: int = 0  # how many times a worker has taken it
     artifacts_removed: bool = False  # by DELETE or by the retention sweep: the result is gone (410)
+    request_sha256: str = ""  # Submission.fingerprint(): an Idempotency-Key replay must be the same request
     error: dict[str, Any] | None = None
     result: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)  # room for later fields without a schema change
@@ -108,6 +109,7 @@ class JobRecord:
             cancel_requested=flat.get("cancel_requested") == "1",
             deliveries=int(flat.get("deliveries") or 0),
             artifacts_removed=flat.get("artifacts_removed") == "1",
+            request_sha256=flat.get("request_sha256", ""),
             error=opt_json("error"),
             result=opt_json("result"),
             extra=opt_json("extra") or {},

@@ -17,7 +17,7 @@ from service.api.deps import JobDep, Owner, ServiceState, State
 from service.api.problems import ApiProblem, responses
 from service.api.uploads import read_extraction_form
 from service.api.validation import validate_submission
-from service.jobs import JobRecord, QueueFull, to_schema
+from service.jobs import JobRecord, QueueFull, Submission, to_schema
 from service.schemas import MAP_NAMES, Job, JobList, JobStatus
 from service.settings import EXTRACT_QUEUE
 from service.worker.celery_config import EXTRACT_TASK
@@ -89,7 +89,8 @@ def _queue_full(state: ServiceState) -> ApiProblem:
     response_model=Job,
     summary="Submit an extraction",
     description="Multipart upload of a photo and its region; answers 202 with the queued job and its Location. "
-    "With an Idempotency-Key already used by this caller, answers with that job instead of making another.",
+    "With an Idempotency-Key already used by this caller for the same request, answers with that job instead of "
+    "making another; the same key with a different request is a 422.",
     responses={
         202: {"description": "The queued job.", "links": _JOB_LINKS},
         **responses(400, 401, 413, 415, 422, 429, 503),
@@ -104,13 +105,11 @@ async def create_extraction(
     idempotency_key: Annotated[str | None, Header(description="Same key, same job (for safe retries).")] = None,
 ) -> Job:
     jobs = state.jobs
-    if idempotency_key:
-        existing = await run_in_threadpool(jobs.find_idempotent, owner, idempotency_key)
-        if existing is not None:
-            return _accepted(response, existing, replayed=True)
-    counts = await run_in_threadpool(jobs.store.counts)
-    if counts[JobStatus.queued] >= state.settings.queue_limit:  # before reading a large body for nothing
-        raise _queue_full(state)
+    existing = await run_in_threadpool(jobs.find_idempotent, owner, idempotency_key) if idempotency_key else None
+    if existing is None:
+        counts = await run_in_threadpool(jobs.store.counts)
+        if counts[JobStatus.queued] >= state.settings.queue_limit:  # before reading a large body for nothing
+            raise _queue_full(state)
     form = await read_extraction_form(request, state.settings.max_upload_bytes)
     submission = await run_in_threadpool(
         validate_submission,
@@ -124,20 +123,33 @@ async def create_extraction(
         idempotency_key,
         state.settings,
     )
+    if existing is not None:
+        return _replay(response, existing, submission)
     try:
         record, created = await run_in_threadpool(jobs.submit, submission, state.settings.queue_limit)
     except QueueFull:
         raise _queue_full(state) from None
-    if created:
-        try:
-            await run_in_threadpool(
-                state.celery.send_task, EXTRACT_TASK, args=[record.id], task_id=record.id, queue=EXTRACT_QUEUE
-            )
-        except Exception as e:
-            log.exception("broker refused job %s", record.id)
-            await run_in_threadpool(jobs.abandon, record.id, f"the broker refused the job: {type(e).__name__}")
-            raise ApiProblem("unavailable", "the job queue is unreachable; retry later") from None
-    return _accepted(response, record, replayed=not created)
+    if not created:  # the same key won a race a moment ago
+        return _replay(response, record, submission)
+    try:
+        await run_in_threadpool(
+            state.celery.send_task, EXTRACT_TASK, args=[record.id], task_id=record.id, queue=EXTRACT_QUEUE
+        )
+    except Exception as e:
+        log.exception("broker refused job %s", record.id)
+        await run_in_threadpool(jobs.abandon, record.id, f"the broker refused the job: {type(e).__name__}")
+        raise ApiProblem("unavailable", "the job queue is unreachable; retry later") from None
+    return _accepted(response, record, replayed=False)
+
+
+def _replay(response: Response, record: JobRecord, submission: Submission) -> Job:
+    """The job an Idempotency-Key made, if this is the same request again (a retry); a different request under a
+    used key is refused, never answered with the other request's job."""
+    if record.request_sha256 and record.request_sha256 != submission.fingerprint():
+        raise ApiProblem.field(
+            "invalid-input", "Idempotency-Key", "was used for a different request; send a new key for a new one"
+        )
+    return _accepted(response, record, replayed=True)
 
 
 def _accepted(response: Response, record: JobRecord, replayed: bool) -> Job:
