@@ -1,9 +1,74 @@
-"""`mate eval` (DESIGN section 2)."""
+"""`mate eval` (DESIGN section 2): an engine against ground truth, per map, beside the identity and classical
+baselines; a Markdown report on stdout (or --markdown FILE) and JSON with --json."""
+
+from __future__ import annotations
+
+import json
 
 import click
 
+from mate_engine.cli.common import handles_input_errors
+
 
 @click.command("eval")
-def eval_command() -> None:
-    """Not built yet."""
-    raise click.ClickException("mate eval is not built yet")
+@click.option("--data", required=True, type=click.Path(file_okay=False), help="A folder written by `mate synth`.")
+@click.option(
+    "--checkpoint", type=click.Path(file_okay=False), default=None,
+    help="Diffusion checkpoint folder (default: the shipped one).",
+)  # fmt: skip
+@click.option(
+    "--engine", type=click.Choice(["diffusion", "classical", "identity"]), default="diffusion", show_default=True,
+    help="What to evaluate; the identity and classical baselines are always reported beside it.",
+)  # fmt: skip
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Write the full report here.")
+@click.option("--markdown", "md_out", type=click.Path(dir_okay=False), default=None, help="Write the tables here.")
+@click.option(
+    "--all-samples", is_flag=True,
+    help="Also use samples with procedural materials or skies (default: only real materials under HDRI files).",
+)  # fmt: skip
+@click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate at most this many samples.")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="Diffusion steps (default: the pipeline's).")
+@click.option("--size", type=click.IntRange(min=16), default=None, help="Output size (default: the pipeline's).")
+@click.option(
+    "--depth-model", default="builtin", show_default=True,
+    help="Depth provider for rectification: builtin, a transformers folder, or none.",
+)  # fmt: skip
+@handles_input_errors
+def eval_command(
+    data: str,
+    checkpoint: str | None,
+    engine: str,
+    json_out: str | None,
+    md_out: str | None,
+    all_samples: bool,
+    limit: int | None,
+    steps: int | None,
+    size: int | None,
+    depth_model: str,
+) -> None:
+    """Evaluate ENGINE on the synthetic set in --data (held-out materials and HDRIs, rendered by mate synth)."""
+    import mate_engine.models.depth_net  # noqa: F401  (registers the "builtin" depth provider)
+    from mate_engine.errors import InputError
+    from mate_engine.evaluation.report import default_engines, evaluate, load_eval_samples, markdown
+    from mate_engine.geometry.depth import make_depth_provider
+    from mate_engine.maps import atomic_path
+
+    samples = load_eval_samples(data, real_only=not all_samples, limit=limit)
+    if not samples:
+        raise InputError(
+            f"{data!r} holds no samples with real materials under HDRI files (add --all-samples to use all)", "data"
+        )
+    try:
+        provider = make_depth_provider(depth_model)
+    except FileNotFoundError as e:
+        raise InputError(str(e), field="depth_model") from None
+    report = evaluate(samples, default_engines(engine, checkpoint, steps, size), provider)
+    report.info.update({"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model})
+    text = markdown(report, title=f"Evaluation on {data}")
+    if md_out:
+        with atomic_path(md_out) as tmp:
+            tmp.write_text(text)
+    click.echo(text)
+    if json_out:
+        with atomic_path(json_out) as tmp:
+            tmp.write_text(json.dumps(report.to_json(), indent=1) + "\n")

@@ -32,6 +32,7 @@ from mate_engine.cli.common import handles_input_errors
 )  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Per-process batch (default: preset's).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Learning rate override.")
+@click.option("--resolution", type=click.IntRange(min=16), default=None, help="Training crop edge (default: preset's).")
 @click.option(
     "--concat-reference/--no-concat-reference", default=None,
     help="Diffusion: also concatenate the condition latent to the main U-Net's input (default: the preset's).",
@@ -51,6 +52,7 @@ def train_command(
     codec_dir: str | None,
     batch_size: int | None,
     lr: float | None,
+    resolution: int | None,
     concat_reference: bool | None,
     seed: int,
     device: str,
@@ -59,7 +61,7 @@ def train_command(
     OUT/checkpoint). Multi-GPU: torchrun --nproc-per-node N -m service.cli train ..."""
     from mate_engine.training.runner import run_training
 
-    overrides = {"batch_size": batch_size, "lr": lr, "concat_reference": concat_reference}
+    overrides = {"batch_size": batch_size, "lr": lr, "resolution": resolution, "concat_reference": concat_reference}
     summary = run_training(
         target,
         preset,

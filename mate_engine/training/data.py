@@ -6,8 +6,8 @@ azimuth. On a CPU the data set of a tiny run fits in memory many times over, so 
 resized to the preset's resolution and stacked; every step then draws a batch by index with the step's generator,
 which is what makes a resumed run identical to an uninterrupted one.
 
-`--data` forms: a folder written by `mate synth`, or `render:N` to render N samples in memory first (with the
-`--materials` and `--hdri` folders when given).
+`--data` forms: a folder written by `mate synth` (or several, comma-separated), or `render:N` to render N samples
+in memory first (with the `--materials` and `--hdri` folders when given).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from torch.utils.data import ConcatDataset
 from tqdm import tqdm
 
 from mate_engine.errors import InputError
@@ -100,7 +101,7 @@ def open_samples(
     seed: int = 0,
     materials: str | None = None,
     hdri: str | None = None,
-) -> tuple[Sequence[dict[str, Any]], int]:
+) -> tuple[Any, int]:
     """The synth samples named by `--data` (a `mate synth` folder, or `render:N`) and how many there are."""
     from mate_engine.synth import dataset as synth_dataset
 
@@ -113,11 +114,14 @@ def open_samples(
             raise InputError("render:N needs N >= 1", field="data")
         ds = synth_dataset.RenderedDataset(size=size, seed=seed, materials_dir=materials, hdri_dir=hdri, length=count)
         return ds, count
-    path = Path(data)
-    if not path.is_dir():
-        raise InputError(f"{data!r} is not a folder written by `mate synth` (or use render:N)", field="data")
-    ds2 = synth_dataset.SynthDataset(os.fspath(path))
-    return ds2, len(ds2)
+    parts = []
+    for folder in data.split(","):
+        path = Path(folder)
+        if not path.is_dir():
+            raise InputError(f"{folder!r} is not a folder written by `mate synth` (or use render:N)", field="data")
+        parts.append(synth_dataset.SynthDataset(os.fspath(path)))
+    joined: Any = parts[0] if len(parts) == 1 else ConcatDataset(parts)
+    return joined, len(joined)
 
 
 def load_bank(

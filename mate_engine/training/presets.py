@@ -42,18 +42,32 @@ class TrainPreset:
 
 _PRESETS: dict[tuple[str, str], TrainPreset] = {
     # -- codec: the small autoencoder on material maps and photos ---------------------------------------------------
-    ("codec", "tiny"): TrainPreset("codec", "tiny", "tiny", 64, 16, 1200, 1e-3, warmup_steps=50, ema_decay=0.99),
+    # tiny: 32-pixel crops (the network is convolutional; the crop only bounds the context it learns from).
+    ("codec", "tiny"): TrainPreset("codec", "tiny", "tiny", 32, 16, 1000, 1e-3, warmup_steps=50, ema_decay=0.99),
     ("codec", "small"): TrainPreset("codec", "small", "small", 128, 16, 20_000, 4e-4, ema_decay=0.999),
     # The paper preset uses the frozen SD v1.4 VAE: nothing to train (the command refuses it).
     ("codec", "paper"): TrainPreset("codec", "paper", "paper", 256, 8, 0, 0.0),
     # -- depth: the built-in relative-depth network ------------------------------------------------------------------
-    ("depth", "tiny"): TrainPreset("depth", "tiny", "tiny", 128, 8, 1500, 1e-3, warmup_steps=50, ema_decay=0.99),
+    ("depth", "tiny"): TrainPreset("depth", "tiny", "tiny", 64, 8, 1000, 1e-3, warmup_steps=50, ema_decay=0.99),
     ("depth", "small"): TrainPreset("depth", "small", "small", 256, 16, 30_000, 3e-4),
     ("depth", "paper"): TrainPreset("depth", "paper", "small", 384, 32, 100_000, 2e-4),
     # -- diffusion: the dual-branch denoiser --------------------------------------------------------------------------
     # tiny: a higher rate than the paper's, since the CPU budget is a few thousand steps rather than 400k.
+    # It also concatenates the condition latent to the main input: with a few thousand CPU steps the KV injection
+    # alone barely starts to carry the condition (docs/TRAINING.md); the paper preset keeps the paper's design.
     ("diffusion", "tiny"): TrainPreset(
-        "diffusion", "tiny", "tiny", 128, 8, 4000, 3e-4, warmup_steps=200, ema_decay=0.999, sample_every=1000
+        "diffusion",
+        "tiny",
+        "tiny",
+        128,
+        8,
+        4000,
+        3e-4,
+        warmup_steps=200,
+        ema_decay=0.999,
+        concat_reference=True,
+        save_every=100,
+        sample_every=500,
     ),
     ("diffusion", "small"): TrainPreset("diffusion", "small", "small", 256, 16, 100_000, 1e-4, sample_every=2000),
     ("diffusion", "paper"): TrainPreset(

@@ -18,11 +18,13 @@ import numpy as np
 import torch
 
 from mate_engine.errors import InputError
+from mate_engine.pipeline import letterbox_square
 from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
 from mate_engine.training.loop import LoopConfig, Objective, has_state, train
 from mate_engine.training.presets import TrainPreset, get_preset
 
+MAP_KEYS = ("albedo", "normal", "roughness", "height")
 # A rectifier: (image HxWx3 uint8, mask HxW bool, depth HxW float32, K 3x3) -> (rectified HxWx3 [0, 1], mask HxW).
 Rectifier = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
@@ -40,6 +42,13 @@ def loop_config(preset: TrainPreset, seed: int) -> LoopConfig:
         save_every=preset.save_every,
         sample_every=preset.sample_every,
     )
+
+
+def data_identity(data: str) -> str:
+    """What names a --data value in a cache key: its absolute folder(s), or the render spec."""
+    if data.startswith("render:"):
+        return data
+    return ",".join(os.path.abspath(d) for d in data.split(","))
 
 
 def _cache_key(**parts: Any) -> str:
@@ -83,30 +92,43 @@ def geometry_rectifier(
     return rect.image, rect.mask
 
 
-def diffusion_pixels(
-    samples: Any, count: int, resolution: int, rectify: Rectifier, map_keys: tuple[str, ...]
-) -> TensorBank:
-    """Resize every sample's maps to RxR and rectify its photo (to RxR too): the data the codec then encodes."""
+def rectified_condition(sample: dict[str, Any], rectify: Rectifier, resolution: int) -> dict[str, torch.Tensor]:
+    """{"rectified": 3xRxR, "rectified_mask": 1xRxR} of one synth sample: rectified by its depth, letterboxed."""
+    image = np.round(torch.as_tensor(sample["image"]).permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    mask = torch.as_tensor(sample["mask"]).reshape(image.shape[:2]).numpy() > 0.5
+    depth = torch.as_tensor(sample["depth"]).reshape(image.shape[:2]).numpy().astype(np.float32)
+    rect, rect_mask = letterbox_square(*rectify(image, mask, depth, np.asarray(sample["K"], np.float64)))
+    pair = resize_sample(
+        {"rectified": torch.from_numpy(np.ascontiguousarray(rect.transpose(2, 0, 1))).float(),
+         "mask": torch.from_numpy(rect_mask.astype(np.float32))[None]},
+        resolution,
+        ("rectified", "mask"),
+    )  # fmt: skip
+    return {"rectified": pair["rectified"], "rectified_mask": pair["mask"]}
+
+
+def diffusion_pixels(samples: Any, indices: list[int], resolution: int, rectify: Rectifier) -> TensorBank:
+    """The maps (resized to RxR) and the letterboxed rectified photo (RxR) of the samples at `indices`."""
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in (*MAP_KEYS, "rectified", "rectified_mask")}
+    for i in indices:
+        s = samples[i]
+        for k, v in {**resize_sample(s, resolution, MAP_KEYS), **rectified_condition(s, rectify, resolution)}.items():
+            rows[k].append(v)
+    return TensorBank({k: torch.stack(v) for k, v in rows.items()})
+
+
+def diffusion_latents(samples: Any, count: int, resolution: int, rectify: Rectifier, codec: Any) -> TensorBank:
+    """Rectify and encode every sample in chunks (the pixels of a whole data set need not fit in memory)."""
     from tqdm import tqdm
 
-    rows: dict[str, list[torch.Tensor]] = {k: [] for k in (*map_keys, "rectified", "rectified_mask")}
-    for i in tqdm(range(count), desc="rectify", file=sys.stderr):
-        s = samples[i]
-        for k, v in resize_sample(s, resolution, map_keys).items():
-            rows[k].append(v)
-        image = np.round(torch.as_tensor(s["image"]).permute(1, 2, 0).numpy() * 255).astype(np.uint8)
-        mask = torch.as_tensor(s["mask"]).reshape(image.shape[:2]).numpy() > 0.5
-        depth = torch.as_tensor(s["depth"]).reshape(image.shape[:2]).numpy().astype(np.float32)
-        rect, rect_mask = rectify(image, mask, depth, np.asarray(s["K"], np.float64))
-        pair = resize_sample(
-            {"rectified": torch.from_numpy(np.ascontiguousarray(rect.transpose(2, 0, 1))).float(),
-             "mask": torch.from_numpy(rect_mask.astype(np.float32))[None]},
-            resolution,
-            ("rectified", "mask"),
-        )  # fmt: skip
-        rows["rectified"].append(pair["rectified"])
-        rows["rectified_mask"].append(pair["mask"])
-    return TensorBank({k: torch.stack(v) for k, v in rows.items()})
+    from mate_engine.training.diffusion_objective import encode_bank
+
+    parts: list[TensorBank] = []
+    chunk = 64
+    for start in tqdm(range(0, count, chunk), desc="rectify + encode", file=sys.stderr):
+        pixels = diffusion_pixels(samples, list(range(start, min(start + chunk, count))), resolution, rectify)
+        parts.append(encode_bank(codec, pixels))
+    return TensorBank({k: torch.cat([p.tensors[k] for p in parts]) for k in parts[0].tensors})
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -118,7 +140,7 @@ def depth_objective(
 ) -> Objective:
     from mate_engine.training.depth_objective import DEPTH_KEYS, DepthObjective
 
-    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, keys=DEPTH_KEYS, m=materials, h=hdri, s=seed)
+    key = _cache_key(data=data_identity(data), res=preset.resolution, keys=DEPTH_KEYS, m=materials, h=hdri, s=seed)
     bank = cached_bank(
         run, "depth", key,
         lambda: load_bank(data, preset.resolution, DEPTH_KEYS, seed=seed, materials=materials, hdri=hdri),
@@ -137,6 +159,9 @@ def codec_pool(
     pools = [codec_images(load_bank(data, size, CODEC_KEYS, seed=seed, materials=materials, hdri=hdri))]
     if extra_materials:
         pools.append(codec_images(material_folder_bank(extra_materials, size)))
+        # And at twice the detail: each material at 2S, cut into four SxS tiles.
+        fine = codec_images(material_folder_bank(extra_materials, 2 * size))  # Nx3x2Sx2S
+        pools.append(torch.cat([fine[..., y : y + size, x : x + size] for y in (0, size) for x in (0, size)]))
     return torch.cat(pools)
 
 
@@ -149,7 +174,7 @@ def codec_objective(
         raise InputError(
             "the paper preset uses the frozen SD VAE (a local diffusers folder): nothing to train", "preset"
         )
-    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, m=materials, h=hdri, s=seed)
+    key = _cache_key(data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed)
     bank = cached_bank(
         run, "codec", key,
         lambda: TensorBank({"pool": codec_pool(data, preset.resolution, seed, materials, hdri, materials)}),
@@ -168,7 +193,7 @@ def diffusion_objective(
 ) -> Objective:
     from mate_engine import checkpoint
     from mate_engine.models.dual_unet import preset_config
-    from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
+    from mate_engine.training.diffusion_objective import DiffusionObjective
 
     codec_path = Path(codec_dir) if codec_dir else checkpoint.DEFAULT_WEIGHTS_DIR / "codec"
     codec, codec_info = checkpoint.load_small_autoencoder(codec_path)
@@ -177,17 +202,14 @@ def diffusion_objective(
         latent_channels=codec.latent_channels,
         concat_reference=preset.concat_reference,
     )
-    map_keys = ("albedo", "normal", "roughness", "height")
-    key = _cache_key(data=os.path.abspath(data), res=preset.resolution, m=materials, h=hdri, s=seed)
-
-    def build_pixels() -> TensorBank:
-        samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
-        return diffusion_pixels(samples, n, preset.resolution, geometry_rectifier, map_keys)
-
-    pixels = cached_bank(run, "pixels", key, build_pixels)
-    latents = cached_bank(
-        run, "latents", _cache_key(pixels=key, codec=codec_info.sha256), lambda: encode_bank(codec, pixels)
+    samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
+    key = _cache_key(
+        data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed, codec=codec_info.sha256
     )
+    latents = cached_bank(
+        run, "latents", key, lambda: diffusion_latents(samples, n, preset.resolution, geometry_rectifier, codec)
+    )
+    pixels = diffusion_pixels(samples, list(range(min(3, n))), preset.resolution, geometry_rectifier)
     reference = {"kind": "small_autoencoder", "path": str(codec_path.resolve())}
     return DiffusionObjective(latents, preset, config, codec, pixels, reference)
 

@@ -1,0 +1,306 @@
+"""`mate eval`: engines against ground truth on a synthetic data set, per map, beside the two baselines.
+
+Every engine sees the same input as a user would give it: the photo, its material mask and the camera's field of
+view (what EXIF would say); depth comes from the built-in depth network (no depth file), and every engine works on
+the one coarse rectification that depth gives, letterboxed to a square (the ground truth covers the bounding square
+of the masked surface, see synth/render.py). Predictions are resized to the ground truth's size, then compared by
+metrics.py. LPIPS and CLIP need pretrained weights that cannot be downloaded here: they are reported as
+"n/a (no weights)".
+
+A second table measures rectification itself: the rectified photo taken as an albedo guess, with no rectification,
+with the built-in depth network, and with the render's true depth (an upper bound), against the true albedo.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
+from mate_engine.geometry.depth import DepthProvider
+from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
+from mate_engine.geometry.rectify import Rectified, rectify_request
+from mate_engine.maps import MAP_NAMES, MaterialMaps
+from mate_engine.pipeline import letterbox_square
+
+NOT_AVAILABLE = "n/a (no weights)"
+MEASURES = ("ssim", "stats", "spectrum")
+
+
+@dataclass
+class EvalSample:
+    """One synthetic photo and its truth."""
+
+    name: str
+    image: np.ndarray  # HxWx3 uint8
+    mask: np.ndarray  # HxW bool
+    depth: np.ndarray  # HxW float32 camera z (0 off the surface)
+    fov_deg: float
+    truth: MaterialMaps
+    material: str = ""
+    hdri: str = ""
+
+    def request(self, depth: np.ndarray | None = None) -> RectifyRequest:
+        mode: RectifyMode = "depth" if depth is not None else "none"
+        return RectifyRequest(
+            image=self.image, mask=self.mask, depth=depth, depth_mode="relative", mode=mode, fov_deg=self.fov_deg
+        )
+
+
+def load_eval_samples(
+    data: str | os.PathLike[str], real_only: bool = True, limit: int | None = None
+) -> list[EvalSample]:
+    """Samples of a `mate synth` folder. `real_only`: keep those whose material came from the real folder and whose
+    light from an HDRI file (the held-out split), dropping procedural materials and skies."""
+    from mate_engine.synth.dataset import SynthDataset
+
+    root = Path(data)
+    ds = SynthDataset(os.fspath(root))
+    names = sorted(p.name for p in (root / "samples").iterdir() if p.is_dir() and not p.name.startswith("."))
+    out: list[EvalSample] = []
+    for i, name in enumerate(names[: len(ds)]):
+        meta = json.loads((root / "samples" / name / "meta.json").read_text())
+        material = meta.get("material", {})
+        hdri = str(meta.get("hdri", ""))
+        if real_only and (material.get("family") != "real" or not hdri.lower().endswith((".hdr", ".exr"))):
+            continue
+        s = ds[i]
+        k = s["K"].numpy()
+        w = s["image"].shape[-1]
+        out.append(
+            EvalSample(
+                name=name,
+                image=np.round(s["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
+                mask=s["mask"][0].numpy() > 0.5,
+                depth=s["depth"][0].numpy().astype(np.float32),
+                fov_deg=float(np.degrees(2 * math.atan(w / (2 * float(k[0, 0]))))),
+                truth=MaterialMaps(
+                    albedo=s["albedo"].permute(1, 2, 0).numpy(),
+                    normal=s["normal"].permute(1, 2, 0).numpy(),
+                    roughness=s["roughness"][0].numpy(),
+                    height=s["height"][0].numpy(),
+                ),
+                material=str(material.get("name", "")),
+                hdri=hdri,
+            )
+        )
+        if limit is not None and len(out) >= limit:
+            break
+    return out
+
+
+def letterbox(rect: Rectified) -> tuple[np.ndarray, np.ndarray]:
+    """The rectified image (HxWx3) and mask padded to a centred square, as the pipeline conditions on it."""
+    return letterbox_square(rect.image, rect.mask)
+
+
+def true_depth_as_relative(sample: EvalSample) -> np.ndarray:
+    """The render's camera z with the off-surface zeros replaced by the surface's median (HxW float32)."""
+    valid = sample.mask & (sample.depth > 0)
+    fill = float(np.median(sample.depth[valid])) if valid.any() else 1.0
+    return np.where(valid, sample.depth, fill).astype(np.float32)
+
+
+# An engine: (sample, the estimated depth, the coarse rectification) -> predicted maps.
+Engine = Callable[[EvalSample, np.ndarray | None, Rectified], MaterialMaps]
+
+
+def baseline_engine(method: Callable[[np.ndarray, np.ndarray | None], MaterialMaps]) -> Engine:
+    def run(sample: EvalSample, depth: np.ndarray | None, rect: Rectified) -> MaterialMaps:
+        image, mask = letterbox(rect)
+        return method(image, mask)
+
+    return run
+
+
+def diffusion_engine(checkpoint: str | None, steps: int | None, size: int | None, device: str = "cpu") -> Engine:
+    """The full pipeline from the photo (the same estimated depth handed in as a relative depth map)."""
+    from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+
+    pipeline = ExtractionPipeline.load(checkpoint, device=device)
+    options = ExtractOptions(seed=0)
+    if steps is not None:
+        options.steps = steps
+    if size is not None:
+        options.size = size
+
+    def run(sample: EvalSample, depth: np.ndarray | None, rect: Rectified) -> MaterialMaps:
+        return pipeline.run(sample.request(depth), options).maps
+
+    return run
+
+
+@dataclass
+class EvalReport:
+    engines: dict[str, dict[str, dict[str, float]]]  # engine -> map -> measure -> mean
+    rectification: dict[str, dict[str, float]]  # method -> measure -> mean (rectified photo vs true albedo)
+    depth: dict[str, float]  # the depth network's aligned AbsRel / delta1
+    samples: list[dict[str, Any]] = field(default_factory=list)  # per sample, per engine
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "engines": self.engines,
+            "rectification": self.rectification,
+            "depth_network": self.depth,
+            "lpips": NOT_AVAILABLE,
+            "clip": NOT_AVAILABLE,
+            "info": self.info,
+            "samples": self.samples,
+        }
+
+
+def _mean_tables(rows: list[dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    for name in MAP_NAMES:
+        keys = rows[0][name].keys()
+        out[name] = {k: float(np.mean([r[name][k] for r in rows])) for k in keys}
+    return out
+
+
+def _albedo_measures(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    import cv2
+
+    h, w = true.shape[:2]
+    p = np.clip(cv2.resize(pred, (w, h), interpolation=cv2.INTER_AREA), 0, 1)
+    return {"ssim": ssim(p, true), "stats": stats_distance(p, true), "spectrum": spectrum_distance(p, true)}
+
+
+def _depth_accuracy(pred: np.ndarray, sample: EvalSample) -> dict[str, float]:
+    """AbsRel and delta1 of the relative prediction after least-squares scale and shift, over the surface."""
+    valid = sample.mask & (sample.depth > 0)
+    p, t = pred[valid].astype(np.float64), sample.depth[valid].astype(np.float64)
+    a = np.stack([p, np.ones_like(p)], 1)
+    (s, b), *_ = np.linalg.lstsq(a, t, rcond=None)
+    aligned = np.maximum(s * p + b, 1e-6)
+    ratio = np.maximum(aligned / t, t / aligned)
+    return {"abs_rel": float(np.mean(np.abs(aligned - t) / t)), "delta1": float(np.mean(ratio < 1.25))}
+
+
+def evaluate(
+    samples: Sequence[EvalSample],
+    engines: dict[str, Engine],
+    depth_provider: DepthProvider | None,
+    progress: bool = True,
+) -> EvalReport:
+    """Run every engine on every sample; mean the measures. `depth_provider` None: no rectification."""
+    from tqdm import tqdm
+
+    if not samples:
+        raise ValueError("no samples to evaluate")
+    per_engine: dict[str, list[dict[str, dict[str, float]]]] = {name: [] for name in engines}
+    rect_rows: dict[str, list[dict[str, float]]] = {"none": [], "depth network": [], "true depth": []}
+    depth_rows: list[dict[str, float]] = []
+    timings: dict[str, float] = {name: 0.0 for name in engines}
+    records = []
+    for sample in tqdm(samples, desc="eval", file=sys.stderr, disable=not progress):
+        depth = depth_provider.estimate(sample.image) if depth_provider is not None else None
+        rect = rectify_request(sample.request(depth))
+        record: dict[str, Any] = {"name": sample.name, "material": sample.material, "hdri": sample.hdri}
+        for name, engine in engines.items():
+            t0 = time.perf_counter()
+            maps = engine(sample, depth, rect)
+            timings[name] += time.perf_counter() - t0
+            scores = compare_maps(maps, sample.truth)
+            per_engine[name].append(scores)
+            record[name] = scores
+        truth = sample.truth.albedo
+        rect_rows["none"].append(_albedo_measures(letterbox(rectify_request(sample.request(None)))[0], truth))
+        rect_rows["true depth"].append(
+            _albedo_measures(letterbox(rectify_request(sample.request(true_depth_as_relative(sample))))[0], truth)
+        )
+        if depth is not None:
+            rect_rows["depth network"].append(_albedo_measures(letterbox(rect)[0], truth))
+            depth_rows.append(_depth_accuracy(depth, sample))
+        records.append(record)
+    rectification = {
+        k: {m: float(np.mean([r[m] for r in rows])) for m in MEASURES} for k, rows in rect_rows.items() if rows
+    }
+    depth_summary = {k: float(np.mean([r[k] for r in depth_rows])) for k in ("abs_rel", "delta1")} if depth_rows else {}
+    info = {
+        "count": len(samples),
+        "materials": sorted({s.material for s in samples}),
+        "hdris": sorted({s.hdri for s in samples}),
+        "seconds_per_sample": {k: round(v / len(samples), 3) for k, v in timings.items()},
+    }
+    return EvalReport(
+        engines={name: _mean_tables(rows) for name, rows in per_engine.items()},
+        rectification=rectification,
+        depth=depth_summary,
+        samples=records,
+        info=info,
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Markdown
+
+
+def _best(values: dict[str, float], higher_is_better: bool) -> str:
+    return (max if higher_is_better else min)(values, key=lambda k: values[k])
+
+
+def markdown(report: EvalReport, title: str = "Evaluation") -> str:
+    """The report as Markdown tables: per map and measure, one column per engine; the best in bold."""
+    engines = list(report.engines)
+    lines = [f"## {title}", ""]
+    info = report.info
+    if info:
+        lines += [
+            f"{info.get('count')} samples; materials: {', '.join(info.get('materials', []))}; "
+            f"HDRIs: {', '.join(info.get('hdris', []))}.",
+            "",
+        ]
+    lines += ["| map | measure | " + " | ".join(engines) + " |", "|---|---|" + "---|" * len(engines)]
+    labels = {
+        "ssim": "SSIM ↑",
+        "stats": "stats distance ↓",
+        "spectrum": "spectrum distance ↓",
+        "angular_deg": "angular error (deg) ↓",
+    }
+    for name in MAP_NAMES:
+        for measure, label in labels.items():
+            if measure not in report.engines[engines[0]][name]:
+                continue
+            values = {e: report.engines[e][name][measure] for e in engines}
+            best = _best(values, measure == "ssim")
+            cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
+            lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
+    lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
+    if report.rectification:
+        lines += [
+            "Rectification (the rectified photo taken as the albedo, against the true albedo):",
+            "",
+            "| rectification | SSIM ↑ | stats distance ↓ | spectrum distance ↓ |",
+            "|---|---|---|---|",
+        ]
+        for method, row in report.rectification.items():
+            lines.append(f"| {method} | {row['ssim']:.3f} | {row['stats']:.3f} | {row['spectrum']:.3f} |")
+        lines.append("")
+    if report.depth:
+        lines += [
+            f"Built-in depth network on these photos (scale-and-shift aligned): AbsRel {report.depth['abs_rel']:.3f}, "
+            f"δ<1.25 {report.depth['delta1']:.3f}.",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def default_engines(engine: str, checkpoint: str | None, steps: int | None, size: int | None) -> dict[str, Engine]:
+    """The engine asked for, always beside both baselines."""
+    engines: dict[str, Engine] = {}
+    if engine == "diffusion":
+        engines["diffusion"] = diffusion_engine(checkpoint, steps, size)
+    engines["classical"] = baseline_engine(classical_maps)
+    engines["identity"] = baseline_engine(identity_maps)
+    return engines

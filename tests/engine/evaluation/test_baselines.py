@@ -1,0 +1,61 @@
+"""identity and classical: valid maps in the conventions, and the classical one does what it claims."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.maps import srgb_to_linear
+
+
+def lit_bumps(size: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A bumpy grey surface (height) lit by a strong left-to-right ramp: (photo HxWx3 sRGB, height, ramp)."""
+    rng = np.random.default_rng(0)
+    height = gaussian_filter(rng.random((size, size)), 2.0)
+    height = (height - height.min()) / (height.max() - height.min())
+    ramp = np.linspace(0.3, 1.0, size)[None, :].repeat(size, 0)
+    albedo_linear = 0.25 + 0.5 * height  # cavities (low) are darker, as shadowing makes them
+    photo_linear = np.clip(albedo_linear * ramp, 0, 1)
+    photo = np.where(photo_linear <= 0.0031308, photo_linear * 12.92, 1.055 * photo_linear ** (1 / 2.4) - 0.055)
+    return np.repeat(photo[..., None], 3, -1).astype(np.float32), height.astype(np.float32), ramp
+
+
+def test_identity_is_the_crop_and_flat_maps() -> None:
+    photo, _, _ = lit_bumps(32)
+    mask = np.zeros((32, 32), bool)
+    mask[4:28, 4:28] = True
+    maps = identity_maps(photo, mask)
+    np.testing.assert_allclose(maps.albedo[mask], photo[mask])
+    np.testing.assert_allclose(maps.albedo[~mask], np.broadcast_to(photo[mask].mean(0), maps.albedo[~mask].shape))
+    assert np.all(maps.normal[..., 2] == 1) and np.all(maps.roughness == 0.5) and np.all(maps.height == 0)
+
+
+def test_classical_removes_the_lighting_ramp() -> None:
+    photo, _, _ = lit_bumps()
+    maps = classical_maps(photo)
+    lum_in = srgb_to_linear(photo)[..., 0]
+    lum_out = srgb_to_linear(maps.albedo)[..., 0]
+    # left/right brightness ratio: the ramp makes it ~0.3 in the photo; de-lit it should be near 1
+    ratio_in = lum_in[:, :16].mean() / lum_in[:, -16:].mean()
+    ratio_out = lum_out[:, :16].mean() / lum_out[:, -16:].mean()
+    assert ratio_in < 0.45 and 0.7 < ratio_out < 1.3
+
+
+def test_classical_height_follows_the_relief_and_maps_are_valid() -> None:
+    photo, height, _ = lit_bumps()
+    maps = classical_maps(photo)
+    corr = np.corrcoef(maps.height.ravel(), height.ravel())[0, 1]
+    assert corr > 0.5
+    assert np.allclose(np.linalg.norm(maps.normal, axis=-1), 1, atol=1e-4)
+    assert maps.roughness.min() >= 0 and maps.roughness.max() <= 1
+    assert maps.height.min() >= 0 and maps.height.max() <= 1
+    assert maps.normal[..., :2].std() > 0.01  # not flat
+
+
+def test_classical_accepts_an_empty_mask_and_a_partial_one() -> None:
+    photo, _, _ = lit_bumps(40)
+    assert classical_maps(photo, np.zeros((40, 40), bool)).albedo.shape == (40, 40, 3)
+    mask = np.zeros((40, 40), bool)
+    mask[10:30, 5:35] = True
+    assert np.isfinite(classical_maps(photo, mask).albedo).all()

@@ -1,0 +1,82 @@
+"""`mate eval` on a tiny synthetic folder: every measure for every engine, rectification and depth tables."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from mate_engine import checkpoint
+from mate_engine.cli import engine
+from mate_engine.evaluation.report import default_engines, evaluate, load_eval_samples, markdown
+from mate_engine.models.depth_net import MODEL_TYPE, BuiltinDepthProvider, DepthNet, DepthNetConfig
+from mate_engine.synth.dataset import write_dataset
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("synth")
+    write_dataset(out, 2, size=48, seed=3)
+    return out
+
+
+@pytest.fixture(scope="module")
+def depth_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("depth")
+    torch.manual_seed(0)
+    net = DepthNet(DepthNetConfig(channels=[8, 16], input_size=32))
+    checkpoint.write_checkpoint(
+        out, kind="depth", name="random-depth", version="0", weights=net.state_dict(),
+        model_config={"model_type": MODEL_TYPE, "channels": [8, 16], "input_size": 32, "blocks_per_level": 2,
+                      "groups": 8},
+    )  # fmt: skip
+    return out
+
+
+@pytest.mark.slow
+def test_every_measure_for_every_engine(synth_dir: Path, depth_dir: Path, tmp_path: Path) -> None:
+    samples = load_eval_samples(synth_dir, real_only=False)
+    assert len(samples) == 2 and load_eval_samples(synth_dir, real_only=True) == []  # procedural only
+    model_dir = checkpoint.save_random_checkpoint(tmp_path / "model", "tiny", reference_size=32, concat_reference=True)
+    engines = default_engines("diffusion", str(model_dir), steps=2, size=32)
+    report = evaluate(samples, engines, BuiltinDepthProvider(depth_dir), progress=False)
+    assert list(report.engines) == ["diffusion", "classical", "identity"]
+    for table in report.engines.values():
+        for name in ("albedo", "normal", "roughness", "height"):
+            assert {"ssim", "stats", "spectrum"} <= set(table[name])
+            assert all(np.isfinite(v) for v in table[name].values())
+        assert table["normal"]["angular_deg"] >= 0
+    assert report.engines["identity"]["normal"]["angular_deg"] > 0  # flat normal vs a bumpy truth
+    assert set(report.rectification) == {"none", "depth network", "true depth"}
+    assert 0 <= report.depth["delta1"] <= 1 and report.depth["abs_rel"] >= 0
+    text = markdown(report)
+    assert "| albedo | SSIM ↑ |" in text and "n/a (no weights)" in text and "AbsRel" in text
+    data = report.to_json()
+    assert data["lpips"] == "n/a (no weights)" and len(data["samples"]) == 2
+
+
+def test_eval_cli_baselines_json(synth_dir: Path, depth_dir: Path, tmp_path: Path) -> None:
+    from mate_engine.geometry.depth import register_depth_provider
+
+    register_depth_provider("test-random", lambda: BuiltinDepthProvider(depth_dir))
+    out = tmp_path / "report.json"
+    result = CliRunner().invoke(
+        engine,
+        ["eval", "--data", str(synth_dir), "--engine", "classical", "--all-samples", "--depth-model", "test-random",
+         "--json", str(out), "--markdown", str(tmp_path / "r.md")],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    assert set(data["engines"]) == {"classical", "identity"}
+    assert "| height | spectrum distance ↓ |" in (tmp_path / "r.md").read_text()
+
+
+def test_eval_cli_refuses_a_folder_without_held_out_samples(synth_dir: Path) -> None:
+    result = CliRunner().invoke(engine, ["eval", "--data", str(synth_dir), "--engine", "identity"])
+    assert result.exit_code == 2 and "--all-samples" in result.output

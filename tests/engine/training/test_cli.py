@@ -1,0 +1,52 @@
+"""`mate train` end to end on data rendered in memory: every target, resume, and the exit-2 contract."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from mate_engine import checkpoint
+from mate_engine.cli import engine
+from mate_engine.models.depth_net import load_depth_net
+from mate_engine.training.loop import read_metrics
+
+
+def mate(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(engine, list(args))
+    return result.exit_code, result.output + (str(result.exception) if result.exception else "")
+
+
+@pytest.mark.slow
+def test_every_target_trains_to_a_loadable_checkpoint(tmp_path: Path) -> None:
+    codec_run, depth_run, diffusion_run = tmp_path / "codec", tmp_path / "depth", tmp_path / "diffusion"
+    common = ["--preset", "tiny", "--data", "render:3", "--steps", "2", "--batch-size", "2"]
+    code, out = mate("train", "--target", "codec", *common, "--resolution", "16", "--out", str(codec_run))
+    assert code == 0, out
+    codec, _ = checkpoint.load_small_autoencoder(codec_run / "checkpoint")
+    code, out = mate("train", "--target", "depth", *common, "--resolution", "32", "--out", str(depth_run))
+    assert code == 0, out
+    assert load_depth_net(depth_run / "checkpoint").config.input_size == 32
+    code, out = mate(
+        "train", "--target", "diffusion", *common, "--resolution", "32", "--codec", str(codec_run / "checkpoint"),
+        "--out", str(diffusion_run),
+    )  # fmt: skip
+    assert code == 0, out
+    model, _ = checkpoint.load_diffusion_model(diffusion_run / "checkpoint")
+    assert model.config.concat_reference and model.config.latent_channels == codec.latent_channels
+    assert "How it was trained" in (diffusion_run / "checkpoint" / "MODEL_CARD.md").read_text()
+    # resume to more steps: the log continues, the checkpoint says 3 steps
+    code, out = mate("train", "--target", "depth", *common[:-4], "--steps", "3", "--batch-size", "2",
+                     "--resolution", "32", "--out", str(depth_run), "--resume")  # fmt: skip
+    assert code == 0, out
+    assert [m["step"] for m in read_metrics(depth_run)][-1] == 3
+
+
+def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
+    code, out = mate("train", "--target", "depth", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r"))
+    assert code == 2 and "not a folder written by `mate synth`" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:x", "--out", str(tmp_path / "r"))
+    assert code == 2 and "render:N" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"), "--resume")
+    assert code == 2 and "no saved state" in out

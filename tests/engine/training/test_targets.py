@@ -1,0 +1,104 @@
+"""Each target trains on tiny data, lowers its loss on a fixed batch and exports a checkpoint that loads."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mate_engine import checkpoint
+from mate_engine.models.codec import SmallAutoencoder, codec_preset
+from mate_engine.models.depth_net import BuiltinDepthProvider, load_depth_net
+from mate_engine.models.dual_unet import preset_config
+from mate_engine.training.codec_objective import CodecObjective, codec_images
+from mate_engine.training.data import TensorBank
+from mate_engine.training.depth_objective import DepthObjective
+from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
+from mate_engine.training.loop import LoopConfig, Objective, train
+from mate_engine.training.losses import scale_shift_invariant_loss
+from mate_engine.training.presets import get_preset
+
+
+def fixed_batch_loss_drops(objective: Objective, steps: int, lr: float) -> tuple[float, float]:
+    """Loss on one fixed batch (and fixed noise) before and after `steps` AdamW steps on that batch."""
+    gen = torch.Generator().manual_seed(0)
+    batch = objective.batch(0, gen, "cpu")
+    model = objective.model
+    opt = torch.optim.AdamW(model.parameters(), lr=lr)
+
+    def loss() -> torch.Tensor:
+        return objective.loss(model, batch, torch.Generator().manual_seed(7))[0]
+
+    with torch.no_grad():
+        before = float(loss())
+    for _ in range(steps):
+        opt.zero_grad()
+        loss().backward()
+        opt.step()
+    with torch.no_grad():
+        after = float(loss())
+    return before, after
+
+
+def test_scale_shift_invariant_loss_ignores_affine_changes() -> None:
+    depth = torch.rand(2, 1, 16, 16) + 0.5
+    mask = torch.ones_like(depth, dtype=torch.bool)
+    same, _ = scale_shift_invariant_loss(3.0 * depth - 1.0, depth, mask)
+    other, _ = scale_shift_invariant_loss(torch.rand(2, 1, 16, 16), depth, mask)
+    assert float(same) < 1e-4 < float(other)
+
+
+def test_depth_target(planes: TensorBank, tmp_path: Path) -> None:
+    preset = get_preset("depth", "tiny", resolution=32, batch_size=4)
+    before, after = fixed_batch_loss_drops(DepthObjective(planes, preset), steps=15, lr=2e-3)
+    assert after < 0.7 * before
+    train(DepthObjective(planes, preset), LoopConfig(steps=3, log_every=1), tmp_path, progress=False)
+    net = load_depth_net(tmp_path / "checkpoint")
+    provider = BuiltinDepthProvider(tmp_path / "checkpoint")
+    depth = provider.estimate(np.zeros((20, 28, 3), np.uint8) + 100)
+    assert depth.shape == (20, 28) and depth.dtype == np.float32 and 0 <= depth.min() <= depth.max() <= 1
+    assert net.config.input_size == 32
+    assert checkpoint.read_checkpoint_config(tmp_path / "checkpoint", "depth")["model"]["input_size"] == 32
+
+
+def test_codec_target(planes: TensorBank, tmp_path: Path) -> None:
+    preset = get_preset("codec", "tiny", resolution=16, batch_size=4)
+    pool = codec_images(planes)
+    assert pool.shape == (5 * len(planes), 3, 32, 32) and pool.min() >= -1 and pool.max() <= 1
+    before, after = fixed_batch_loss_drops(CodecObjective(pool, preset), steps=10, lr=1e-3)
+    assert after < 0.8 * before
+    train(CodecObjective(pool, preset), LoopConfig(steps=2, log_every=1), tmp_path, progress=False)
+    codec, info = checkpoint.load_small_autoencoder(tmp_path / "checkpoint")
+    z = codec.encode(pool[:8])
+    assert abs(float(z.mean())) < 0.5 and 0.5 < float(z.std()) < 2.0  # calibrated to about unit variance
+    assert info.kind == "codec"
+
+
+def diffusion_objective(planes: TensorBank, tmp_path: Path, concat: bool) -> DiffusionObjective:
+    torch.manual_seed(0)
+    codec = SmallAutoencoder(codec_preset("tiny"))
+    checkpoint.save_codec_checkpoint(tmp_path / "codec", codec)
+    pixels = TensorBank(
+        {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
+    )
+    latents = encode_bank(codec, pixels)
+    assert latents.tensors["latents"].shape == (len(planes), 16, 8, 8)
+    preset = get_preset("diffusion", "tiny", resolution=32, batch_size=4)
+    config = preset_config(
+        "tiny", latent_channels=4, concat_reference=concat, block_out_channels=(16, 32), norm_num_groups=8
+    )
+    ref = {"kind": "small_autoencoder", "path": str(tmp_path / "codec")}
+    return DiffusionObjective(latents, preset, config, codec, pixels, ref)
+
+
+def test_diffusion_target(planes: TensorBank, tmp_path: Path) -> None:
+    before, after = fixed_batch_loss_drops(diffusion_objective(planes, tmp_path, concat=True), steps=12, lr=2e-3)
+    assert after < 0.8 * before
+    objective = diffusion_objective(planes, tmp_path, concat=False)
+    train(objective, LoopConfig(steps=2, log_every=1), tmp_path / "run", progress=False)
+    model, info = checkpoint.load_diffusion_model(tmp_path / "run" / "checkpoint")
+    assert info.config["inference"]["reference_size"] == 32
+    codec, _ = checkpoint.load_codec(info.config["codec"], tmp_path / "run" / "checkpoint")
+    assert codec.latent_channels == model.config.latent_channels
+    assert (tmp_path / "run" / "samples" / "step_000002.png").is_file()
