@@ -20,6 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.service.conftest import KEY_A, KEY_B
 from tests.service.helpers import multipart
 from tests.service.reliability.conftest import (
     BOX,
@@ -232,3 +233,14 @@ def test_a_job_that_kills_its_worker_every_time_is_given_up_and_the_queue_moves_
             assert wait_job(client, job_id, {"succeeded", "failed"}, JOB_DONE_S)["status"] == "succeeded"
         wait_drained(deployment, 30)
         assert deployment.live_worker_count() == 2  # Celery replaced the killed pool processes
+
+
+def test_no_key_in_the_logs_of_the_faults(fault_deployment: FaultDeployment) -> None:
+    """Whatever the faults above made the processes log (tracebacks, lost connections, refused writes), no API key
+    is in it: not the gateway's, not a worker's, not Redis's."""
+    logs = fault_deployment.all_logs() + "".join(
+        p.read_text(errors="replace") for p in fault_deployment.redis.folder.glob("*.log")
+    )
+    assert "received" in logs  # the workers' logs are there
+    for secret in (KEY_A, KEY_B):
+        assert secret not in logs
