@@ -117,7 +117,7 @@ class FaultDeployment:
     """Gateway + two workers (concurrency 1 each) on an AofRedis, artefacts on their own volume."""
 
     url: str
-    redis: AofRedis
+    aof: AofRedis
     artifact_dir: Path
     tmpfs: bool  # the artefact folder is a tmpfs mount this deployment may remount read-only
     env: dict[str, str]
@@ -160,7 +160,7 @@ class FaultDeployment:
         return httpx.Client(base_url=self.url, timeout=30.0, headers=AUTH_A)
 
     def store(self) -> redis.Redis:
-        return self.redis.client(0)
+        return self.aof.client(0)
 
     def record(self, job_id: str) -> dict[str, str]:
         return self.store().hgetall(f"mate:job:{job_id}")  # type: ignore[return-value]

@@ -110,7 +110,7 @@ def test_redis_restart_loses_nothing_and_the_queue_drains(fault_deployment: Faul
         before = {i: job(client, i)["status"] for i in pending}
         assert sorted(before.values()) == ["queued", "queued", "running", "running"], before
 
-        deployment.redis.kill()
+        deployment.aof.kill()
         try:
             ready = assert_problem(client.get("/readyz"), 503)
             assert ready["store"] is False and ready["broker"] is False
@@ -122,7 +122,7 @@ def test_redis_restart_loses_nothing_and_the_queue_drains(fault_deployment: Faul
             assert refused["type"] == "urn:mate:problem:unavailable"
             assert_problem(client.get(f"/v1/extractions/{finished_id}"), 503)
         finally:
-            deployment.redis.start()
+            deployment.aof.start()
 
         # Everything that was acknowledged before the crash is there, exactly as it was.
         assert job(client, finished_id) == finished
@@ -239,7 +239,7 @@ def test_no_key_in_the_logs_of_the_faults(fault_deployment: FaultDeployment) -> 
     """Whatever the faults above made the processes log (tracebacks, lost connections, refused writes), no API key
     is in it: not the gateway's, not a worker's, not Redis's."""
     logs = fault_deployment.all_logs() + "".join(
-        p.read_text(errors="replace") for p in fault_deployment.redis.folder.glob("*.log")
+        p.read_text(errors="replace") for p in fault_deployment.aof.folder.glob("*.log")
     )
     assert "received" in logs  # the workers' logs are there
     for secret in (KEY_A, KEY_B):
