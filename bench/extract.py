@@ -8,7 +8,8 @@ with the 8x codec preset (`wide8`, the SD VAE's factor). The photo is procedural
 
 1. Stages: `ExtractionPipeline.run` for tiny and small at 256 and 512 px, each in its own process so that the peak
    resident memory (sampled every 2 ms during the run, minus the RSS before it) belongs to that case alone.
-2. Loop overhead: sampling-stage time over (steps x one main-U-Net pass at the same size), same process, warm.
+2. Loop overhead: the sampler's time over (steps x one main-U-Net pass at the same size), interleaved in one
+   process, best of N.
 3. Cached vs per-step reference: the sampler with the reference run once (cached) or at every step (per_step), on
    one model in one process, interleaved, best of N; the reference latent is the output's size (as in training).
 4. Windows: peak memory of a 1024 px extraction with windows over 512 px, over a 512 px one (one window), each in
@@ -111,10 +112,8 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     options = ExtractOptions(
         size=case["size"], steps=case["steps"], window=case.get("window"), reference_size=case["reference_size"]
     )
-    # First-call costs (kernel selection per shape, allocator growth) out of the measurement: a small run, and the
-    # U-Net at this case's size.
+    # First-call costs (kernel selection per shape, allocator growth) out of the measurement.
     pipeline.run(request(), ExtractOptions(size=pipeline.size_multiple * 2, steps=1, reference_size=64))
-    forward_ms = unet_forward_ms(pipeline, options)
     with PeakRSS() as mem:
         result = pipeline.run(request(), options)
     return {
@@ -124,31 +123,44 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
         "peak_rss_delta_mb": mem.delta_mb,
         "rss_before_mb": mem.before / 2**20,
         "parameters": pipeline.model.parameter_counts(),
-        "unet_forward_ms": forward_ms,
-        "loop_overhead": result.info.timings_ms["sampling"] / (case["steps"] * forward_ms),
     }
 
 
-def unet_forward_ms(pipeline: Any, options: Any, repeats: int = 3) -> float:
-    """One main-U-Net pass as the loop makes it (output latent size, reference features injected, circular padding
-    when tileable, one window): best of N."""
+def loop_overhead(checkpoint: Path, size: int, steps: int, repeats: int, threads: int) -> dict[str, Any]:
+    """The sampler's time over (steps x one main-U-Net pass as the loop makes it: the output's latent size, the
+    reference's features injected, circular padding as when tileable), interleaved in one process, best of N (the
+    load of a shared CPU changes within seconds, so the two are measured side by side)."""
     import torch
 
+    from mate_engine.pipeline import ExtractionPipeline
+    from mate_engine.sampling.sampler import SamplerSettings, sample
     from mate_engine.sampling.tiling import circular_padding
 
-    f = int(pipeline.codec.downsample_factor)
+    torch.set_num_threads(threads)
+    pipeline = ExtractionPipeline.load(checkpoint)
     model = pipeline.model
-    ref_edge = options.reference_size // f
-    edge = min(options.size, options.window or options.size) // f
-    with torch.no_grad(), circular_padding(model.main, options.tileable):
-        features = model.encode_reference(torch.randn(1, model.config.latent_channels, ref_edge, ref_edge))
-        x = torch.randn(1, model.config.map_channels, edge, edge)
-        best = float("inf")
-        for _ in range(repeats):
+    edge = size // int(pipeline.codec.downsample_factor)
+    reference = torch.randn(1, model.config.latent_channels, edge, edge)
+    x = torch.randn(1, model.config.map_channels, edge, edge)
+    settings = SamplerSettings(steps=steps)
+
+    def passes() -> None:
+        with torch.no_grad(), circular_padding(model.main):
+            features = model.encode_reference(reference)  # the loop computes these once too
+            for _ in range(steps):
+                model.denoise(x, 500, features)
+
+    def loop() -> None:
+        sample(model, reference, None, (edge, edge), settings, torch.Generator().manual_seed(0))
+
+    best = {"passes": float("inf"), "loop": float("inf")}
+    for _ in range(repeats):
+        for name, fn in (("passes", passes), ("loop", loop)):
             t = time.perf_counter()
-            model.denoise(x, 500, features)
-            best = min(best, (time.perf_counter() - t) * 1e3)
-    return best
+            fn()
+            best[name] = min(best[name], (time.perf_counter() - t) * 1e3)
+    return {"size": size, "steps": steps, "loop_ms": best["loop"], "passes_ms": best["passes"],
+            "overhead": best["loop"] / best["passes"]}  # fmt: skip
 
 
 def child(case: dict[str, Any]) -> dict[str, Any]:
@@ -220,7 +232,8 @@ def main() -> None:
                         "window": 512, "checkpoint": str(checkpoints[preset])}  # fmt: skip
                 windows.append(child(case))
                 print(f"  windows {preset} {size}: {windows[-1]['peak_rss_delta_mb']:.0f} MB", file=sys.stderr)
-        speedups = [reference_speedup(checkpoints[p], 256, steps, 2, args.threads) for p in presets]
+        speedups = [reference_speedup(checkpoints[p], 256, steps, 3, args.threads) for p in presets]
+        overheads = [loop_overhead(checkpoints[p], 256, steps, 3, args.threads) for p in presets]
 
     memory_ratio = {
         p: next(w for w in windows if w["preset"] == p and w["size"] == 1024)["peak_rss_delta_mb"]
@@ -240,6 +253,7 @@ def main() -> None:
         "windows": windows,
         "window_memory_ratio_1024_over_512": memory_ratio,
         "reference_speedup": dict(zip(presets, speedups, strict=True)),
+        "loop_overhead": dict(zip(presets, overheads, strict=True)),
         "targets": {"loop_overhead": "<= 1.15", "reference_speedup": ">= 1.6", "window_memory_ratio": "<= 1.5"},
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
@@ -251,13 +265,19 @@ def print_table(report: dict[str, Any]) -> None:
     names = ["rectifying", "encoding", "sampling", "decoding", "packaging"]
     print(f"steps {report['steps']}, torch threads {report['machine']['threads']}, "
           f"load average {report['machine']['loadavg_before'][0]:.1f} (shared CPU)")  # fmt: skip
-    print("| preset | px | " + " | ".join(f"{n} ms" for n in names) + " | peak MB | U-Net pass ms | loop overhead |")
-    print("|---|---|" + "---|" * (len(names) + 3))
+    print("| preset | px | " + " | ".join(f"{n} ms" for n in names) + " | peak MB |")
+    print("|---|---|" + "---|" * (len(names) + 1))
     for row in report["stages"]:
         t = row["timings_ms"]
         cells = [f"{t[n]:.0f}" for n in names]
-        cells += [f"{row['peak_rss_delta_mb']:.0f}", f"{row['unet_forward_ms']:.0f}", f"{row['loop_overhead']:.3f}"]
+        cells.append(f"{row['peak_rss_delta_mb']:.0f}")
         print(f"| {row['preset']} | {row['size']} | " + " | ".join(cells) + " |")
+    print()
+    print("| preset | output | steps | loop ms | steps x U-Net pass ms | overhead |")
+    print("|---|---|---|---|---|---|")
+    for preset, o in report["loop_overhead"].items():
+        print(f"| {preset} | {o['size']} px | {o['steps']} | {o['loop_ms']:.0f} | {o['passes_ms']:.0f} | "
+              f"{o['overhead']:.3f} |")  # fmt: skip
     print()
     print("| preset | reference | cached ms | per-step ms | speed-up |")
     print("|---|---|---|---|---|")

@@ -38,6 +38,7 @@ CancelCheck = Callable[[], bool]
 
 MAX_SIZE = 4096  # output edge limit in pixels
 MAX_STEPS = 1000
+DECODE_MARGIN_PX = 64  # context decoded around each tile of a windowed decode (16 latent cells at 4x, 8 at 8x)
 
 
 @dataclass
@@ -250,8 +251,11 @@ class ExtractionPipeline:
         """1x(4C)xhxw -> the four maps, seamless when tileable, in windows when larger than the window."""
         window, overlap = self.latent_window(options)
         latents = latents.to(self.device, torch.float32)
+        margin = max(4, DECODE_MARGIN_PX // int(self.codec.downsample_factor))
         return decode_maps(
-            self.codec, latents, lambda z: decode_latents(self.codec, z, options.tileable, window, overlap=overlap)
+            self.codec,
+            latents,
+            lambda z: decode_latents(self.codec, z, options.tileable, window, overlap=overlap, margin=margin),
         )
 
     @torch.no_grad()

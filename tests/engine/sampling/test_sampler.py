@@ -21,11 +21,12 @@ def tiny(**overrides: object) -> DualUNet:
 
 
 class Calls:
-    """Counts forward passes of a module and the batch sizes it saw (a plain forward hook, nothing replaced)."""
+    """Counts calls of a module and the batch sizes it saw (a plain forward pre-hook, nothing replaced; a pre-hook
+    because the reference's pass ends by an exception after its last capture)."""
 
     def __init__(self, module: torch.nn.Module) -> None:
         self.batches: list[int] = []
-        module.register_forward_hook(lambda m, args, out: self.batches.append(int(args[0].shape[0])))
+        module.register_forward_pre_hook(lambda m, args: self.batches.append(int(args[0].shape[0])))
 
 
 @pytest.mark.parametrize("name", sorted(SCHEDULERS))
