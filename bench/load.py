@@ -163,12 +163,24 @@ async def warm_up(url: str, jobs: int, poll_s: float) -> Tally:
     return tally
 
 
-async def run_load(url: str, clients: int, seconds: float, poll_s: float, drain_s: float) -> tuple[Tally, float]:
-    tally = Tally()
+async def sample_memory(pids: dict[str, int], every_s: float, series: list[dict[str, Any]]) -> None:
+    started = time.monotonic()
+    while True:
+        series.append({"t_s": round(time.monotonic() - started, 1), **memory(pids)})
+        await asyncio.sleep(every_s)
+
+
+async def run_load(
+    url: str, clients: int, seconds: float, poll_s: float, drain_s: float, pids: dict[str, int]
+) -> tuple[Tally, float, list[dict[str, Any]]]:
+    """The clients, and the processes' RSS every 10 s while they run."""
+    tally, series = Tally(), []
+    sampler = asyncio.create_task(sample_memory(pids, 10.0, series))
     started = time.monotonic()
     stop_at, give_up_at = started + seconds, started + seconds + drain_s
     await asyncio.gather(*(client_loop(url, i, stop_at, give_up_at, poll_s, tally) for i in range(clients)))
-    return tally, started
+    sampler.cancel()
+    return tally, started, series
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -225,8 +237,10 @@ def main() -> int:
             raise RuntimeError(f"warm-up failed: {warm.errors}")
         rss["after warm-up"] = memory(pids)
 
-        tally, started = asyncio.run(run_load(url, args.clients, args.seconds, args.poll_s, args.drain_s))
+        tally, started, series = asyncio.run(run_load(url, args.clients, args.seconds, args.poll_s, args.drain_s, pids))
         finished = max(tally.done_at, default=time.monotonic())
+        rss["half-way"] = {k: v for k, v in min(series, key=lambda x: abs(x["t_s"] - args.seconds / 2)).items()
+                           if k != "t_s"}  # fmt: skip
         rss["at the end"] = memory(pids)
 
         # What the deployment itself says: every job succeeded, nothing waits in the broker.
@@ -255,6 +269,7 @@ def main() -> int:
                 "submit_p50_ms": round(percentile(tally.submit_s, 50) * 1e3, 2),
                 "submit_p99_ms": round(percentile(tally.submit_s, 99) * 1e3, 2),
                 "rss_mib": rss,
+                "rss_mib_every_10_s": series,
                 "load_average_at_end": round(os.getloadavg()[0], 2),
             }
         )
@@ -288,14 +303,16 @@ def print_table(r: dict[str, Any]) -> None:
     for name, value in rows:
         print(f"{name:<34} {value!s:>16}")
     stages = list(r["rss_mib"])
-    print(f"\n{'RSS MiB':<22}" + "".join(f"{s:>16}" for s in stages) + f"{'growth':>10}")
+    print(f"\n{'RSS MiB':<22}" + "".join(f"{s:>16}" for s in stages) + f"{'since warm':>12}{'since half':>12}")
     for name in r["rss_mib"][stages[-1]]:
         values = [r["rss_mib"][s].get(name) for s in stages]
         cells = "".join(f"{v:>16.1f}" if v is not None else f"{'-':>16}" for v in values)
-        base, end = values[1] if len(values) > 1 else values[0], values[-1]
-        growth = f"{end - base:>+10.1f}" if base is not None and end is not None else f"{'-':>10}"
-        print(f"{name:<22}{cells}{growth}")
-    print("(growth: end minus after warm-up, when each pool process has loaded the model)")
+        growths = ""
+        for base in (values[1], values[2]):
+            end = values[-1]
+            growths += f"{end - base:>+12.1f}" if base is not None and end is not None else f"{'-':>12}"
+        print(f"{name:<22}{cells}{growths}")
+    print("(the end minus after the warm-up, when each pool process has loaded the model; the end minus half-way)")
 
 
 if __name__ == "__main__":
