@@ -174,7 +174,7 @@ async def run_load(
     url: str, clients: int, seconds: float, poll_s: float, drain_s: float, pids: dict[str, int]
 ) -> tuple[Tally, float, list[dict[str, Any]]]:
     """The clients, and the processes' RSS every 10 s while they run."""
-    tally, series = Tally(), []
+    tally, series = Tally(), list[dict[str, Any]]()
     sampler = asyncio.create_task(sample_memory(pids, 10.0, series))
     started = time.monotonic()
     stop_at, give_up_at = started + seconds, started + seconds + drain_s
