@@ -40,6 +40,9 @@ from service.api.validation import (
 )
 from service.settings import Settings
 
+# Damaged TIFFs make Pillow warn about their EXIF before it refuses them; the refusal is what is tested.
+pytestmark = pytest.mark.filterwarnings("ignore:Corrupt EXIF data:UserWarning")
+
 SETTINGS = Settings(_env_file=None, max_pixels=64 * 64 * 4)  # type: ignore[call-arg]
 FAST = settings(max_examples=150, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
