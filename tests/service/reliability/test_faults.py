@@ -1,6 +1,6 @@
-"""Faults on real processes: a worker killed mid-sampling, Redis killed and restarted, an artefact volume that refuses
-writes, a job past its time limit, a job that kills its worker every time. Each ends with nothing lost, nothing done
-twice, and the queue moving on.
+"""Faults on real processes: a worker killed mid-sampling, Redis killed and restarted, every Redis connection cut, an
+artefact volume that refuses writes, a job past its time limit, a job that kills its worker every time. Each ends
+with nothing lost, nothing done twice, and the queue moving on.
 
 One deployment for the module (tests/service/reliability/conftest.py): gateway + two `celery worker` processes on a
 private redis-server with the append-only file on; visibility timeout 20 s, hard time limit 19 s (soft 14 s), at
@@ -139,6 +139,26 @@ def test_redis_restart_loses_nothing_and_the_queue_drains(fault_deployment: Faul
         wait_for(lambda: deployment.live_worker_count() == 2, 30, "both workers back on /readyz", 0.2)
         after = submit(client, steps=2)
         assert wait_job(client, after, {"succeeded", "failed"}, JOB_DONE_S)["status"] == "succeeded"
+
+
+def test_dropped_redis_connections_mid_job_the_job_completes_exactly_once(fault_deployment: FaultDeployment) -> None:
+    """A network blip: Redis stays up but every client connection to it is cut (CLIENT KILL), the consumers', the
+    workers' store connections and the gateway's, while a job samples."""
+    deployment = fault_deployment
+    with deployment.client() as client:
+        job_id = submit(client, steps=20)
+        wait_sampling(client, job_id)
+        finished_before = deployment.finished().get("succeeded", 0)
+        cut = deployment.store().execute_command("CLIENT", "KILL", "TYPE", "normal")
+        assert int(cut) >= 4  # two consumers, two workers' stores, the gateway, ...
+        done = wait_job(client, job_id, {"succeeded", "failed"}, JOB_DONE_S)
+        assert done["status"] == "succeeded", dump(done)
+        assert_valid_result(client, done)
+        wait_drained(deployment, VISIBILITY_TIMEOUT_S + 30)
+        assert deployment.record(job_id)["deliveries"] == "1"
+        assert deployment.finished().get("succeeded", 0) == finished_before + 1
+        assert deployment.all_logs().count(f"job {job_id} succeeded") == 1
+        wait_for(lambda: deployment.live_worker_count() == 2, 30, "both workers back on /readyz", 0.2)
 
 
 def _fill(volume: Path) -> Path:
