@@ -4,7 +4,6 @@
 #   docker compose -f docker/compose.yaml -f docker/compose.gpu.yaml up  # workers on NVIDIA GPUs
 # Workers on other hosts join by pointing MATE_BROKER_URL at this Redis and mounting the same artefact volume
 # (docs/SERVICE.md, "Scaling out").
-name: mate
 
 x-service-env: &service-env
   MATE_BROKER_URL: redis://redis:6379/0
