@@ -59,8 +59,14 @@ def train_command(
 ) -> None:
     """Train TARGET from PRESET on --data into --out (resumable; metrics in OUT/metrics.jsonl, model in
     OUT/checkpoint). Multi-GPU: torchrun --nproc-per-node N -m service.cli train ..."""
+    import contextlib
+    import signal
+
     from mate_engine.training.runner import run_training
 
+    # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
+    with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     overrides = {"batch_size": batch_size, "lr": lr, "resolution": resolution, "concat_reference": concat_reference}
     summary = run_training(
         target,

@@ -176,6 +176,11 @@ def _albedo_measures(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
     return {"ssim": ssim(p, true), "stats": stats_distance(p, true), "spectrum": spectrum_distance(p, true)}
 
 
+def _as_albedo(rect: Rectified) -> np.ndarray:
+    """The letterboxed rectified photo as the identity baseline takes it (outside the mask: the mean inside)."""
+    return identity_maps(*letterbox(rect)).albedo
+
+
 def _depth_accuracy(pred: np.ndarray, sample: EvalSample) -> dict[str, float]:
     """AbsRel and delta1 of the relative prediction after least-squares scale and shift, over the surface."""
     valid = sample.mask & (sample.depth > 0)
@@ -215,12 +220,12 @@ def evaluate(
             per_engine[name].append(scores)
             record[name] = scores
         truth = sample.truth.albedo
-        rect_rows["none"].append(_albedo_measures(letterbox(rectify_request(sample.request(None)))[0], truth))
+        rect_rows["none"].append(_albedo_measures(_as_albedo(rectify_request(sample.request(None))), truth))
         rect_rows["true depth"].append(
-            _albedo_measures(letterbox(rectify_request(sample.request(true_depth_as_relative(sample))))[0], truth)
+            _albedo_measures(_as_albedo(rectify_request(sample.request(true_depth_as_relative(sample)))), truth)
         )
         if depth is not None:
-            rect_rows["depth network"].append(_albedo_measures(letterbox(rect)[0], truth))
+            rect_rows["depth network"].append(_albedo_measures(_as_albedo(rect), truth))
             depth_rows.append(_depth_accuracy(depth, sample))
         records.append(record)
     rectification = {
@@ -279,7 +284,8 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
     lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
     if report.rectification:
         lines += [
-            "Rectification (the rectified photo taken as the albedo, against the true albedo):",
+            "Rectification (the rectified photo, letterboxed and filled as the identity baseline takes it, against the "
+            "true albedo):",
             "",
             "| rectification | SSIM ↑ | stats distance ↓ | spectrum distance ↓ |",
             "|---|---|---|---|",
