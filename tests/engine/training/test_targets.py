@@ -70,7 +70,8 @@ def test_codec_target(planes: TensorBank, tmp_path: Path) -> None:
     assert after < 0.8 * before
     train(CodecObjective(pool, preset), LoopConfig(steps=2, log_every=1), tmp_path, progress=False)
     codec, info = checkpoint.load_small_autoencoder(tmp_path / "checkpoint")
-    z = codec.encode(pool[:8])
+    with torch.no_grad():
+        z = codec.encode(pool[:8])
     assert abs(float(z.mean())) < 0.5 and 0.5 < float(z.std()) < 2.0  # calibrated to about unit variance
     assert info.kind == "codec"
 
