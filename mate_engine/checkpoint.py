@@ -8,8 +8,9 @@ Layout of one checkpoint folder (any kind: "diffusion", "codec", "depth"):
     MODEL_CARD.md      what it is, how it was made (the exact command), its numbers
 
 A diffusion checkpoint names its codec: {"kind": "small_autoencoder", "path": "codec"} (a codec checkpoint folder,
-relative to the diffusion folder or absolute) or {"kind": "sd_vae", "path": "/models/sd-v1-4/vae"} (a diffusers
-AutoencoderKL folder on disk). The shipped defaults live in mate_engine/weights/{diffusion,codec,depth}/.
+relative to the diffusion folder or absolute), {"kind": "sd_vae", "path": "/models/sd-v1-4/vae"} (a diffusers
+AutoencoderKL folder on disk) or {"kind": "space_to_depth", "factor": 4} (lossless, no weights). The shipped defaults
+live in mate_engine/weights/{diffusion,codec,depth}/.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from mate_engine.models.codec import (
     SDVAECodec,
     SmallAutoencoder,
     SmallAutoencoderConfig,
+    SpaceToDepthCodec,
     codec_preset,
 )
 from mate_engine.models.dual_unet import DualUNet, DualUNetConfig, PresetName, preset_config
@@ -204,6 +206,9 @@ def load_codec(reference: dict[str, Any], base: str | os.PathLike[str] | None = 
     """The codec a diffusion checkpoint names. Returns (codec, an identity string: sha256 of our codec's weights, or
     the SD VAE folder). A relative `path` is taken from `base` (the diffusion checkpoint folder)."""
     kind = reference.get("kind")
+    if kind == "space_to_depth":
+        factor = int(reference.get("factor", 4))
+        return SpaceToDepthCodec(factor), f"space_to_depth:{factor}"
     raw = reference.get("path")
     if not raw:
         raise InputError(f"the checkpoint's codec reference {reference} has no path", field="checkpoint")
@@ -215,7 +220,9 @@ def load_codec(reference: dict[str, Any], base: str | os.PathLike[str] | None = 
         return codec, info.sha256
     if kind == "sd_vae":
         return SDVAECodec.from_folder(path), str(path)
-    raise InputError(f"unknown codec kind {kind!r} (expected small_autoencoder or sd_vae)", field="checkpoint")
+    raise InputError(
+        f"unknown codec kind {kind!r} (expected small_autoencoder, sd_vae or space_to_depth)", field="checkpoint"
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -301,18 +308,24 @@ def save_random_checkpoint(
 ) -> Path:
     """A complete, loadable, random-init diffusion checkpoint (with its small codec in `folder/codec/`) for tests.
 
-    `preset` names the DualUNet layout, `codec` the SmallAutoencoder preset; `model_overrides` replace DualUNetConfig
-    fields (for example concat_reference=True). Returns `folder`. Its outputs are noise-like: for plumbing only."""
+    `preset` names the DualUNet layout, `codec` the SmallAutoencoder preset (or "space_to_depth"); `model_overrides`
+    replace DualUNetConfig fields (for example concat_reference=True). Returns `folder`. Its outputs are noise-like:
+    for plumbing only."""
     folder = Path(folder)
     torch.manual_seed(seed)
-    autoencoder = SmallAutoencoder(codec_preset(codec))
-    save_codec_checkpoint(folder / "codec", autoencoder, name=f"random-codec-{codec}", version=f"seed{seed}")
-    config = preset_config(preset, latent_channels=autoencoder.latent_channels, **model_overrides)
+    if codec == "space_to_depth":
+        lossless = SpaceToDepthCodec(4)
+        latent_channels, reference = lossless.latent_channels, lossless.reference()
+    else:
+        autoencoder = SmallAutoencoder(codec_preset(codec))
+        save_codec_checkpoint(folder / "codec", autoencoder, name=f"random-codec-{codec}", version=f"seed{seed}")
+        latent_channels, reference = autoencoder.latent_channels, {"kind": "small_autoencoder", "path": "codec"}
+    config = preset_config(preset, latent_channels=latent_channels, **model_overrides)
     model = DualUNet(config)
     save_diffusion_checkpoint(
         folder,
         model,
-        codec={"kind": "small_autoencoder", "path": "codec"},
+        codec=reference,
         name=f"random-{preset}",
         version=f"seed{seed}",
         reference_size=reference_size,

@@ -276,8 +276,12 @@ class ExtractionPipeline:
         with clock.stage("encoding"):
             image, mask = self.condition_tensors(rectified, options.reference_size or self.reference_size)
             z_c, latent_mask = encode_condition(self.codec, image, mask)
-        with clock.stage("sampling", options.steps):
             latent_edge = options.size // int(self.codec.downsample_factor)
+            concat_latent = None
+            if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
+                out_image, out_mask = self.condition_tensors(rectified, options.size)
+                concat_latent, _ = encode_condition(self.codec, out_image, out_mask)
+        with clock.stage("sampling", options.steps):
             latents = sample(
                 self.model,
                 z_c,
@@ -287,6 +291,7 @@ class ExtractionPipeline:
                 torch.Generator("cpu").manual_seed(options.seed),  # CPU noise: one seed, one result on any device
                 on_step=lambda i, n: clock.report("sampling", i, n),
                 should_cancel=should_cancel,
+                concat_latent=concat_latent,
             )
         with clock.stage("decoding"):
             tensors = self.decode(latents, options)

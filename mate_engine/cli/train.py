@@ -27,8 +27,9 @@ from mate_engine.cli.common import handles_input_errors
 )  # fmt: skip
 @click.option("--hdri", type=click.Path(file_okay=False, exists=True), default=None, help="HDRIs for render:N.")
 @click.option(
-    "--codec", "codec_dir", type=click.Path(file_okay=False, exists=True), default=None,
-    help="Diffusion: the frozen codec checkpoint (default: the shipped one).",
+    "--codec", "codec_dir", type=str, default=None,
+    help="Diffusion: a frozen codec checkpoint folder, or 'space_to_depth' for the lossless codec "
+    "(default: the preset's; tiny: space_to_depth, small: the shipped codec).",
 )  # fmt: skip
 @click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Per-process batch (default: preset's).")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Learning rate override.")

@@ -1,11 +1,14 @@
 """Latent codecs: images in [-1, 1] to latents and back (paper sec. 3.2: each map is encoded on its own).
 
-`Codec` is the interface; two implementations:
+`Codec` is the interface; three implementations:
 
 - `SDVAECodec`: a diffusers `AutoencoderKL` loaded from a local folder (the paper's frozen SD v1.4 VAE: 8x, 4 channels),
   deterministic (the posterior's mode), scaled by the folder's `scaling_factor`.
 - `SmallAutoencoder`: ours, a plain convolutional autoencoder (diffusers' `Encoder` / `Decoder` blocks, no attention so
   memory grows linearly with the image), 4x or 8x, deterministic; trained by `mate train --target codec`.
+- `SpaceToDepthCodec`: lossless and weightless, each f x f pixel block folded into channels (3 f^2 of them); the
+  `tiny` diffusion preset's codec, because a CPU-trained autoencoder blurs away the detail the maps are judged on
+  (docs/TRAINING.md).
 
 The material convention shared by training and inference lives here too: `encode_maps` / `decode_maps` (albedo 3
 channels, normal 3, roughness and height replicated to 3; the four latents concatenated on channels, 4 x C) and
@@ -188,6 +191,35 @@ class SmallAutoencoder(Codec):
 
     def reference(self) -> dict[str, Any]:
         return {"kind": "small_autoencoder"}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The lossless codec
+
+
+class SpaceToDepthCodec(Codec):
+    """Bx3xHxW -> Bx(3 f^2)x(H/f)x(W/f) by `pixel_unshuffle`, and back by `pixel_shuffle`: exact, no weights.
+
+    The diffusion model on it is a pixel-space model that runs at 1/f of the resolution; values stay in [-1, 1]
+    (the usual scale of pixel-space diffusion), so there is no shift or scale to fit."""
+
+    def __init__(self, factor: int = 4) -> None:
+        super().__init__()
+        if factor < 1:
+            raise ValueError(f"space_to_depth factor must be >= 1, got {factor}")
+        self.factor = factor
+        self.downsample_factor = factor
+        self.latent_channels = 3 * factor * factor
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        _check_image(x, self.factor)
+        return F.pixel_unshuffle(x, self.factor)  # Bx(3f^2)x(H/f)x(W/f)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        return F.pixel_shuffle(z, self.factor)  # Bx3xHxW
+
+    def reference(self) -> dict[str, Any]:
+        return {"kind": "space_to_depth", "factor": self.factor}
 
 
 def _check_image(x: torch.Tensor, factor: int) -> None:

@@ -122,8 +122,12 @@ def sample(
     generator: torch.Generator,
     on_step: StepCallback | None = None,
     should_cancel: CancelCheck | None = None,
+    concat_latent: torch.Tensor | None = None,  # 1xCxhxw: the condition encoded at the output's size, or None
 ) -> torch.Tensor:
-    """Sample the maps' latents, 1x(4C)xhxw, conditioned on the reference. Seeded by `generator` alone."""
+    """Sample the maps' latents, 1x(4C)xhxw, conditioned on the reference. Seeded by `generator` alone.
+
+    With `concat_reference`, the main U-Net also reads the condition aligned with its input: `concat_latent` when
+    given (exact), else the reference latent resized to the output's grid."""
     h, w = latent_size
     factor = model.config.downsample_factor
     if h % factor or w % factor:
@@ -143,6 +147,13 @@ def sample(
             return cond
         return ReferenceFeatures.cat([cond, model.encode_reference(torch.zeros_like(reference), None, t)])
 
+    aligned = None
+    if concat_latent is not None and model.config.concat_reference:
+        if tuple(concat_latent.shape[-2:]) != (h, w):
+            raise ValueError(f"concat_latent is {tuple(concat_latent.shape[-2:])}, the output latent {latent_size}")
+        aligned = concat_latent.to(device=device, dtype=dtype)
+        aligned = torch.cat([aligned, torch.zeros_like(aligned)]) if guided else aligned  # (un)conditional rows
+
     per_step = model.config.reference_mode == "per_step"
     cached = None if per_step else reference_features(None)
     one_window = settings.window is None or (h <= settings.window and w <= settings.window)
@@ -156,7 +167,9 @@ def sample(
             if should_cancel is not None and should_cancel():
                 raise Canceled(f"canceled at step {i} of {len(timesteps)}")
             features = reference_features(t) if per_step or cached is None else cached
-            concat = model.concat_condition(features, (h, w)) if model.config.concat_reference else None
+            concat = aligned
+            if concat is None and model.config.concat_reference:
+                concat = model.concat_condition(features, (h, w))
             shift = random_shift(generator, (h, w)) if settings.tileable else (0, 0)
             x = scheduler.scale_model_input(roll(latents, shift), t).to(dtype)
             concat = None if concat is None else roll(concat, shift)

@@ -47,7 +47,8 @@ def encode_bank(codec: Codec, bank: TensorBank, batch_size: int = 16) -> TensorB
     from tqdm import tqdm
 
     codec.eval()
-    device = next(codec.parameters()).device
+    first = next(codec.parameters(), None)  # a weightless codec (space_to_depth) runs where the data is
+    device = first.device if first is not None else torch.device("cpu")
     t = bank.tensors
     out: dict[str, list[torch.Tensor]] = {"latents": [], "cond": [], "cond_mask": []}
     for i in tqdm(range(0, len(bank), batch_size), desc="encode latents", leave=False):
@@ -63,6 +64,24 @@ def encode_bank(codec: Codec, bank: TensorBank, batch_size: int = 16) -> TensorB
         out["cond"].append(z_c.cpu())
         out["cond_mask"].append(m.cpu())
     return TensorBank({k: torch.cat(v) for k, v in out.items()})
+
+
+def random_crop(batch: Batch, size: int, generator: torch.Generator) -> Batch:
+    """The same random size x size window of every tensor of one sample (maps, condition, mask stay aligned), a
+    window per sample; size 0 or at least the latent's edge: the batch as it is. Tensors BxCxhxw."""
+    h, w = batch["latents"].shape[-2:]
+    if size <= 0 or (size >= h and size >= w):
+        return batch
+    size_y, size_x = min(size, h), min(size, w)
+    b = batch["latents"].shape[0]
+    ys = torch.randint(h - size_y + 1, (b,), generator=generator).tolist()
+    xs = torch.randint(w - size_x + 1, (b,), generator=generator).tolist()
+    return {
+        key: torch.stack(
+            [x[i, :, y0 : y0 + size_y, x0 : x0 + size_x] for i, (y0, x0) in enumerate(zip(ys, xs, strict=True))]
+        )
+        for key, x in batch.items()
+    }
 
 
 class DiffusionObjective(Objective):
@@ -92,7 +111,8 @@ class DiffusionObjective(Objective):
         self.codec.to(device)
 
     def batch(self, step: int, generator: torch.Generator, device: str) -> Batch:
-        return self.latents.draw(self.preset.batch_size, generator, device)
+        batch = self.latents.draw(self.preset.batch_size, generator, device)
+        return random_crop(batch, self.preset.latent_crop, generator)
 
     def loss(self, model: nn.Module, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         x0, cond, cond_mask = batch["latents"], batch["cond"], batch["cond_mask"]

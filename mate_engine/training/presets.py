@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 Target = Literal["codec", "depth", "diffusion"]
@@ -32,6 +32,9 @@ class TrainPreset:
     ema_decay: float = 0.999
     cond_dropout: float = 0.1  # diffusion: fraction of samples trained with a zeroed reference (for guidance)
     concat_reference: bool = False  # diffusion: also concatenate the condition latent to the main input
+    codec: str = "trained"  # diffusion: "trained" (the `--target codec` autoencoder) or "space_to_depth" (lossless)
+    latent_crop: int = 0  # diffusion: train on random crops of this many latent cells a side (0: whole frames)
+    model_overrides: dict[str, Any] = field(default_factory=dict)  # DualUNetConfig fields over the model preset
     log_every: int = 10
     save_every: int = 250
     sample_every: int = 500
@@ -52,22 +55,32 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
     ("depth", "small"): TrainPreset("depth", "small", "small", 256, 16, 30_000, 3e-4),
     ("depth", "paper"): TrainPreset("depth", "paper", "small", 384, 32, 100_000, 2e-4),
     # -- diffusion: the dual-branch denoiser --------------------------------------------------------------------------
-    # tiny: a higher rate than the paper's, since the CPU budget is a few thousand steps rather than 400k.
-    # It also concatenates the condition latent to the main input: with a few thousand CPU steps the KV injection
-    # alone barely starts to carry the condition (docs/TRAINING.md); the paper preset keeps the paper's design.
+    # tiny, sized so that about 10k steps fit in an hour of this 2-core CPU (docs/TRAINING.md has the numbers):
+    # - the lossless space-to-depth codec (4x, 48 channels a map): the CPU-trained autoencoder blurs held-out maps
+    #   more than the baselines' own error, so no model on its latents could beat them;
+    # - the condition also concatenated to the main input: within a CPU budget the KV injection alone barely starts
+    #   to carry the condition; the small and paper presets keep the paper's design;
+    # - 64 px crops (16x16 latents) of 128 px frames, a 64-wide first level (it emits 4 x 48 channels), the DDPM
+    #   linear noise schedule (the usual one for pixel-space diffusion), a higher rate than the paper's.
     ("diffusion", "tiny"): TrainPreset(
         "diffusion",
         "tiny",
         "tiny",
         128,
-        8,
-        4000,
-        3e-4,
+        16,
+        10_000,
+        4e-4,
         warmup_steps=200,
         ema_decay=0.999,
         concat_reference=True,
-        save_every=100,
-        sample_every=500,
+        codec="space_to_depth",
+        latent_crop=16,
+        model_overrides={
+            "block_out_channels": (64, 64, 64),
+            "schedule": {"beta_schedule": "linear", "beta_start": 0.0001, "beta_end": 0.02},
+        },
+        save_every=250,
+        sample_every=1000,
     ),
     ("diffusion", "small"): TrainPreset("diffusion", "small", "small", 256, 16, 100_000, 1e-4, sample_every=2000),
     ("diffusion", "paper"): TrainPreset(

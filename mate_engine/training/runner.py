@@ -191,27 +191,39 @@ def diffusion_objective(
     hdri: str | None,
     codec_dir: str | None,
 ) -> Objective:
-    from mate_engine import checkpoint
     from mate_engine.models.dual_unet import preset_config
     from mate_engine.training.diffusion_objective import DiffusionObjective
 
-    codec_path = Path(codec_dir) if codec_dir else checkpoint.DEFAULT_WEIGHTS_DIR / "codec"
-    codec, codec_info = checkpoint.load_small_autoencoder(codec_path)
+    codec, reference, codec_id = diffusion_codec(codec_dir, preset)
     config = preset_config(
         preset.model_preset,  # type: ignore[arg-type]
-        latent_channels=codec.latent_channels,
+        **{**preset.model_overrides, "latent_channels": codec.latent_channels},
         concat_reference=preset.concat_reference,
     )
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
-    key = _cache_key(
-        data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed, codec=codec_info.sha256
-    )
+    key = _cache_key(data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed, codec=codec_id)
     latents = cached_bank(
         run, "latents", key, lambda: diffusion_latents(samples, n, preset.resolution, geometry_rectifier, codec)
     )
     pixels = diffusion_pixels(samples, list(range(min(3, n))), preset.resolution, geometry_rectifier)
-    reference = {"kind": "small_autoencoder", "path": str(codec_path.resolve())}
     return DiffusionObjective(latents, preset, config, codec, pixels, reference)
+
+
+def diffusion_codec(codec_dir: str | None, preset: TrainPreset) -> tuple[Any, dict[str, Any], str]:
+    """The frozen codec the diffusion model trains on: (codec, its reference for the checkpoint, an identity for the
+    latent cache). `codec_dir`: a codec checkpoint folder or "space_to_depth"; None: the preset's choice."""
+    from mate_engine import checkpoint
+    from mate_engine.models.codec import SpaceToDepthCodec
+
+    choice = codec_dir or ("space_to_depth" if preset.codec == "space_to_depth" else None)
+    if choice == "space_to_depth":
+        lossless = SpaceToDepthCodec(4)
+        return lossless, lossless.reference(), "space_to_depth:4"
+    codec_path = Path(choice) if choice else checkpoint.DEFAULT_WEIGHTS_DIR / "codec"
+    if not codec_path.is_dir():
+        raise InputError(f"--codec {choice!r} is neither a codec checkpoint folder nor 'space_to_depth'", "codec")
+    codec, info = checkpoint.load_small_autoencoder(codec_path)
+    return codec, {"kind": "small_autoencoder", "path": str(codec_path.resolve())}, info.sha256
 
 
 def run_training(

@@ -15,6 +15,7 @@ from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.maps import read_material_zip, write_material_zip
+from mate_engine.models.codec import encode_condition
 from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
 from tests.engine.models.test_codec import tiny_vae_folder
 
@@ -161,3 +162,23 @@ def test_codec_override_with_an_sd_vae_folder(checkpoint: Path, tmp_path: Path) 
     assert pipe.size_multiple == 2 * 4 and pipe.codec_id == str(vae)
     result = pipe.run(request(), ExtractOptions(size=24, steps=1))
     assert result.maps.size == (24, 24) and result.info.model["codec"] == str(vae)
+
+
+def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
+    """With concat_reference the main U-Net reads the photo encoded at the output's size, not an upsampled latent."""
+    folder = C.save_random_checkpoint(tmp_path / "s2d", codec="space_to_depth", concat_reference=True)
+    pipe = ExtractionPipeline.load(folder)
+    inputs: list[torch.Tensor] = []
+    hook = pipe.model.main.register_forward_hook(lambda m, a, o: inputs.append(a[0].detach().clone()))
+    try:
+        result = pipe.run(request(), ExtractOptions(size=64, steps=1, reference_size=32, tileable=False))
+    finally:
+        hook.remove()
+    assert result.maps.size == (64, 64)
+    image, mask = pipe.condition_tensors(result.rectified, 64)  # 1x3x64x64, 1x1x64x64
+    expected, _ = encode_condition(pipe.codec, image, mask)  # 1x48x16x16
+    seen = inputs[0][:, pipe.model.config.map_channels :]  # the concatenated condition
+    assert seen.shape == expected.shape and torch.allclose(seen, expected)
+    z_ref, _ = encode_condition(pipe.codec, *pipe.condition_tensors(result.rectified, 32))  # 1x48x8x8
+    upsampled = torch.nn.functional.interpolate(z_ref, size=(16, 16), mode="bilinear", align_corners=False)
+    assert not torch.allclose(seen, upsampled, atol=1e-2)  # what the pipeline did before: a blurred condition

@@ -8,11 +8,13 @@ import pytest
 import torch
 from diffusers import AutoencoderKL
 
+from mate_engine.checkpoint import load_codec
 from mate_engine.errors import InputError
 from mate_engine.models.codec import (
     MapTensors,
     SDVAECodec,
     SmallAutoencoder,
+    SpaceToDepthCodec,
     codec_preset,
     decode_maps,
     encode_condition,
@@ -105,3 +107,20 @@ def test_condition_ignores_pixels_outside_the_mask() -> None:
         z3, _ = encode_condition(codec, image, torch.ones_like(mask))
     assert torch.equal(z1, z2) and not torch.allclose(z1, z3)
     assert m1.shape == (1, 1, 8, 8) and m1[0, 0, 4, 4] == 1 and m1[0, 0, 0, 0] == 0
+
+
+def test_space_to_depth_codec_is_exact_and_named_in_checkpoints() -> None:
+    codec = SpaceToDepthCodec(4)
+    x = torch.rand(2, 3, 16, 24) * 2 - 1
+    z = codec.encode(x)
+    assert z.shape == (2, 48, 4, 6) and codec.latent_channels == 48 and codec.downsample_factor == 4
+    assert torch.equal(codec.decode(z), x)  # lossless, bit for bit
+    # a latent cell holds exactly its 4x4 pixel block: moving one pixel changes one cell only
+    y = x.clone()
+    y[0, 1, 5, 9] += 0.5
+    changed = (codec.encode(y) != z).any(dim=1)  # 2x4x6
+    assert changed.sum() == 1 and bool(changed[0, 1, 2])
+    loaded, identity = load_codec(codec.reference())
+    assert isinstance(loaded, SpaceToDepthCodec) and loaded.factor == 4 and identity == "space_to_depth:4"
+    with pytest.raises(ValueError, match="multiple"):
+        codec.encode(torch.zeros(1, 3, 18, 16))

@@ -5,16 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from mate_engine import checkpoint
+from mate_engine.errors import InputError
 from mate_engine.models.codec import SmallAutoencoder, codec_preset
 from mate_engine.models.depth_net import BuiltinDepthProvider, load_depth_net
 from mate_engine.models.dual_unet import preset_config
 from mate_engine.training.codec_objective import CodecObjective, codec_images
 from mate_engine.training.data import TensorBank
 from mate_engine.training.depth_objective import DepthObjective
-from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
+from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank, random_crop
 from mate_engine.training.loop import LoopConfig, Objective, train
 from mate_engine.training.losses import scale_shift_invariant_loss
 from mate_engine.training.presets import get_preset
@@ -103,3 +105,30 @@ def test_diffusion_target(planes: TensorBank, tmp_path: Path) -> None:
     codec, _ = checkpoint.load_codec(info.config["codec"], tmp_path / "run" / "checkpoint")
     assert codec.latent_channels == model.config.latent_channels
     assert (tmp_path / "run" / "samples" / "step_000002.png").is_file()
+
+
+def test_random_crop_keeps_maps_and_condition_aligned() -> None:
+    b, h = 3, 8
+    grid = torch.arange(h * h, dtype=torch.float32).view(1, 1, h, h).expand(b, 1, h, h)
+    batch = {"latents": grid.repeat(1, 4, 1, 1), "cond": grid.repeat(1, 2, 1, 1) + 1000, "cond_mask": grid.clone()}
+    out = random_crop(batch, 4, torch.Generator().manual_seed(3))
+    assert out["latents"].shape == (b, 4, 4, 4) and out["cond"].shape == (b, 2, 4, 4)
+    for i in range(b):
+        origin = out["cond_mask"][i, 0]
+        assert torch.equal(out["latents"][i, 0], origin) and torch.equal(out["cond"][i, 1], origin + 1000)
+        y0, x0 = divmod(int(origin[0, 0]), h)
+        assert torch.equal(origin, grid[0, 0, y0 : y0 + 4, x0 : x0 + 4])  # a true window of the frame
+    offsets = {int(out["cond_mask"][i, 0, 0, 0]) for i in range(b)}
+    assert len(offsets) > 1  # a window per sample
+    assert random_crop(batch, 0, torch.Generator()) is batch and random_crop(batch, 8, torch.Generator()) is batch
+
+
+def test_tiny_preset_trains_on_the_lossless_codec(planes: TensorBank, tmp_path: Path) -> None:
+    from mate_engine.training.runner import diffusion_codec
+
+    preset = get_preset("diffusion", "tiny")
+    codec, reference, identity = diffusion_codec(None, preset)
+    assert reference == {"kind": "space_to_depth", "factor": 4} and identity == "space_to_depth:4"
+    assert codec.latent_channels == 48
+    with pytest.raises(InputError, match="space_to_depth"):
+        diffusion_codec(str(tmp_path / "missing"), preset)
