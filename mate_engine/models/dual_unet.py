@@ -63,6 +63,8 @@ class DualUNetConfig:
     reference_timestep: int = 0  # the timestep the reference runs at in cached mode
     concat_reference: bool = False  # also concatenate the (resized) condition latent to the main U-Net's input
     mask_attention: bool = True  # bias injected attention by log(mask) so masked-out reference tokens are ignored
+    skip_connection: bool = False  # output eps = c_skip(t) x_t + c_out(t) F, F the main U-Net (see `precondition`)
+    data_std: float = 0.5  # sigma_data of that preconditioning: the spread of the clean latents
     schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
 
     def __post_init__(self) -> None:
@@ -332,6 +334,27 @@ def _transformer_blocks(unet: nn.Module) -> Iterator[tuple[str, BasicTransformer
             yield name, module
 
 
+def _alphas_cumprod(schedule: NoiseScheduleConfig) -> torch.Tensor:
+    """abar_t of the training noise process, T float32 (diffusers computes the betas, as the samplers do)."""
+    from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
+
+    scheduler = DDPMScheduler(
+        num_train_timesteps=schedule.num_train_timesteps,
+        beta_start=schedule.beta_start,
+        beta_end=schedule.beta_end,
+        beta_schedule=schedule.beta_schedule,
+    )
+    return scheduler.alphas_cumprod.to(torch.float32)
+
+
+def _lookup(table: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """table[t] for integer or fractional timesteps (some samplers step between training timesteps): B."""
+    position = t.float().clamp(0, table.shape[0] - 1)
+    low = position.floor().long()
+    high = (low + 1).clamp_max(table.shape[0] - 1)
+    return torch.lerp(table[low], table[high], position - low.float())
+
+
 class DualUNet(nn.Module):
     """Reference + main U-Net with KV injection.
 
@@ -360,6 +383,7 @@ class DualUNet(nn.Module):
             }
         )
         self.pruned_prefixes = self._strip_reference()
+        self._alphas_cumprod = _alphas_cumprod(config.schedule)  # T, float32, for the preconditioning
         self.reference.set_attn_processor(
             {f"{path}.attn1.processor": CaptureProcessor(self._bank, path) for path in self.block_paths[:-1]}
         )
@@ -466,7 +490,22 @@ class DualUNet(nn.Module):
             out: torch.Tensor = self.main(x, t, encoder_hidden_states=None).sample
         finally:
             self._bank.injecting = None
-        return out
+        return self.precondition(noisy, t, out) if self.config.skip_connection else out
+
+    def precondition(self, noisy: torch.Tensor, t: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
+        """eps = c_skip x_t + c_out F: Karras et al. 2022's preconditioning (EDM, sec. 5) written for a noise output.
+
+        With sigma^2 = (1 - abar) / abar and x = x_t / sqrt(abar), EDM's denoiser D = c_skip' x + c_out' F gives
+        eps = (x - D) / sigma = sigma / (sigma^2 + s^2) x - s / sqrt(sigma^2 + s^2) F (s = data_std; the sign of F is
+        free). Why: at high noise eps is almost x_t itself, and a U-Net whose first level is narrower than its input
+        (the 192 channels of the lossless codec) cannot copy its input through; the skip term does that copy, so F
+        only carries what is predictable (the maps), scaled to about unit variance. Shapes: Bx(4C)xhxw, t B."""
+        abar = _lookup(self._alphas_cumprod.to(noisy.device), t).view(-1, 1, 1, 1)  # Bx1x1x1
+        sigma2 = (1 - abar) / abar
+        s2 = self.config.data_std**2
+        c_skip = sigma2.sqrt() / (sigma2 + s2) / abar.sqrt()  # on x_t (= sqrt(abar) x)
+        c_out = self.config.data_std / (sigma2 + s2).sqrt()
+        return (c_skip * noisy.float() + c_out * net.float()).to(net.dtype)
 
     def forward(
         self,

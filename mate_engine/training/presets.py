@@ -77,10 +77,11 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
         latent_crop=16,
         model_overrides={
             "block_out_channels": (64, 64, 64),
+            "skip_connection": True,  # the first level (64) is narrower than the input (192): see DualUNet
             "schedule": {"beta_schedule": "linear", "beta_start": 0.0001, "beta_end": 0.02},
         },
         save_every=250,
-        sample_every=1000,
+        sample_every=500,
     ),
     ("diffusion", "small"): TrainPreset("diffusion", "small", "small", 256, 16, 100_000, 1e-4, sample_every=2000),
     ("diffusion", "paper"): TrainPreset(

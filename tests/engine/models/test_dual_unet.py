@@ -10,6 +10,7 @@ from diffusers.models.attention_processor import Attention, AttnProcessor2_0
 from mate_engine.models.dual_unet import (
     DualUNet,
     DualUNetConfig,
+    NoiseScheduleConfig,
     ReferenceFeatures,
     injected_attention,
     mask_bias,
@@ -197,3 +198,27 @@ def test_config_roundtrip_and_preset_sizes() -> None:
         paper = DualUNet(preset_config("paper"))
     assert 30e6 < small["main"] < 40e6 and 30e6 < small["reference"] < 40e6
     assert paper.config.block_out_channels == (256, 512, 1024, 1024)
+
+
+def test_skip_connection_copies_the_input_at_high_noise_and_fades_at_low_noise() -> None:
+    """With F = 0 (a zeroed output conv) the preconditioned prediction is c_skip x_t: about x_t where the input is
+    almost all noise, and small where it is almost clean; F enters with c_out from about 0 to about 1."""
+    schedule = NoiseScheduleConfig(beta_schedule="linear", beta_start=0.0001, beta_end=0.02)  # the tiny preset's
+    config = DualUNetConfig(skip_connection=True, data_std=0.5, schedule=schedule)
+    model = DualUNet(config).eval()
+    torch.nn.init.zeros_(model.main.conv_out.weight)
+    torch.nn.init.zeros_(model.main.conv_out.bias)
+    noisy = torch.randn(2, config.map_channels, 8, 8)
+    with torch.no_grad():
+        features = model.encode_reference(torch.randn(2, config.latent_channels, 8, 8))
+        high = model.denoise(noisy, 999, features)
+        low = model.denoise(noisy, 0, features)
+        between = model.denoise(noisy, torch.tensor([499.5, 499.5]), features)
+        a, b = model.denoise(noisy, 499, features), model.denoise(noisy, 500, features)
+    assert torch.allclose(high, noisy, rtol=1e-3, atol=1e-3)
+    assert float(low.abs().mean() / noisy.abs().mean()) < 0.05
+    assert torch.allclose(between, (a + b) / 2, atol=1e-4)  # fractional timesteps interpolate abar
+    net = torch.ones(1, config.map_channels, 4, 4)
+    zero = torch.zeros_like(net)
+    c_out = [float(model.precondition(zero, torch.tensor([t]), net).mean()) for t in (0, 999)]
+    assert c_out[0] > 0.99 and c_out[1] < 0.01
