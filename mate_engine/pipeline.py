@@ -79,8 +79,8 @@ def resolve_device(device: str | None) -> torch.device:
 
 
 def _depth_provider(depth_model: str | os.PathLike[str] | None) -> Any:
-    """A depth provider from a folder (a transformers depth model) or a registered name ("builtin")."""
-    if depth_model is None or str(depth_model) == "":
+    """A depth provider from a folder (a transformers depth model) or a registered name ("builtin"); "none": none."""
+    if depth_model is None or str(depth_model) in ("", "none"):
         return None
     from mate_engine.geometry.depth import make_depth_provider
 

@@ -39,7 +39,8 @@ class Settings(BaseSettings):
     artifact_dir: Path = Path("data/service")  # <job id>/ folders: inputs, result.zip, map previews
     api_keys: Annotated[list[str], NoDecode] = Field(default_factory=list)  # comma-separated; empty = no auth
     cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)  # comma-separated; "*" allows all
-    depth_model: Path | None = None  # a local folder with a transformers depth model (Depth Anything V2, ...)
+    # a transformers depth model folder (Depth Anything V2, ...), "builtin" or "none"; unset = "builtin"
+    depth_model: Path | None = None
     checkpoint: Path | None = None  # a local checkpoint folder; None = the shipped default weights
 
     # --- Limits that keep bad input away from the workers

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -84,10 +85,20 @@ def output_png(path: str) -> str:
     return path
 
 
+def depth_model_option(fn: F) -> F:
+    """--depth-model: $MATE_DEPTH_MODEL, else the built-in network; 'none' turns depth estimation off."""
+    return click.option(
+        "--depth-model",
+        default=lambda: os.environ.get("MATE_DEPTH_MODEL") or "builtin",
+        help="Folder of a transformers depth model (e.g. Depth Anything V2), 'builtin' (our small network) or 'none' "
+        "[default: $MATE_DEPTH_MODEL, else builtin].",
+    )(fn)
+
+
 def load_depth_provider(spec: str | None) -> Any:
-    """The depth provider named by --depth-model / MATE_DEPTH_MODEL (None: none). The built-in network registers
-    itself as "builtin" when its module is importable (it lives above geometry, so only the CLI can import it)."""
-    if not spec:
+    """The depth provider named by --depth-model / MATE_DEPTH_MODEL (None or 'none': none). The built-in network
+    registers itself as "builtin" when its module is importable (it lives above geometry: only the CLI imports it)."""
+    if not spec or spec == "none":
         return None
     from mate_engine.geometry.depth import make_depth_provider
 

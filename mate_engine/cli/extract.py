@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from mate_engine.cli.common import handles_input_errors, region_options
+from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
 from mate_engine.errors import InputError
 
 STAGES = ("rectifying", "encoding", "sampling", "decoding", "packaging")
@@ -63,11 +63,7 @@ def output_zip(path: str) -> str:
     default=None,
     help="Codec folder replacing the checkpoint's (e.g. the 'vae' folder of Stable Diffusion v1.4 on disk).",
 )
-@click.option(
-    "--depth-model",
-    default=lambda: os.environ.get("MATE_DEPTH_MODEL") or None,
-    help="Folder of a transformers depth model (e.g. Depth Anything V2), or 'builtin' [default: $MATE_DEPTH_MODEL].",
-)
+@depth_model_option
 @click.option("--d-shift", default="auto", show_default=True, help="Depth shift on [0, 1] depth, or 'auto'.")
 @handles_input_errors
 def extract_command(

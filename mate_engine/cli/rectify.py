@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import os
-
 import click
 
-from mate_engine.cli.common import handles_input_errors, region_options
+from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
 
 
 @click.command("rectify")
@@ -23,11 +21,7 @@ from mate_engine.cli.common import handles_input_errors, region_options
 @click.option(
     "--fov", "fov_deg", type=float, default=None, help="Horizontal field of view in degrees [default: EXIF, else 55]."
 )
-@click.option(
-    "--depth-model",
-    default=lambda: os.environ.get("MATE_DEPTH_MODEL") or None,
-    help="Folder of a transformers depth model (e.g. Depth Anything V2), or 'builtin' [default: $MATE_DEPTH_MODEL].",
-)
+@depth_model_option
 @handles_input_errors
 def rectify_command(
     image: str,

@@ -77,7 +77,11 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
         latent_crop=16,
         model_overrides={
             "block_out_channels": (64, 64, 64),
-            "skip_connection": True,  # the first level (64) is narrower than the input (192): see DualUNet
+            # The first level (64) is narrower than the input (192), so the U-Net cannot copy noise through: the
+            # skip term does (DualUNet.precondition). A small data_std leans it toward predicting the clean maps, so
+            # little noise leaks into samples (at most data_std / 2; 0.25 at EDM's 0.5, measured as grain).
+            "skip_connection": True,
+            "data_std": 0.1,
             "schedule": {"beta_schedule": "linear", "beta_start": 0.0001, "beta_end": 0.02},
         },
         save_every=250,

@@ -66,15 +66,15 @@ def pipeline(settings: Settings) -> ExtractionPipeline:
 
 
 def _depth_kwargs(settings: Settings) -> dict[str, Any]:
-    """The depth provider folder, when the pipeline's `load` takes one."""
-    if settings.depth_model is None:
-        return {}
+    """The depth provider (MATE_DEPTH_MODEL, else the built-in network), when the pipeline's `load` takes one."""
     import inspect
 
     from mate_engine.pipeline import ExtractionPipeline
 
     if "depth_model" in inspect.signature(ExtractionPipeline.load).parameters:
-        return {"depth_model": settings.depth_model}
+        return {"depth_model": settings.depth_model or "builtin"}
+    if settings.depth_model is None:
+        return {}
     log.warning("MATE_DEPTH_MODEL is set but this engine's pipeline takes no depth model; ignored")
     return {}
 

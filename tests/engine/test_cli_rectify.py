@@ -70,10 +70,18 @@ def test_rectify_relative_tiff_auto_and_mask(scene_files: dict[str, Path], tmp_p
 
 def test_no_depth_falls_back_to_none_with_a_note(scene_files: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "r.png"
-    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120")
+    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120", "--depth-model", "none")
     assert result.exit_code == 0, result.output
     assert "no depth available: --rectify auto fell back to none" in result.stderr
     assert cv2.imread(str(out), cv2.IMREAD_UNCHANGED).shape[:2] == (100, 130)
+
+
+def test_depth_comes_from_the_builtin_network_by_default(scene_files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "r.png"
+    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120")
+    assert result.exit_code == 0, result.output
+    assert "depth estimated by builtin" in result.stderr and ", depth, d_shift" in result.stderr
+    assert out.is_file()
 
 
 def test_quad_mode(scene_files: dict[str, Path], tmp_path: Path) -> None:
@@ -96,7 +104,7 @@ def test_quad_mode(scene_files: dict[str, Path], tmp_path: Path) -> None:
         (["--d-shift", "-1"], "d_shift:"),
         (["--fov", "200"], "fov:"),
         (["--rectify", "quad"], "rectify:"),
-        (["--rectify", "depth"], "depth:"),
+        (["--rectify", "depth", "--depth-model", "none"], "depth:"),
         (["--depth-model", "{text}"], "depth_model:"),
     ],
 )
