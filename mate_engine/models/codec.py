@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mate_engine.errors import InputError
+from mate_engine.models.config_io import config_from_dict, config_to_dict
 
 # ---------------------------------------------------------------------------------------------------------------
 # The interface
@@ -125,16 +126,11 @@ class SmallAutoencoderConfig:
         return 2 ** (len(self.block_out_channels) - 1)
 
     def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["block_out_channels"] = list(self.block_out_channels)
-        return data
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SmallAutoencoderConfig:
-        unknown = set(data) - {f.name for f in fields(cls)}
-        if unknown:
-            raise ValueError(f"unknown SmallAutoencoderConfig fields: {sorted(unknown)}")
-        return cls(**data)
+        return config_from_dict(cls, data)
 
 
 def codec_preset(name: str) -> SmallAutoencoderConfig:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import torch
@@ -33,6 +33,8 @@ from diffusers import UNet2DConditionModel
 from diffusers.models.attention import BasicTransformerBlock
 from diffusers.models.attention_processor import Attention, AttnProcessor2_0
 from torch import nn
+
+from mate_engine.models.config_io import config_from_dict, config_to_dict
 
 ReferenceMode = Literal["cached", "per_step"]
 PresetName = Literal["tiny", "small", "paper"]
@@ -88,17 +90,11 @@ class DualUNetConfig:
         return 2 ** (len(self.block_out_channels) - 1)
 
     def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["block_out_channels"] = list(self.block_out_channels)
-        return data
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DualUNetConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown DualUNetConfig fields: {sorted(unknown)}")
-        return cls(**data)
+        return config_from_dict(cls, data)
 
 
 def preset_config(name: PresetName, **overrides: Any) -> DualUNetConfig:
