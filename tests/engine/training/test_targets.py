@@ -132,3 +132,23 @@ def test_tiny_preset_trains_on_the_lossless_codec(planes: TensorBank, tmp_path: 
     assert codec.latent_channels == 48
     with pytest.raises(InputError, match="space_to_depth"):
         diffusion_codec(str(tmp_path / "missing"), preset)
+
+
+def test_the_tiny_preset_as_shipped_lowers_its_loss(planes: TensorBank) -> None:
+    """The tiny preset's own layout (lossless codec, skip preconditioning, its schedule), not a test-sized one."""
+    from mate_engine.training.runner import diffusion_codec
+
+    preset = get_preset("diffusion", "tiny", batch_size=4)
+    codec, reference, _ = diffusion_codec(None, preset)
+    pixels = TensorBank(
+        {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
+    )
+    latents = encode_bank(codec, pixels)
+    config = preset_config(
+        "tiny", **{**preset.model_overrides, "latent_channels": 48}, concat_reference=preset.concat_reference
+    )
+    assert config.skip_connection and config.schedule.beta_schedule == "linear"
+    torch.manual_seed(0)
+    objective = DiffusionObjective(latents, preset, config, codec, pixels, reference)
+    before, after = fixed_batch_loss_drops(objective, steps=10, lr=1e-3)
+    assert after < 0.8 * before
