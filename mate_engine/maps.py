@@ -8,8 +8,10 @@ In memory every map is float32 NumPy, H x W (x C), with one convention each:
 - height     HxW in [0, 1], 0 = lowest (relative height, no physical scale)
 - metalness  HxW in [0, 1] or None
 
-On disk: 8-bit sRGB albedo, 8-bit `n * 0.5 + 0.5` normal, 8-bit linear roughness, 16-bit height. Every file is
-written to a temporary name beside its target and renamed, so a reader never sees half a file.
+On disk: 8-bit sRGB albedo, 8-bit (or, on request, 16-bit) `n * 0.5 + 0.5` normal, 8-bit linear roughness,
+16-bit height, 8-bit ambient occlusion computed from the height (`ambient_occlusion`), and glTF's packed ORM texture
+(R occlusion, G roughness, B metalness). Every file is written to a temporary name beside its target and renamed, so
+a reader never sees half a file.
 """
 
 from __future__ import annotations
@@ -36,6 +38,16 @@ from mate_engine.errors import InputError
 NormalConvention = Literal["opengl", "directx"]
 MAP_NAMES = ("albedo", "normal", "roughness", "height")
 MATERIAL_FORMAT = "mate-material/1"
+
+# How a viewer shows the maps, recorded in material.json and the glTF (the maps themselves do not change).
+NORMAL_BITS = (8, 16)  # normal.png's bit depth
+DEFAULT_NORMAL_BITS = 8
+NORMAL_STRENGTH_RANGE = (0.0, 10.0)  # glTF normalTexture.scale, three.js normalScale
+DEFAULT_NORMAL_STRENGTH = 1.0
+# The relief from height 0 to 1 as a fraction of the material's width (three.js displacementScale on a unit quad);
+# 0.02 is 2 cm on a 1 m sample, about what a stone wall or a floor shows.
+HEIGHT_SCALE_RANGE = (0.0, 1.0)
+DEFAULT_HEIGHT_SCALE = 0.02
 
 
 @dataclass
@@ -119,9 +131,12 @@ def convert_normal_convention(n: np.ndarray, src: NormalConvention, dst: NormalC
     return out
 
 
-def encode_normal(n: np.ndarray) -> np.ndarray:
-    """Unit vectors (HxWx3, [-1, 1]) -> 8-bit RGB `n * 0.5 + 0.5`."""
-    return np.round((np.clip(n, -1, 1) * 0.5 + 0.5) * 255).astype(np.uint8)
+def encode_normal(n: np.ndarray, bits: int = 8) -> np.ndarray:
+    """Unit vectors (HxWx3, [-1, 1]) -> 8- or 16-bit RGB `n * 0.5 + 0.5` (uint8 or uint16)."""
+    if bits not in NORMAL_BITS:
+        raise ValueError(f"normal bits must be 8 or 16, got {bits}")
+    top, dtype = (255.0, np.uint8) if bits == 8 else (65535.0, np.uint16)
+    return np.round((np.clip(n, -1, 1) * 0.5 + 0.5) * top).astype(dtype)
 
 
 def decode_normal(rgb: np.ndarray) -> np.ndarray:
@@ -148,6 +163,71 @@ def normal_from_height(height: np.ndarray, strength: float = 1.0, wrap: bool = T
     # Image rows grow downward but OpenGL +Y points up the image, hence +dy for the Y component.
     n = np.stack([-dx * scale, dy * scale, np.ones_like(h)], axis=-1)
     return normalize_normals(n)
+
+
+AO_DIRECTIONS = 8
+AO_RADIUS = 1.0 / 16.0  # the farthest occluder looked for, as a fraction of the map's larger side
+
+
+def ambient_occlusion(
+    height: np.ndarray, height_scale: float = DEFAULT_HEIGHT_SCALE, tileable: bool = True
+) -> np.ndarray:
+    """Ambient occlusion (HxW float32 in [0, 1], 1 = open sky) of a height field (HxW), horizon-based.
+
+    HBAO on the height field (Bavoil, Sainz and Dimitrov 2008): along 8 directions, the highest horizon seen at radii
+    1, 2, 4, ... px up to 1/16 of the map, each radius read from the height averaged over a box of about its size
+    (so a far horizon is a neighbourhood's height, not one noisy pixel); occlusion is the mean sine of the horizon
+    elevation, attenuated with distance. The height is stretched to [0, 1] as height.png stores it and stands
+    `height_scale` times the map's width tall, the relief a viewer displaces. Flat ground and peaks get 1; pits and
+    crevices less. `tileable` wraps the borders (the AO of a tileable height tiles too); otherwise edges extend.
+    """
+    h = np.asarray(height, np.float32)
+    rows, cols = h.shape
+    lo, hi = float(h.min()), float(h.max())
+    if hi - lo < 1e-12 or height_scale <= 0.0:
+        return np.ones((rows, cols), np.float32)
+    relief = (h - lo) / (hi - lo) * np.float32(height_scale * cols)  # in pixels, so slopes are rise over run
+    max_radius = max(1.0, AO_RADIUS * max(rows, cols))
+    radii = [2.0**k for k in range(int(np.floor(np.log2(max_radius))) + 1)]
+    boxes = [max(1, int(r) - 1) for r in radii]  # odd box widths a bit under each radius: 1, 1, 3, 7, 15, ...
+    # Enough border that every sample and its box stay inside the padding.
+    pad = int(np.ceil(max_radius + boxes[-1] / 2)) + 2
+    padded = np.pad(relief, pad, mode="wrap" if tileable else "edge")
+    blurred = [_box(padded, width) for width in boxes]
+    falloff_radius = 2.0 * max_radius
+    occlusion = np.zeros((rows, cols), np.float32)
+    for k in range(AO_DIRECTIONS):
+        angle = 2.0 * np.pi * k / AO_DIRECTIONS
+        horizon = np.zeros((rows, cols), np.float32)  # the largest attenuated sine seen so far in this direction
+        for r, smooth in zip(radii, blurred, strict=True):
+            ahead = _shifted(smooth, pad, r * np.cos(angle), r * np.sin(angle), rows, cols)
+            slope = np.maximum(ahead - relief, 0.0) / np.float32(r)
+            sine = slope / np.sqrt(1.0 + slope * slope)
+            np.maximum(horizon, sine * np.float32(1.0 - (r / falloff_radius) ** 2), out=horizon)
+        occlusion += horizon
+    return np.clip(1.0 - occlusion / AO_DIRECTIONS, 0.0, 1.0).astype(np.float32)
+
+
+def _box(image: np.ndarray, width: int) -> np.ndarray:
+    # A box filter costs the same at any width (a Gaussian of 100 px does not), and a mean is what a far horizon needs.
+    if width <= 1:
+        return image
+    return np.asarray(cv2.blur(image, (width, width), borderType=cv2.BORDER_REPLICATE))
+
+
+def _shifted(padded: np.ndarray, pad: int, dx: float, dy: float, rows: int, cols: int) -> np.ndarray:
+    """The rows x cols window of `padded` (inner offset `pad`) read at (x + dx, y + dy), bilinearly."""
+    x0, y0 = int(np.floor(dx + 1e-6)), int(np.floor(dy + 1e-6))
+    fx, fy = np.float32(max(0.0, dx - x0)), np.float32(max(0.0, dy - y0))
+
+    def window(ox: int, oy: int) -> np.ndarray:
+        return padded[pad + oy : pad + oy + rows, pad + ox : pad + ox + cols]
+
+    top = window(x0, y0) if fx < 1e-6 else (1 - fx) * window(x0, y0) + fx * window(x0 + 1, y0)
+    if fy < 1e-6:
+        return top
+    bottom = window(x0, y0 + 1) if fx < 1e-6 else (1 - fx) * window(x0, y0 + 1) + fx * window(x0 + 1, y0 + 1)
+    return (1 - fy) * top + fy * bottom
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -257,12 +337,14 @@ def height_to_uint16(height: np.ndarray) -> np.ndarray:
     return np.round((height - lo) / (hi - lo) * 65535.0).astype(np.uint16)
 
 
-def encode_maps(maps: MaterialMaps, normal_convention: NormalConvention = "opengl") -> dict[str, np.ndarray]:
-    """The on-disk arrays of the zip contract: {"albedo": HxWx3 u8, "normal": HxWx3 u8, "roughness": HxW u8,
-    "height": HxW u16}, plus "metalness" (HxW u8) when the material has one."""
+def encode_maps(
+    maps: MaterialMaps, normal_convention: NormalConvention = "opengl", normal_bits: int = DEFAULT_NORMAL_BITS
+) -> dict[str, np.ndarray]:
+    """The on-disk arrays of the zip contract: {"albedo": HxWx3 u8, "normal": HxWx3 u8 (u16 with `normal_bits`
+    16), "roughness": HxW u8, "height": HxW u16}, plus "metalness" (HxW u8) when the material has one."""
     out = {
         "albedo": quantize8(maps.albedo),
-        "normal": encode_normal(convert_normal_convention(maps.normal, "opengl", normal_convention)),
+        "normal": encode_normal(convert_normal_convention(maps.normal, "opengl", normal_convention), normal_bits),
         "roughness": quantize8(maps.roughness),
         "height": height_to_uint16(maps.height),
     }
@@ -284,9 +366,19 @@ def decode_maps(files: dict[str, np.ndarray], normal_convention: NormalConventio
 
 
 def metallic_roughness_texture(maps: MaterialMaps) -> np.ndarray:
-    """glTF's packed texture (HxWx3 u8): G = roughness, B = metalness, R unused (0)."""
+    """glTF's metallic-roughness texture (HxWx3 u8): G = roughness, B = metalness, R unused. R is 255 (no
+    occlusion), so a tool that shares it as an ORM texture does not see the material as fully occluded."""
+    return orm_texture(maps, np.ones(maps.roughness.shape, np.float32))
+
+
+def orm_texture(maps: MaterialMaps, occlusion: np.ndarray) -> np.ndarray:
+    """glTF's packed ORM texture (HxWx3 u8): R = occlusion (HxW, [0, 1]), G = roughness, B = metalness (0 without
+    one), the channels occlusionTexture and metallicRoughnessTexture read from one image."""
     h, w = maps.roughness.shape
+    if occlusion.shape != (h, w):
+        raise ValueError(f"occlusion has shape {occlusion.shape}, expected {(h, w)}")
     out = np.zeros((h, w, 3), np.uint8)
+    out[..., 0] = quantize8(occlusion)
     out[..., 1] = quantize8(maps.roughness)
     if maps.metalness is not None:
         out[..., 2] = quantize8(maps.metalness)
@@ -297,10 +389,18 @@ def metallic_roughness_texture(maps: MaterialMaps) -> np.ndarray:
 # glTF 2.0: a unit quad carrying the material
 
 
-def gltf_document(normal_file: str, has_metalness: bool) -> dict[str, Any]:
+def gltf_document(
+    normal_file: str,
+    has_metalness: bool,
+    normal_strength: float = DEFAULT_NORMAL_STRENGTH,
+    height_scale: float = DEFAULT_HEIGHT_SCALE,
+) -> dict[str, Any]:
     """A glTF 2.0 scene with one 1 x 1 quad in the XY plane facing +Z, textured by the maps of the zip.
 
-    The geometry lives in an embedded base64 buffer so the .gltf opens with no other file than the PNGs.
+    orm.png is both the occlusion (R) and the metallic-roughness (G, B) texture; `normal_strength` is the normal
+    texture's scale. glTF has no displacement, so the height map and its scale (in quad widths, the quad being one
+    unit wide) ride in the material's extras (three.js puts them in `material.userData`). The geometry lives in an
+    embedded base64 buffer so the .gltf opens with no other file than the PNGs.
     """
     positions = [(-0.5, 0.5, 0.0), (0.5, 0.5, 0.0), (0.5, -0.5, 0.0), (-0.5, -0.5, 0.0)]
     normals = [(0.0, 0.0, 1.0)] * 4
@@ -323,7 +423,9 @@ def gltf_document(normal_file: str, has_metalness: bool) -> dict[str, Any]:
             "metallicFactor": 1.0 if has_metalness else 0.0,
             "roughnessFactor": 1.0,
         },
-        "normalTexture": {"index": 2},
+        "normalTexture": {"index": 2, "scale": float(normal_strength)},
+        "occlusionTexture": {"index": 1, "strength": 1.0},
+        "extras": {"height_texture": "height.png", "height_scale": float(height_scale)},
     }
     return {
         "asset": {"version": "2.0", "generator": "MatE"},
@@ -344,7 +446,7 @@ def gltf_document(normal_file: str, has_metalness: bool) -> dict[str, Any]:
         ],
         "materials": [material],
         "textures": [{"source": 0, "sampler": 0}, {"source": 1, "sampler": 0}, {"source": 2, "sampler": 0}],
-        "images": [{"uri": "albedo.png"}, {"uri": "metallic_roughness.png"}, {"uri": normal_file}],
+        "images": [{"uri": "albedo.png"}, {"uri": "orm.png"}, {"uri": normal_file}],
         "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}],
         "buffers": [
             {"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}
@@ -379,6 +481,24 @@ class MaterialInfo:
     timings_ms: dict[str, float] = field(default_factory=dict)
     image_sha256: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    normal_bits: int = DEFAULT_NORMAL_BITS  # 8 or 16: normal.png's bit depth
+    normal_strength: float = DEFAULT_NORMAL_STRENGTH  # how strongly a viewer applies the normal map
+    height_scale: float = DEFAULT_HEIGHT_SCALE  # relief of height 0 -> 1, in material widths (also shapes the AO)
+
+
+def check_export_options(normal_bits: int, normal_strength: float, height_scale: float) -> None:
+    """The export options' ranges; an InputError naming the field otherwise (checked before any work is done)."""
+    if normal_bits not in NORMAL_BITS:
+        raise InputError(f"{normal_bits} is not a normal bit depth; use 8 or 16", field="normal_bits")
+    lo, hi = NORMAL_STRENGTH_RANGE
+    if not lo <= normal_strength <= hi:  # a NaN fails this too
+        raise InputError(f"{normal_strength} is outside {lo:g} to {hi:g} (1: as extracted)", field="normal_strength")
+    lo, hi = HEIGHT_SCALE_RANGE
+    if not lo <= height_scale <= hi:
+        raise InputError(
+            f"{height_scale} is outside {lo:g} to {hi:g} (the relief in material widths, e.g. 0.02)",
+            field="height_scale",
+        )
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -386,22 +506,29 @@ def sha256_bytes(data: bytes) -> str:
 
 
 def material_zip_bytes(maps: MaterialMaps, rectified_rgba: np.ndarray, info: MaterialInfo) -> bytes:
-    """The whole result zip in memory: the four maps, rectified.png (RGBA), material.json, material.gltf and
-    metallic_roughness.png (plus metalness.png when the material has one, and normal_opengl.png for glTF when the
-    DirectX convention was asked, since glTF expects OpenGL normals)."""
+    """The whole result zip in memory: the four maps, ao.png (from the height), rectified.png (RGBA), material.json,
+    material.gltf, orm.png (what the glTF uses) and metallic_roughness.png (plus metalness.png when the material has
+    one, and normal_opengl.png for glTF when the DirectX convention was asked, since glTF expects OpenGL normals)."""
     if rectified_rgba.ndim != 3 or rectified_rgba.shape[2] != 4 or rectified_rgba.dtype != np.uint8:
         raise ValueError(f"rectified must be HxWx4 uint8, got {rectified_rgba.shape} {rectified_rgba.dtype}")
-    encoded = encode_maps(maps, info.normal_convention)
+    check_export_options(info.normal_bits, info.normal_strength, info.height_scale)
+    encoded = encode_maps(maps, info.normal_convention, info.normal_bits)
     files: dict[str, bytes] = {f"{name}.png": png_bytes(arr) for name, arr in encoded.items()}
+    occlusion = ambient_occlusion(maps.height, info.height_scale, info.tileable)
+    files["ao.png"] = png_bytes(quantize8(occlusion))
+    files["orm.png"] = png_bytes(orm_texture(maps, occlusion))
     files["rectified.png"] = png_bytes(rectified_rgba)
     files["metallic_roughness.png"] = png_bytes(metallic_roughness_texture(maps))
     gltf_normal = "normal.png"
     if info.normal_convention != "opengl":
         gltf_normal = "normal_opengl.png"
-        files[gltf_normal] = png_bytes(encode_normal(maps.normal))
-    files["material.gltf"] = json.dumps(gltf_document(gltf_normal, maps.metalness is not None), indent=1).encode()
+        files[gltf_normal] = png_bytes(encode_normal(maps.normal, info.normal_bits))
+    gltf = gltf_document(gltf_normal, maps.metalness is not None, info.normal_strength, info.height_scale)
+    files["material.gltf"] = json.dumps(gltf, indent=1).encode()
 
     map_files = {name: f"{name}.png" for name in encoded}
+    map_files["ao"] = "ao.png"
+    map_files["orm"] = "orm.png"
     map_files["rectified"] = "rectified.png"
     map_files["metallic_roughness"] = "metallic_roughness.png"
     meta: dict[str, Any] = {
@@ -416,6 +543,9 @@ def material_zip_bytes(maps: MaterialMaps, rectified_rgba: np.ndarray, info: Mat
         "timings_ms": {k: round(float(v), 2) for k, v in info.timings_ms.items()},
         "source": {"image_sha256": info.image_sha256},
         "gltf": "material.gltf",
+        "normal_bits": info.normal_bits,
+        "normal_strength": float(info.normal_strength),
+        "height_scale": float(info.height_scale),
     }
     meta.update(info.extra)
     files["material.json"] = json.dumps(meta, indent=2).encode()
