@@ -280,7 +280,7 @@ def resolve_checkpoint(checkpoint: str | os.PathLike[str] | None) -> Path:
         default = DEFAULT_WEIGHTS_DIR / "diffusion"
         if not (default / "config.json").is_file():
             raise InputError(
-                f"no trained model is installed yet ({default} is empty); pass --checkpoint DIR with a folder "
+                f"no trained model is installed yet ({default} is empty); pass `checkpoint` DIR with a folder "
                 "made by `mate train --target diffusion` (or set MATE_CHECKPOINT for the service)",
                 field="checkpoint",
             )

@@ -8,6 +8,7 @@ seamless when tileable, in windows when large), packaging (tensors to MaterialMa
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib
 import os
@@ -15,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -28,7 +29,9 @@ from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
 from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
 from mate_engine.models.dual_unet import DualUNet
-from mate_engine.sampling.sampler import SCHEDULERS, SamplerSettings, sample
+from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
+from mate_engine.options import check_options as check_contract
+from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
@@ -36,22 +39,21 @@ ProgressCallback = Callable[[str, int, int], None]
 # should_cancel() is polled between diffusion steps; True raises mate_engine.errors.Canceled.
 CancelCheck = Callable[[], bool]
 
-MAX_SIZE = 4096  # output edge limit in pixels
-MAX_STEPS = 1000
 DECODE_MARGIN_PX = 64  # context decoded around each tile of a windowed decode (16 latent cells at 4x, 8 at 8x)
 
 
 @dataclass
 class ExtractOptions:
-    """The user-facing knobs of one extraction (the CLI flags and the HTTP `options` JSON)."""
+    """The user-facing knobs of one extraction (the CLI flags and the HTTP `options` JSON); their ranges and defaults
+    are the contract's, in mate_engine.options."""
 
-    size: int = 512  # output edge in pixels
-    steps: int = 20
-    seed: int = 0
-    tileable: bool = True
-    normal_convention: Literal["opengl", "directx"] = "opengl"
-    guidance: float = 1.0  # classifier-free guidance scale; 1 = no unconditional pass
-    scheduler: str = "ddim"  # a name in mate_engine.sampling.sampler.SCHEDULERS
+    size: int = DEFAULTS["size"]  # output edge in pixels
+    steps: int = DEFAULTS["steps"]
+    seed: int = DEFAULTS["seed"]
+    tileable: bool = DEFAULTS["tileable"]
+    normal_convention: NormalConvention = DEFAULTS["normal_convention"]
+    guidance: float = DEFAULTS["guidance"]  # classifier-free guidance scale; 1 = no unconditional pass
+    scheduler: Scheduler = DEFAULTS["scheduler"]  # each implemented by mate_engine.sampling.sampler.SCHEDULERS
     reference_size: int | None = None  # condition image's longest edge in pixels; None: the checkpoint's
     window: int | None = 512  # outputs larger than this (pixels) are denoised and decoded in overlapping windows
 
@@ -72,7 +74,7 @@ def resolve_device(device: str | None) -> torch.device:
     except RuntimeError:
         raise InputError(f"{device!r} is not a device; use cpu or cuda", field="device") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
-        raise InputError("CUDA is not available on this machine; use --device cpu", field="device")
+        raise InputError("CUDA is not available on this machine; use `device` cpu", field="device")
     if dev.type not in ("cpu", "cuda"):
         raise InputError(f"{device!r} is not supported; use cpu or cuda", field="device")
     return dev
@@ -188,29 +190,9 @@ class ExtractionPipeline:
     # -- checks -----------------------------------------------------------------------------------------------
 
     def check_options(self, options: ExtractOptions) -> None:
-        """Every option in range, or an InputError naming it (before any work is done)."""
-        m = self.size_multiple
-        if not isinstance(options.size, int) or not (m <= options.size <= MAX_SIZE) or options.size % m:
-            raise InputError(
-                f"{options.size} px is not supported; use a multiple of {m} from {m} to {MAX_SIZE} (e.g. 512)",
-                field="size",
-            )
-        if not isinstance(options.steps, int) or not (1 <= options.steps <= MAX_STEPS):
-            raise InputError(f"{options.steps} is out of range; use 1 to {MAX_STEPS}", field="steps")
-        if not isinstance(options.seed, int) or not (0 <= options.seed < 2**63):
-            raise InputError(f"{options.seed} is out of range; use an integer from 0 to 2^63 - 1", field="seed")
-        if not (0.0 <= float(options.guidance) <= 30.0):
-            raise InputError(f"{options.guidance} is out of range; use 0 to 30 (1 = none)", field="guidance")
-        if options.scheduler not in SCHEDULERS:
-            raise InputError(
-                f"unknown scheduler {options.scheduler!r}; use one of {', '.join(SCHEDULERS)}", field="scheduler"
-            )
-        if options.normal_convention not in ("opengl", "directx"):
-            raise InputError(f"{options.normal_convention!r} is not opengl or directx", field="normal_convention")
-        if options.reference_size is not None and not (16 <= options.reference_size <= 2048):
-            raise InputError("reference_size must be from 16 to 2048 pixels", field="reference_size")
-        if options.window is not None and options.window < m:
-            raise InputError(f"window must be at least {m} pixels", field="window")
+        """Every option in the contract's range, or an InputError naming it (before any work is done); `size` also
+        a multiple of this model's granularity (mate_engine.options explains the one rule)."""
+        check_contract(dataclasses.asdict(options), model_multiple=self.size_multiple)
 
     # -- stages -----------------------------------------------------------------------------------------------
 

@@ -21,6 +21,21 @@ def fail(message: str) -> None:
     sys.exit(2)
 
 
+# Contract names whose CLI spelling is not `--name-with-dashes` (the rest are: size -> --size, d_shift -> --d-shift).
+_CLI_NAMES = {"image": "IMAGE", "rectify": "--rectify", "region": "the region (--mask, --quad or --box)"}
+
+
+def flag_of(field: str) -> str:
+    """How the CLI names an input of the contract: its flag (`quad` -> --quad), or IMAGE for the argument."""
+    return _CLI_NAMES.get(field, "--" + field.replace("_", "-"))
+
+
+def cli_message(error: InputError) -> str:
+    """An engine InputError in the CLI's words: `--size: ...`, with every input it mentions named by its flag."""
+    message = error.worded(flag_of)
+    return f"{flag_of(error.field)}: {message}" if error.field else message
+
+
 def handles_input_errors(fn: F) -> F:
     """Turn an InputError raised anywhere below a command into the exit-2, one-line contract."""
 
@@ -29,7 +44,7 @@ def handles_input_errors(fn: F) -> F:
         try:
             return fn(*args, **kwargs)
         except InputError as e:
-            fail(str(e))
+            fail(cli_message(e))
 
     return wrapper  # type: ignore[return-value]
 

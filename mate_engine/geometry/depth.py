@@ -77,7 +77,7 @@ def check_depth(depth: np.ndarray, mode: DepthMode, region: np.ndarray) -> None:
         raise InputError("is constant over the region, so it carries no geometry; give a real depth map", field="depth")
     if mode == "metric" and lo <= 0:
         raise InputError(
-            "metric depth must be positive inside the region (did you mean --depth-mode relative or disparity?)",
+            "metric depth must be positive inside the region (did you mean `depth_mode` relative or disparity?)",
             field="depth",
         )
 

@@ -18,11 +18,9 @@ from mate_engine.errors import InputError
 from mate_engine.geometry.camera import MAX_PIXELS, load_photo
 from mate_engine.geometry.depth import check_depth, read_depth
 from mate_engine.geometry.region import checked_box, checked_quad, mask_from_box, mask_from_file, mask_from_quad
+from mate_engine.options import D_SHIFT_MAX as MAX_D_SHIFT
+from mate_engine.options import DepthMode, RectifyMode
 
-DepthMode = Literal["relative", "metric", "disparity"]
-RectifyMode = Literal["auto", "depth", "quad", "none"]
-
-MAX_D_SHIFT = 100.0
 MAX_SAMPLE_SCALE = 4.0
 MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
 
@@ -132,7 +130,7 @@ def load_inputs(
     else:
         region = np.ones((h, w), bool)
     if mode == "quad" and quad_arr is None:
-        raise InputError("--rectify quad needs --quad X1,Y1,...,X4,Y4", field="rectify")
+        raise InputError("`rectify` quad needs `quad` X1,Y1,...,X4,Y4", field="rectify")
     depth_map: np.ndarray | None = None
     if depth is not None:
         depth_map = read_depth(depth, depth_filename)

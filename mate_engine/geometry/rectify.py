@@ -358,14 +358,14 @@ def rectify_request(request: RectifyRequest, depth_provider: DepthProvider | Non
             notes.append("no depth available: --rectify auto fell back to none")
     if mode == "quad":
         if request.quad is None:
-            raise InputError("--rectify quad needs --quad X1,Y1,...,X4,Y4", field="rectify")
+            raise InputError("`rectify` quad needs `quad` X1,Y1,...,X4,Y4", field="rectify")
         result = rectify_quad(request.image, request.quad, intrinsics, request.sample_scale)
     elif mode == "depth":
         depth, depth_mode = request.depth, request.depth_mode
         if depth is None:
             if depth_provider is None:
                 raise InputError(
-                    "--rectify depth needs --depth FILE or a depth model (--depth-model DIR or MATE_DEPTH_MODEL)",
+                    "`rectify` depth needs `depth` FILE or a depth model (`depth_model` DIR or MATE_DEPTH_MODEL)",
                     field="depth",
                 )
             depth, depth_mode = depth_provider.estimate(request.image), depth_provider.depth_mode

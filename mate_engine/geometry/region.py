@@ -15,10 +15,8 @@ import numpy as np
 
 from mate_engine.errors import InputError
 from mate_engine.maps import decode_image
+from mate_engine.options import MIN_BOX_SIDE, MIN_QUAD_AREA, QUAD_MARGIN  # the contract's, shared with the gateway
 
-QUAD_MARGIN = 0.10  # corners may lie this fraction of the image size outside it (a rectangle cut by the frame)
-MIN_QUAD_AREA = 64.0  # pixels^2: smaller quads carry no usable texture
-MIN_BOX_SIDE = 4  # pixels
 GRABCUT_MAX_EDGE = 512  # GrabCut runs on a copy downscaled to this edge (it is slow and needs no more)
 GRABCUT_MIN_FRACTION = 0.05  # below this share of the box, GrabCut has collapsed: keep the rectangle
 

@@ -146,7 +146,7 @@ def test_bad_options_are_input_errors(pipeline: ExtractionPipeline, options: Ext
 
 def test_load_errors(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(C, "DEFAULT_WEIGHTS_DIR", tmp_path)
-    with pytest.raises(InputError, match="--checkpoint") as info:
+    with pytest.raises(InputError, match="pass checkpoint DIR") as info:
         ExtractionPipeline.load(None)
     assert info.value.field == "checkpoint"
     if not torch.cuda.is_available():
@@ -160,8 +160,11 @@ def test_codec_override_with_an_sd_vae_folder(checkpoint: Path, tmp_path: Path) 
     vae = tiny_vae_folder(tmp_path)  # 2x, 4 latent channels: a stand-in for SD v1.4's vae folder
     pipe = ExtractionPipeline.load(checkpoint, codec=vae)
     assert pipe.size_multiple == 2 * 4 and pipe.codec_id == str(vae)
-    result = pipe.run(request(), ExtractOptions(size=24, steps=1))
-    assert result.maps.size == (24, 24) and result.info.model["codec"] == str(vae)
+    result = pipe.run(request(), ExtractOptions(size=32, steps=1))  # the contract's 16 rules over the model's 8
+    assert result.maps.size == (32, 32) and result.info.model["codec"] == str(vae)
+    with pytest.raises(InputError) as refused:
+        pipe.run(request(), ExtractOptions(size=24, steps=1))
+    assert refused.value.field == "size" and "multiple of 16" in refused.value.message
 
 
 def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
