@@ -10,7 +10,7 @@ import functools
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 EXTRACT_QUEUE = "extractions"
@@ -27,6 +27,22 @@ def _comma_list(value: object) -> object:
 def _blank_to_none(value: object) -> object:
     """MATE_CHECKPOINT= (set but empty, as compose passes an unset variable) means unset, not the current folder."""
     return None if isinstance(value, str) and not value.strip() else value
+
+
+class FaultInjection(BaseModel):
+    """Faults a worker injects into its own jobs, for the reliability and speed-independent tests only.
+
+    Read from MATE_FAULT_INJECTION as JSON, for example '{"step_delay_s": 0.2, "crash_seed": 4242}'. Unset (the
+    default) injects nothing; a worker that has it set says so in its log. Never set it in a deployment.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # Every diffusion step of every job sleeps this long first: a job of N steps takes at least N times it on any
+    # machine, so a test can count on a job still running (or running past a time limit) however fast the device.
+    step_delay_s: float = Field(default=0.0, ge=0.0, le=60.0)
+    # A job whose options.seed is this SIGKILLs its own worker process, as the kernel's OOM killer would.
+    crash_seed: int | None = None
 
 
 class Settings(BaseSettings):
@@ -69,6 +85,8 @@ class Settings(BaseSettings):
     heartbeat_interval_s: float = Field(default=5.0, gt=0)  # how often a worker says it is alive
     progress_interval_s: float = Field(default=0.25, gt=0)  # progress is written at most this often
     training_data_dir: Path | None = None  # where `mate trainer` reads data sets named by relative path
+    # Test-only faults (JSON, see FaultInjection); unset = off, and no deployment sets it.
+    fault_injection: FaultInjection | None = None
 
     # --- Gateway
     sse_poll_interval_s: float = Field(default=0.1, gt=0)  # how often an event stream looks at its job
@@ -76,9 +94,9 @@ class Settings(BaseSettings):
     redis_prefix: str = "mate"  # key prefix in Redis, so several deployments can share one server
 
     _split_lists = field_validator("api_keys", "cors_origins", mode="before")(_comma_list)
-    _blank_is_unset = field_validator("broker_url", "depth_model", "checkpoint", "training_data_dir", mode="before")(
-        _blank_to_none
-    )
+    _blank_is_unset = field_validator(
+        "broker_url", "depth_model", "checkpoint", "training_data_dir", "fault_injection", mode="before"
+    )(_blank_to_none)
 
     @model_validator(mode="after")
     def _time_limit_below_visibility(self) -> Settings:

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import signal
 import time
 from typing import Any
 
@@ -22,7 +20,7 @@ from service.jobs import Jobs, open_jobs
 from service.jobs.artifacts import refused_by_volume
 from service.schemas import MAP_NAMES, JobError, TrainingSpec
 from service.settings import get_settings
-from service.worker import engine
+from service.worker import engine, faults
 from service.worker.celery_app import app
 from service.worker.celery_config import EXTRACT_TASK, TRAIN_TASK
 from service.worker.progress import CancelPoll, ProgressReporter
@@ -39,7 +37,9 @@ def worker_jobs() -> Jobs:
     """This process's job logic and store connection, opened on first use (after the fork)."""
     global _jobs
     if _jobs is None:
-        _jobs = open_jobs(get_settings())
+        settings = get_settings()
+        faults.announce(settings.fault_injection)
+        _jobs = open_jobs(settings)
     return _jobs
 
 
@@ -53,15 +53,6 @@ def result_summary(job_id: str, material: dict[str, Any], zip_bytes: int, zip_sh
         "sha256": zip_sha256,
         "material": material,
     }
-
-
-def _crash_if_poisoned(seed: int) -> None:
-    """Test hook, inert unless MATE_TEST_CRASH_SEED is set (tests/service/reliability/test_faults.py): a job with
-    that seed SIGKILLs its own worker process, as the kernel's OOM killer would, so the redelivery limit can be shown
-    on real processes. Never set it in a deployment."""
-    poison = os.environ.get("MATE_TEST_CRASH_SEED")
-    if poison and seed == int(poison):
-        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def run_extraction(job_id: str) -> str:
@@ -79,9 +70,10 @@ def run_extraction(job_id: str) -> str:
     started = time.perf_counter()
     try:
         spec = jobs.artifacts.read_spec(job_id)
-        _crash_if_poisoned(spec.options.seed)
+        faults.crash_if_poisoned(settings.fault_injection, spec.options.seed)
+        progress = faults.slowed(settings.fault_injection, reporter)
         material = engine.extract(
-            settings, jobs.artifacts.inputs_dir(job_id), spec, scratch, reporter, CancelPoll(jobs, job_id)
+            settings, jobs.artifacts.inputs_dir(job_id), spec, scratch, progress, CancelPoll(jobs, job_id)
         )
         data = scratch.read_bytes()
         jobs.artifacts.publish_result(job_id, scratch)

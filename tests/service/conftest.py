@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import time
@@ -20,6 +21,10 @@ KEY_A = "key-a-0123456789"
 KEY_B = "key-b-9876543210"
 AUTH_A = {"Authorization": f"Bearer {KEY_A}"}
 AUTH_B = {"Authorization": f"Bearer {KEY_B}"}
+# The test-only fault setting of the deployments here: every diffusion step sleeps this long first, so a long job
+# (hundreds of steps) is long by construction, on a fast machine or a GPU as on a loaded CPU.
+STEP_DELAY_S = 0.05
+SLOW_FAULTS = json.dumps({"step_delay_s": STEP_DELAY_S})
 
 
 @dataclass
@@ -104,6 +109,7 @@ def deployment(
         MATE_PROGRESS_INTERVAL_S="0.05",
         MATE_SSE_POLL_INTERVAL_S="0.05",
         MATE_DEVICE="cpu",
+        MATE_FAULT_INJECTION=SLOW_FAULTS,
     )
     redis_server.client.flushdb()
     gateway, url = start_gateway(env, logs / "gateway.log")

@@ -8,13 +8,14 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.conftest import AUTH_A, AUTH_B, Deployment, RedisServer
+from tests.service.conftest import AUTH_A, AUTH_B, STEP_DELAY_S, Deployment, RedisServer
 from tests.service.helpers import Process, multipart, photo_png, service_env, start_gateway
 
 pytestmark = pytest.mark.integration
 
 PHOTO = photo_png(96, 80)
-SLOW = {"size": 64, "steps": 400}  # long enough to stay queued or running while a test looks at it
+SLOW = {"size": 64, "steps": 400}  # queued or running while a test looks: 400 x STEP_DELAY_S = 20 s at least
+assert SLOW["steps"] * STEP_DELAY_S >= 20
 
 
 def submit(client: httpx.Client, headers: dict[str, str], options: dict | None = None, **extra: str) -> httpx.Response:

@@ -14,7 +14,7 @@ import pytest
 from PIL import Image
 
 from mate_engine.maps import read_material_zip
-from tests.service.conftest import AUTH_A, Deployment, wait_status
+from tests.service.conftest import AUTH_A, STEP_DELAY_S, Deployment, wait_status
 from tests.service.helpers import multipart, photo_png, sse_events, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -23,6 +23,8 @@ PHOTO = photo_png(96, 80)
 QUAD = "8,8,88,10,86,72,10,70"
 ZIP_FILES = {"albedo.png", "normal.png", "roughness.png", "height.png", "rectified.png", "material.json",
              "material.gltf", "metallic_roughness.png"}  # fmt: skip
+LONG = {"size": 64, "steps": 400}  # samples for 400 x STEP_DELAY_S = 20 s at least: still running while a test acts
+assert LONG["steps"] * STEP_DELAY_S >= 20
 
 
 def submit(client: httpx.Client, options: dict, **headers: str) -> dict:
@@ -104,7 +106,7 @@ def test_submit_stream_and_download(client: httpx.Client, deployment: Deployment
 
 def test_cancel_running_and_queued_jobs(client: httpx.Client, deployment: Deployment) -> None:
     """One worker, concurrency 1: a long job runs, a second waits in the queue; both are canceled."""
-    running = submit(client, {"size": 64, "steps": 400})
+    running = submit(client, LONG)
     wait_for(
         lambda: (
             client.get(f"/v1/extractions/{running['id']}", headers=AUTH_A).json()["progress"]["stage"] == "sampling"
@@ -146,7 +148,7 @@ def test_a_job_whose_worker_process_dies_is_delivered_again(client: httpx.Client
     import os
     import signal
 
-    job = submit(client, {"size": 64, "steps": 400})
+    job = submit(client, LONG)
     key = f"mate:job:{job['id']}"
     wait_for(lambda: deployment.redis.hget(key, "stage") == "sampling", 120, "the job to be sampling")
     assert deployment.redis.hget(key, "deliveries") == "1"

@@ -10,6 +10,7 @@ import httpx
 import pytest
 
 from mate_engine.maps import read_material_zip
+from tests.service.conftest import SLOW_FAULTS
 from tests.service.helpers import Process, free_port, multipart, photo_png, service_env, sse_events, wait_for, wait_http
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -24,6 +25,7 @@ def test_serve_runs_jobs_without_redis(tmp_path: Path, tiny_checkpoint: Path) ->
         MATE_HEARTBEAT_INTERVAL_S="0.5",
         MATE_SSE_POLL_INTERVAL_S="0.05",
         MATE_MAX_STEPS="1000",
+        MATE_FAULT_INJECTION=SLOW_FAULTS,  # the 500-step job below samples for 25 s at least, on any machine
     )
     assert "MATE_BROKER_URL" not in env
     port = free_port()

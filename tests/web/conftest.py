@@ -33,6 +33,7 @@ CHROMIUM_ARGS = [
 ]
 MATE = Path(sys.executable).with_name("mate")
 SERVER_START_S = 180.0  # a cold start imports torch and loads the checkpoint on a shared 2-core machine
+STEP_DELAY_S = 0.1
 API_KEY = "web-test-key"  # the service under test requires it: the page must send it on every call, streams too
 
 
@@ -74,6 +75,9 @@ def start_server(root: Path, checkpoint: Path, extra_env: dict[str, str] | None 
         MATE_ARTIFACT_DIR=str(root / "artifacts"),
         MATE_DEVICE="cpu",
         MATE_HEARTBEAT_INTERVAL_S="1",
+        # Test-only: each diffusion step sleeps 0.1 s first, so a 200-step job runs 20 s at least on any machine
+        # and can be watched and canceled mid-way (docs/RELIABILITY.md, "Fault injection").
+        MATE_FAULT_INJECTION=json.dumps({"step_delay_s": STEP_DELAY_S}),
         **(extra_env or {}),
     )
     log = root / "serve.log"

@@ -18,7 +18,7 @@ from tests.web.conftest import API_KEY, BrowserPage, Server
 pytestmark = pytest.mark.browser
 
 JOB_S = 120_000  # ms: a whole extraction (the first one also loads the model in the worker)
-LONG_JOB = {"size": 256, "steps": 200}  # runs long enough on the tiny model to be canceled mid-way
+LONG_JOB = {"size": 256, "steps": 200}  # 200 x STEP_DELAY_S (conftest) = 20 s at least: canceled mid-way
 MAP_ALTS = ["albedo map", "normal map", "roughness map", "height map"]
 
 

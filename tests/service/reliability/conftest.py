@@ -30,7 +30,10 @@ from tests.service.helpers import wait_for as _wait_for
 
 PHOTO = photo_png(96, 80)
 BOX = "8,8,88,72"
-CRASH_SEED = 4242  # MATE_TEST_CRASH_SEED of the fault workers: a job with this seed SIGKILLs its worker process
+CRASH_SEED = 4242  # a job with this seed SIGKILLs its worker process (MATE_FAULT_INJECTION's crash_seed)
+# Every diffusion step of the fault workers sleeps this long (MATE_FAULT_INJECTION's step_delay_s): a 20-step job
+# samples for at least 4 s and a 1000-step one runs far past the soft time limit, however fast the machine.
+STEP_DELAY_S = 0.2
 MAX_DELIVERIES = 2
 VISIBILITY_TIMEOUT_S = 20  # the smallest the settings allow: a dead worker's job comes back this long after delivery
 JOB_TIME_LIMIT_S = 19  # below the visibility timeout, as the settings demand; the soft limit is 14 s
@@ -239,7 +242,7 @@ def fault_deployment(tmp_path_factory: pytest.TempPathFactory, tiny_checkpoint: 
         MATE_VISIBILITY_TIMEOUT_S=str(VISIBILITY_TIMEOUT_S),
         MATE_JOB_TIME_LIMIT_S=str(JOB_TIME_LIMIT_S),
         MATE_MAX_DELIVERIES=str(MAX_DELIVERIES),
-        MATE_TEST_CRASH_SEED=str(CRASH_SEED),
+        MATE_FAULT_INJECTION=json.dumps({"crash_seed": CRASH_SEED, "step_delay_s": STEP_DELAY_S}),
         OMP_NUM_THREADS="1",  # two workers on a 2-core machine: one thread each
     )
     gateway: Process | None = None

@@ -4,7 +4,9 @@ with nothing lost, nothing done twice, and the queue moving on.
 
 One deployment for the module (tests/service/reliability/conftest.py): gateway + two `celery worker` processes on a
 private redis-server with the append-only file on; visibility timeout 20 s, hard time limit 19 s (soft 14 s), at
-most 2 deliveries, workers with MATE_TEST_CRASH_SEED set.
+most 2 deliveries, workers with MATE_FAULT_INJECTION set (a crash seed, and a delay before every diffusion step so
+that a job is slow by construction: each test that needs a job still running, or past its time limit, gets one on
+any machine).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from tests.service.reliability.conftest import (
     MAX_DELIVERIES,
     PHOTO,
     SOFT_TIME_LIMIT_S,
+    STEP_DELAY_S,
     VISIBILITY_TIMEOUT_S,
     FaultDeployment,
     dump,
@@ -216,14 +219,16 @@ def test_artefact_volume_refusing_writes_fails_the_job_cleanly(fault_deployment:
 
 
 def test_a_job_past_its_time_limit_fails_as_timeout(fault_deployment: FaultDeployment) -> None:
+    steps = 1000
+    assert steps * STEP_DELAY_S > 10 * SOFT_TIME_LIMIT_S  # past the limit by construction, not by a slow machine
     with fault_deployment.client() as client:
-        job_id = submit(client, steps=1000)
+        job_id = submit(client, steps=steps)
         started = time.monotonic()
         done = wait_job(client, job_id, {"succeeded", "failed"}, SOFT_TIME_LIMIT_S + JOB_DONE_S)
         assert done["status"] == "failed", dump(done)
         assert done["error"]["code"] == "timeout", done["error"]
         assert f"{SOFT_TIME_LIMIT_S} s" in done["error"]["message"]
-        assert done["progress"]["stage"] == "sampling" and done["progress"]["step"] < 1000
+        assert done["progress"]["stage"] == "sampling" and done["progress"]["step"] < steps
         assert time.monotonic() - started >= SOFT_TIME_LIMIT_S - 1
         assert_problem(client.get(f"/v1/extractions/{job_id}/result"), 409)
         assert not list((fault_deployment.artifact_dir / job_id).glob(".*.tmp"))
