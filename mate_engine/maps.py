@@ -34,20 +34,16 @@ import cv2
 import numpy as np
 
 from mate_engine.errors import InputError
+from mate_engine.options import DEFAULTS, NORMAL_BITS, check_options
 
 NormalConvention = Literal["opengl", "directx"]
 MAP_NAMES = ("albedo", "normal", "roughness", "height")
 MATERIAL_FORMAT = "mate-material/1"
 
-# How a viewer shows the maps, recorded in material.json and the glTF (the maps themselves do not change).
-NORMAL_BITS = (8, 16)  # normal.png's bit depth
-DEFAULT_NORMAL_BITS = 8
-NORMAL_STRENGTH_RANGE = (0.0, 10.0)  # glTF normalTexture.scale, three.js normalScale
-DEFAULT_NORMAL_STRENGTH = 1.0
-# The relief from height 0 to 1 as a fraction of the material's width (three.js displacementScale on a unit quad);
-# 0.02 is 2 cm on a 1 m sample, about what a stone wall or a floor shows.
-HEIGHT_SCALE_RANGE = (0.0, 1.0)
-DEFAULT_HEIGHT_SCALE = 0.02
+# How the zip stores and a viewer shows the maps, recorded in material.json and the glTF; the contract's defaults.
+DEFAULT_NORMAL_BITS: int = DEFAULTS["normal_bits"]
+DEFAULT_NORMAL_STRENGTH: float = DEFAULTS["normal_strength"]
+DEFAULT_HEIGHT_SCALE: float = DEFAULTS["height_scale"]  # relief of height 0 -> 1, in material widths
 
 
 @dataclass
@@ -487,18 +483,8 @@ class MaterialInfo:
 
 
 def check_export_options(normal_bits: int, normal_strength: float, height_scale: float) -> None:
-    """The export options' ranges; an InputError naming the field otherwise (checked before any work is done)."""
-    if normal_bits not in NORMAL_BITS:
-        raise InputError(f"{normal_bits} is not a normal bit depth; use 8 or 16", field="normal_bits")
-    lo, hi = NORMAL_STRENGTH_RANGE
-    if not lo <= normal_strength <= hi:  # a NaN fails this too
-        raise InputError(f"{normal_strength} is outside {lo:g} to {hi:g} (1: as extracted)", field="normal_strength")
-    lo, hi = HEIGHT_SCALE_RANGE
-    if not lo <= height_scale <= hi:
-        raise InputError(
-            f"{height_scale} is outside {lo:g} to {hi:g} (the relief in material widths, e.g. 0.02)",
-            field="height_scale",
-        )
+    """The export options in the contract's ranges (mate_engine.options), else an InputError naming the field."""
+    check_options({"normal_bits": normal_bits, "normal_strength": normal_strength, "height_scale": height_scale})
 
 
 def sha256_bytes(data: bytes) -> str:

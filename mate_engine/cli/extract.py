@@ -11,6 +11,7 @@ import click
 
 from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
 from mate_engine.errors import InputError
+from mate_engine.options import DEFAULTS
 
 STAGES = ("rectifying", "encoding", "sampling", "decoding", "packaging")
 
@@ -36,6 +37,27 @@ def output_zip(path: str) -> str:
     default="opengl",
     show_default=True,
     help="Green channel +Y up (OpenGL, Blender, glTF) or down (DirectX, Unreal).",
+)
+@click.option(
+    "--normal-bits",
+    type=int,
+    default=DEFAULTS["normal_bits"],
+    show_default=True,
+    help="normal.png's bit depth: 8 or 16.",
+)
+@click.option(
+    "--normal-strength",
+    type=float,
+    default=DEFAULTS["normal_strength"],
+    show_default=True,
+    help="How strongly viewers apply the normal map (glTF normalTexture.scale), 0 to 10.",
+)
+@click.option(
+    "--height-scale",
+    type=float,
+    default=DEFAULTS["height_scale"],
+    show_default=True,
+    help="Relief of height 0 to 1 in material widths (viewers' displacement; shapes ao.png), 0 to 1.",
 )
 @click.option(
     "--checkpoint",
@@ -80,6 +102,9 @@ def extract_command(
     seed: int,
     tileable: bool,
     normal_convention: str,
+    normal_bits: int,
+    normal_strength: float,
+    height_scale: float,
     checkpoint: str | None,
     device: str,
     engine: str,
@@ -91,9 +116,10 @@ def extract_command(
 ) -> None:
     """Extract tileable PBR maps (albedo, normal, roughness, height) from IMAGE's region into a zip."""
     from mate_engine.geometry.inputs import load_inputs
-    from mate_engine.maps import write_material_zip
+    from mate_engine.maps import check_export_options, write_material_zip
 
     out_path = output_zip(output)
+    check_export_options(normal_bits, normal_strength, height_scale)  # before minutes of work, not after
     image_sha256 = hashlib.sha256(Path(image).read_bytes()).hexdigest() if Path(image).is_file() else ""
     request = load_inputs(
         image,
@@ -126,6 +152,7 @@ def extract_command(
             image_sha256=image_sha256,
         )
         maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.rectified.notes
+    info.normal_bits, info.normal_strength, info.height_scale = normal_bits, normal_strength, height_scale
     write_material_zip(out_path, maps, rgba, info)
     for note in notes:
         click.echo(f"note: {note}", err=True)

@@ -214,3 +214,53 @@ def test_export_options_out_of_range_name_their_field(bits: int, strength: float
     with pytest.raises(InputError):
         M.material_zip_bytes(material(), np.full((8, 8, 4), 255, np.uint8), M.MaterialInfo(normal_bits=bits,
                              normal_strength=strength, height_scale=scale))  # fmt: skip
+
+
+# --- the command line ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def photo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("photo") / "photo.png"
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(path), (rng.random((48, 64, 3)) * 255).astype(np.uint8))
+    return path
+
+
+def extract(*args: str | Path) -> tuple[int, str]:
+    from click.testing import CliRunner
+
+    from mate_engine.cli import engine
+
+    # The classical engine and no rectification: the export options, without a model or a depth network.
+    result = CliRunner().invoke(engine, ["extract", *map(str, args), "--engine", "classical", "--rectify", "none"])
+    return result.exit_code, result.output
+
+
+def test_cli_writes_16_bit_normals_and_records_the_viewer_settings(photo: Path, tmp_path: Path) -> None:
+    out = tmp_path / "m.zip"
+    code, output = extract(
+        photo, "-o", out, "--normal-bits", "16", "--normal-strength", "2.5", "--height-scale", "0.05"
+    )
+    assert code == 0, output
+    with zipfile.ZipFile(out) as zf:
+        meta = json.loads(zf.read("material.json"))
+        gltf = json.loads(zf.read("material.gltf"))
+        assert png(zf, "normal.png").dtype == np.uint16
+        assert {"ao.png", "orm.png", "metallic_roughness.png"} <= set(zf.namelist())
+    assert (meta["normal_bits"], meta["normal_strength"], meta["height_scale"]) == (16, 2.5, 0.05)
+    assert gltf["materials"][0]["normalTexture"]["scale"] == 2.5
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--normal-bits", "12"), ("--normal-strength", "-1"), ("--height-scale", "3")]
+)
+def test_cli_refuses_export_options_out_of_range_with_one_line(
+    photo: Path, tmp_path: Path, flag: str, value: str
+) -> None:
+    out = tmp_path / "m.zip"
+    code, output = extract(photo, "-o", out, flag, value)
+    assert code == 2
+    lines = output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and flag in lines[0], output
+    assert not out.exists() and list(tmp_path.iterdir()) == []
