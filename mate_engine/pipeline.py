@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
@@ -24,10 +22,12 @@ import torch
 
 from mate_engine.checkpoint import CheckpointInfo, load_codec, load_diffusion_model, resolve_checkpoint
 from mate_engine.errors import Canceled, InputError
+from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
 from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
+from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
@@ -80,22 +80,6 @@ def resolve_device(device: str | None) -> torch.device:
     return dev
 
 
-def _depth_provider(depth_model: str | os.PathLike[str] | None) -> Any:
-    """A depth provider from a folder (a transformers depth model) or a registered name ("builtin"); "none": none."""
-    if depth_model is None or str(depth_model) in ("", "none"):
-        return None
-    from mate_engine.geometry.depth import make_depth_provider
-
-    if str(depth_model) == "builtin":
-        try:  # the built-in network registers itself on import
-            importlib.import_module("mate_engine.models.depth_net")
-        except ImportError:
-            raise InputError(
-                "the built-in depth network is not available in this install", field="depth_model"
-            ) from None
-    return make_depth_provider(depth_model)
-
-
 class _StageClock:
     """Times the stages and reports them; `timings_ms` is what material.json records."""
 
@@ -132,7 +116,7 @@ class ExtractionPipeline:
         codec: Codec,
         checkpoint: CheckpointInfo,
         codec_id: str = "",
-        depth_provider: Any = None,
+        depth_provider: DepthProvider | None = None,
         reference_size: int | None = None,
     ) -> None:
         self.model = model.eval()
@@ -157,7 +141,7 @@ class ExtractionPipeline:
         *,
         codec: str | os.PathLike[str] | None = None,
         depth_model: str | os.PathLike[str] | None = None,
-        depth_provider: Any = None,
+        depth_provider: DepthProvider | None = None,
         half: bool | None = None,
     ) -> ExtractionPipeline:
         """Load from a checkpoint folder (None: the shipped default under mate_engine/weights/).
@@ -175,7 +159,7 @@ class ExtractionPipeline:
             codec_model, codec_id = load_codec(info.config["codec"], folder)
         # The codec stays in float32: decoders are the part most prone to fp16 overflow, and cost little.
         codec_model = codec_model.to(dev)
-        provider = depth_provider if depth_provider is not None else _depth_provider(depth_model)
+        provider = depth_provider if depth_provider is not None else load_depth_provider(depth_model)
         return cls(model, codec_model, info, codec_id, provider)
 
     @property

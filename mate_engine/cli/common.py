@@ -108,22 +108,3 @@ def depth_model_option(fn: F) -> F:
         help="Folder of a transformers depth model (e.g. Depth Anything V2), 'builtin' (our small network) or 'none' "
         "[default: $MATE_DEPTH_MODEL, else builtin].",
     )(fn)
-
-
-def load_depth_provider(spec: str | None) -> Any:
-    """The depth provider named by --depth-model / MATE_DEPTH_MODEL (None or 'none': none). The built-in network
-    registers itself as "builtin" when its module is importable (it lives above geometry: only the CLI imports it)."""
-    if not spec or spec == "none":
-        return None
-    from mate_engine.geometry.depth import make_depth_provider
-
-    if spec == "builtin":
-        import importlib
-
-        try:
-            importlib.import_module("mate_engine.models.depth_net")
-        except ImportError:
-            raise InputError(
-                "the built-in depth network is not available in this install", field="depth_model"
-            ) from None
-    return make_depth_provider(spec)

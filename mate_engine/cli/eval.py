@@ -47,21 +47,17 @@ def eval_command(
     depth_model: str,
 ) -> None:
     """Evaluate ENGINE on the synthetic set in --data (held-out materials and HDRIs, rendered by mate synth)."""
-    import mate_engine.models.depth_net  # noqa: F401  (registers the "builtin" depth provider)
     from mate_engine.errors import InputError
     from mate_engine.evaluation.report import default_engines, evaluate, load_eval_samples, markdown
-    from mate_engine.geometry.depth import make_depth_provider
     from mate_engine.maps import atomic_path
+    from mate_engine.models.depth_net import load_depth_provider
 
     samples = load_eval_samples(data, real_only=not all_samples, limit=limit)
     if not samples:
         raise InputError(
             f"{data!r} holds no samples with real materials under HDRI files (add --all-samples to use all)", "data"
         )
-    try:
-        provider = make_depth_provider(depth_model)
-    except FileNotFoundError as e:
-        raise InputError(str(e), field="depth_model") from None
+    provider = load_depth_provider(depth_model)
     report = evaluate(samples, default_engines(engine, checkpoint, steps, size), provider)
     report.info.update({"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model})
     text = markdown(report, title=f"Evaluation on {data}")

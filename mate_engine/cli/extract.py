@@ -13,8 +13,6 @@ from mate_engine.cli.common import depth_model_option, handles_input_errors, reg
 from mate_engine.errors import InputError
 from mate_engine.options import DEFAULTS
 
-STAGES = ("rectifying", "encoding", "sampling", "decoding", "packaging")
-
 
 def output_zip(path: str) -> str:
     """Check the output names a .zip (before any work is done)."""
@@ -200,14 +198,10 @@ def _classical(
     """The hand-made baseline on the rectified region (no model); its zip has the same contract."""
     import time
 
+    from mate_engine.evaluation.baselines import classical_maps
     from mate_engine.geometry.rectify import rectify_request
     from mate_engine.maps import MaterialInfo
-
-    try:
-        from mate_engine.evaluation.baselines import classical_maps
-    except ImportError:
-        raise click.ClickException("the classical engine is not available in this install") from None
-    from mate_engine.cli.common import load_depth_provider
+    from mate_engine.models.depth_net import load_depth_provider
 
     needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
     provider = load_depth_provider(depth_model) if needs_depth else None

@@ -40,10 +40,11 @@ def rectify_command(
     """Rectify IMAGE's region (mask, quad, box or the whole image) into a fronto-parallel texture."""
     from tqdm import tqdm
 
-    from mate_engine.cli.common import load_depth_provider, output_png
+    from mate_engine.cli.common import output_png
     from mate_engine.geometry.inputs import load_inputs
     from mate_engine.geometry.rectify import rectify_request
     from mate_engine.maps import write_png
+    from mate_engine.models.depth_net import load_depth_provider
 
     out_path = output_png(output)
     with tqdm(total=3, desc="rectify", unit="stage", leave=False, disable=None) as bar:

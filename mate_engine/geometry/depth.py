@@ -172,11 +172,17 @@ class TransformersDepthProvider:
     `depth_estimation_type = "metric"` (Depth Anything metric, ZoeDepth-like) predict metric depth."""
 
     def __init__(self, folder: str | os.PathLike[str], device: str = "cpu", depth_mode: DepthMode | None = None):
-        from transformers import AutoImageProcessor, AutoModelForDepthEstimation
-
         path = Path(folder)
         if not path.is_dir():
             raise InputError(f"depth model folder {str(path)!r} does not exist", field="depth_model")
+        try:
+            from transformers import AutoImageProcessor, AutoModelForDepthEstimation
+        except ImportError:  # an optional extra: only this loader needs it
+            raise InputError(
+                f"{str(path)!r} is a transformers depth model, and transformers is not installed: "
+                "pip install 'mate[depth-anything]' (or use --depth-model builtin)",
+                field="depth_model",
+            ) from None
         try:
             self.processor: Any = AutoImageProcessor.from_pretrained(str(path), local_files_only=True)
             self.model: Any = AutoModelForDepthEstimation.from_pretrained(str(path), local_files_only=True)

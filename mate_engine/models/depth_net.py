@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from mate_engine.geometry.depth import register_depth_provider
+from mate_engine.geometry.depth import DepthProvider, make_depth_provider, register_depth_provider
 from mate_engine.geometry.inputs import DepthMode
 
 CONFIG_NAME = "config.json"
@@ -164,3 +164,12 @@ def register_builtin_depth_provider() -> None:
 
 
 register_builtin_depth_provider()
+
+
+def load_depth_provider(spec: str | os.PathLike[str] | None) -> DepthProvider | None:
+    """The depth provider that --depth-model / MATE_DEPTH_MODEL names: "builtin" (this network), a folder with a
+    transformers depth model (Depth Anything V2, ...), any other registered name; None, "" or "none": no provider.
+
+    The one loader for the CLI, the pipeline and the evaluation: importing this module is what registers "builtin",
+    so going through here is what makes the name always resolve. Bad names and unusable models are InputErrors."""
+    return make_depth_provider(spec)

@@ -14,6 +14,8 @@ import torch.distributed as dist
 from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 
+from mate_engine.pipeline import resolve_device
+
 
 @dataclass
 class DistContext:
@@ -30,18 +32,9 @@ class DistContext:
         return self.rank == 0
 
 
-def resolve_device(requested: str | None) -> str:
-    """'cuda' when asked for (or 'auto' with a GPU present), else 'cpu'."""
-    if requested in (None, "auto"):
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if requested.startswith("cuda") and not torch.cuda.is_available():
-        raise RuntimeError("CUDA was asked for but no GPU is visible")
-    return requested
-
-
 def init_distributed(device: str | None = None) -> DistContext:
     """Join the torchrun process group when launched by torchrun; else a single-process context."""
-    dev = resolve_device(device)
+    dev = str(resolve_device(device))
     if "RANK" not in os.environ:
         return DistContext(device=dev)
     rank, world = int(os.environ["RANK"]), int(os.environ.get("WORLD_SIZE", "1"))

@@ -20,7 +20,6 @@ Run folder layout::
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import sys
@@ -89,7 +88,7 @@ class Objective(ABC):
         """Write a loadable checkpoint of `model` (the EMA weights) into `directory`; `info` describes the run."""
 
 
-def step_generator(seed: int, step: int, rank: int = 0, device: str = "cpu") -> torch.Generator:
+def step_generator(seed: int, step: int, rank: int = 0) -> torch.Generator:
     """A generator for one step, independent of every other step's (NumPy's SeedSequence mixes the three)."""
     state = np.random.SeedSequence([seed, step, rank]).generate_state(2, dtype=np.uint32)
     g = torch.Generator(device="cpu")
@@ -299,7 +298,3 @@ def read_metrics(run_dir: str | os.PathLike[str]) -> list[dict[str, float]]:
     if not path.is_file():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def is_finite_number(x: float) -> bool:
-    return isinstance(x, float | int) and math.isfinite(x)

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Canceled", "InputError", "extract", "preload", "resolve_device", "train"]
+__all__ = ["Canceled", "InputError", "extract", "preload", "train"]
 
 ProgressCallback = Callable[[str, int, int], None]
 
@@ -41,15 +41,6 @@ def preload() -> None:
     import mate_engine.pipeline  # noqa: F401
 
 
-def resolve_device(setting: str) -> str:
-    """MATE_DEVICE: cpu, cuda, cuda:N, or auto (cuda when available)."""
-    if setting != "auto":
-        return setting
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def pipeline(settings: Settings) -> ExtractionPipeline:
     """This process's pipeline, loaded on first use."""
     global _loaded
@@ -58,9 +49,11 @@ def pipeline(settings: Settings) -> ExtractionPipeline:
             from mate_engine.pipeline import ExtractionPipeline
 
             started = time.perf_counter()
-            device = resolve_device(settings.device)
-            loaded = ExtractionPipeline.load(settings.checkpoint, device=device, **_depth_kwargs(settings))
-            log.info("pipeline loaded on %s in %.1f s (pid %d)", device, time.perf_counter() - started, os.getpid())
+            # MATE_DEVICE (cpu, cuda, cuda:N, auto) is resolved by the engine's one resolve_device.
+            loaded = ExtractionPipeline.load(settings.checkpoint, device=settings.device, **_depth_kwargs(settings))
+            log.info(
+                "pipeline loaded on %s in %.1f s (pid %d)", loaded.device, time.perf_counter() - started, os.getpid()
+            )
             _loaded = (os.getpid(), loaded)
         return _loaded[1]
 

@@ -2,6 +2,7 @@
 and the registry the built-in network plugs into."""
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +107,14 @@ def test_registered_provider_that_cannot_load_is_an_input_error() -> None:
     with pytest.raises(InputError) as err:
         make_depth_provider("test-broken")
     assert err.value.field == "depth_model" and "no weights" in err.value.message
+
+
+def test_a_depth_model_folder_without_transformers_installed_says_which_extra(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """transformers is the optional `depth-anything` extra: without it a folder is refused in one clear line."""
+    monkeypatch.setitem(sys.modules, "transformers", None)  # what `import transformers` meets when not installed
+    with pytest.raises(InputError) as err:
+        TransformersDepthProvider(tmp_path)
+    assert err.value.field == "depth_model"
+    assert "mate[depth-anything]" in str(err.value)
