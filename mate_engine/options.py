@@ -157,7 +157,10 @@ def check_options(options: Mapping[str, Any], *, model_multiple: int = 1) -> Non
     for name in options:
         if name not in OPTION_NAMES:
             raise InputError(f"is not an option; the options are {', '.join(OPTION_NAMES)}", field=str(name))
-    get = options.get
+
+    def get(name: str) -> Any:  # Any, not Any | None: each check judges the value's type itself
+        return options.get(name)
+
     if "engine" in options:
         _choice("engine", get("engine"), ENGINES)
     if "size" in options:

@@ -10,9 +10,18 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
+
+from mate_engine import options
+from mate_engine.options import DepthMode, Engine, NormalConvention, RectifyMode, Scheduler
 
 MAP_NAMES = ("albedo", "normal", "roughness", "height", "rectified")  # the previews of GET .../maps/{name}.png
+
+
+def api_field(name: str) -> str:
+    """How the API names an input of the extraction contract: an option by its JSON path (options.size), an
+    upload or form field as sent (image, quad)."""
+    return f"options.{name}" if name in options.OPTION_NAMES else name
 
 
 class JobStatus(StrEnum):
@@ -37,45 +46,70 @@ class Stage(StrEnum):
     packaging = "packaging"
 
 
+def _bounds(minimum: float, maximum: float, multiple_of: int | None = None) -> dict[str, Any]:
+    """The contract's range in the JSON schema (openapi.json). The gateway enforces it with the contract's own
+    function (validation.parse_options), so the CLI and the API refuse alike and word alike."""
+    bounds: dict[str, Any] = {"minimum": minimum, "maximum": maximum}
+    if multiple_of is not None:
+        bounds["multipleOf"] = multiple_of
+    return bounds
+
+
 class ExtractionOptions(BaseModel):
-    """The `options` JSON of POST /v1/extractions; every field may be left out."""
+    """The `options` JSON of POST /v1/extractions; every field may be left out. Types and choices are checked here,
+    ranges by the extraction contract (mate_engine.options, also GET /v1/options), as `mate extract` checks them."""
 
     model_config = ConfigDict(extra="forbid")
 
-    size: int | None = Field(default=None, ge=64, le=8192, description="Output edge in pixels, a multiple of 32.")
-    steps: int | None = Field(default=None, ge=1, le=1000, description="Denoising steps.")
-    seed: int = Field(default=0, ge=0, le=2**32 - 1, description="Seed of the sampler's noise; same seed, same maps.")
-    tileable: bool = Field(default=True, description="Seamless output: noise rolling and a circular decode.")
-    rectify: Literal["auto", "depth", "quad", "none"] = Field(
-        default="auto", description="auto: quad if given, else depth if available, else none."
+    engine: Engine = Field(
+        default=options.DEFAULTS["engine"],
+        description="diffusion: the model; classical: the hand-made method (no model; honours size and tileable).",
     )
-    depth_mode: Literal["relative", "metric", "disparity"] = Field(
-        default="relative", description="How to read the uploaded depth: larger = farther, metric, or disparity."
+    size: int | None = Field(
+        default=None,
+        description=f"Output edge in pixels, a multiple of {options.SIZE_MULTIPLE} "
+        f"(of a coarser model's granularity when the worker's model has one); at most MATE_MAX_SIZE.",
+        json_schema_extra=_bounds(options.SIZE_MIN, options.SIZE_MAX, options.SIZE_MULTIPLE),
     )
-    d_shift: float | Literal["auto"] = Field(default="auto", description="Depth shift of the unprojection, or auto.")
-    normal_convention: Literal["opengl", "directx"] = Field(default="opengl", description="Green channel up or down.")
-    guidance: float = Field(default=1.0, ge=1.0, le=20.0, description="Classifier-free guidance scale; 1 = none.")
-
-    @field_validator("size")
-    @classmethod
-    def _multiple_of_32(cls, size: int | None) -> int | None:
-        if size is not None and size % 32:
-            raise ValueError(f"size must be a multiple of 32 (for example {max(64, size // 32 * 32)})")
-        return size
-
-    @field_validator("d_shift")
-    @classmethod
-    def _positive_shift(cls, d_shift: float | str) -> float | str:
-        if isinstance(d_shift, float | int) and not 0.0 <= float(d_shift) <= 100.0:
-            raise ValueError("d_shift must lie in [0, 100] or be 'auto'")
-        return d_shift
+    steps: int | None = Field(
+        default=None,
+        description="Denoising steps; at most MATE_MAX_STEPS.",
+        json_schema_extra=_bounds(options.STEPS_MIN, options.STEPS_MAX),
+    )
+    seed: int = Field(
+        default=options.DEFAULTS["seed"],
+        description="Seed of the sampler's noise; same seed, same maps.",
+        json_schema_extra=_bounds(options.SEED_MIN, options.SEED_MAX),
+    )
+    tileable: bool = Field(default=options.DEFAULTS["tileable"], description="Seamless, wrap-around maps.")
+    rectify: RectifyMode = Field(
+        default=options.DEFAULTS["rectify"], description="auto: quad if given, else depth if available, else none."
+    )
+    depth_mode: DepthMode = Field(
+        default=options.DEFAULTS["depth_mode"],
+        description="How to read the uploaded depth: larger = farther, metric, or disparity.",
+    )
+    d_shift: float | Literal["auto"] = Field(
+        default=options.DEFAULTS["d_shift"],
+        description="Depth shift of the unprojection, or auto.",
+        json_schema_extra=_bounds(options.D_SHIFT_MIN, options.D_SHIFT_MAX),
+    )
+    normal_convention: NormalConvention = Field(
+        default=options.DEFAULTS["normal_convention"], description="Green channel up or down."
+    )
+    guidance: float = Field(
+        default=options.DEFAULTS["guidance"],
+        description="Classifier-free guidance scale; 1 = none.",
+        json_schema_extra=_bounds(options.GUIDANCE_MIN, options.GUIDANCE_MAX),
+    )
+    scheduler: Scheduler = Field(default=options.DEFAULTS["scheduler"], description="The diffusion sampler.")
 
 
 class ResolvedOptions(ExtractionOptions):
     """Options with the service's defaults filled in: what the worker runs and the job echoes."""
 
-    size: int = Field(..., ge=64, le=8192)  # type: ignore[assignment]
-    steps: int = Field(..., ge=1, le=1000)  # type: ignore[assignment]
+    size: int = Field(..., json_schema_extra=_bounds(options.SIZE_MIN, options.SIZE_MAX, options.SIZE_MULTIPLE))  # type: ignore[assignment]
+    steps: int = Field(..., json_schema_extra=_bounds(options.STEPS_MIN, options.STEPS_MAX))  # type: ignore[assignment]
 
 
 class ExtractionSpec(BaseModel):
@@ -175,3 +209,20 @@ class TrainingSpec(BaseModel):
     out: str
     steps: int | None = Field(default=None, ge=1)
     resume: bool = False
+
+
+class OptionRule(BaseModel):
+    """One option of the extraction contract: its JSON type, default, and range or choices."""
+
+    type: str
+    default: Any = None
+    minimum: int | float | None = None
+    maximum: int | float | None = None
+    multiple_of: int | None = None
+    choices: list[str | int] | None = None
+
+
+class OptionsContract(BaseModel):
+    """GET /v1/options: the `options` this service takes, with its caps and defaults applied (what the page reads)."""
+
+    options: dict[str, OptionRule]

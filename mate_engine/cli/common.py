@@ -11,6 +11,7 @@ from typing import Any, TypeVar
 import click
 
 from mate_engine.errors import InputError
+from mate_engine.options import DEPTH_MODES, RECTIFY_MODES
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -74,7 +75,7 @@ def region_options(fn: F) -> F:
         click.option("--depth", type=click.Path(dir_okay=False), help="Depth map: 16-bit PNG, float TIFF or .npy."),
         click.option(
             "--depth-mode",
-            type=click.Choice(["relative", "metric", "disparity"]),
+            type=click.Choice(DEPTH_MODES),
             default="relative",
             show_default=True,
             help="How to read --depth: relative (larger = farther), metric, or disparity (larger = nearer).",
@@ -82,7 +83,7 @@ def region_options(fn: F) -> F:
         click.option(
             "--rectify",
             "rectify_mode",
-            type=click.Choice(["auto", "depth", "quad", "none"]),
+            type=click.Choice(RECTIFY_MODES),
             default="auto",
             show_default=True,
             help="auto: quad if given, else depth if available, else none.",

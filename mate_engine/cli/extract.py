@@ -11,7 +11,15 @@ import click
 
 from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
 from mate_engine.errors import InputError
-from mate_engine.options import DEFAULTS
+from mate_engine.options import (
+    DEFAULTS,
+    ENGINES,
+    NORMAL_CONVENTIONS,
+    SCHEDULERS,
+    SIZE_MAX,
+    SIZE_MULTIPLE,
+    check_options,
+)
 
 
 def output_zip(path: str) -> str:
@@ -25,14 +33,24 @@ def output_zip(path: str) -> str:
 @click.argument("image", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output zip (DESIGN section 4).")
 @region_options
-@click.option("--size", type=int, default=512, show_default=True, help="Output edge in pixels.")
-@click.option("--steps", type=int, default=20, show_default=True, help="Denoising steps.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Random seed: same seed, same maps.")
-@click.option("--tileable/--no-tileable", default=True, show_default=True, help="Seamless, wrap-around maps.")
+# The contract's options are free text judged by mate_engine.options (not click.Choice or IntRange), so a wrong
+# value gets the one-line exit 2 with the contract's own words rather than click's usage block.
+@click.option(
+    "--size",
+    type=int,
+    default=DEFAULTS["size"],
+    show_default=True,
+    help=f"Output edge in pixels, a multiple of {SIZE_MULTIPLE} (or of a coarser model's granularity) to {SIZE_MAX}.",
+)
+@click.option("--steps", type=int, default=DEFAULTS["steps"], show_default=True, help="Denoising steps (1 to 1000).")
+@click.option(
+    "--seed", type=int, default=DEFAULTS["seed"], show_default=True, help="Random seed: same seed, same maps."
+)
+@click.option("--tileable/--no-tileable", default=DEFAULTS["tileable"], show_default=True, help="Seamless maps.")
 @click.option(
     "--normal-convention",
-    type=click.Choice(["opengl", "directx"]),
-    default="opengl",
+    metavar="[" + "|".join(NORMAL_CONVENTIONS) + "]",
+    default=DEFAULTS["normal_convention"],
     show_default=True,
     help="Green channel +Y up (OpenGL, Blender, glTF) or down (DirectX, Unreal).",
 )
@@ -71,20 +89,28 @@ def output_zip(path: str) -> str:
 )
 @click.option(
     "--engine",
-    type=click.Choice(["diffusion", "classical"]),
-    default="diffusion",
+    metavar="[" + "|".join(ENGINES) + "]",
+    default=DEFAULTS["engine"],
     show_default=True,
-    help="diffusion: the model; classical: the hand-made baseline (no model needed).",
+    help="diffusion: the model; classical: the hand-made method (no model; honours --size and --tileable).",
 )
-@click.option("--guidance", type=float, default=1.0, show_default=True, help="Classifier-free guidance (1: none).")
-@click.option("--scheduler", default="ddim", show_default=True, help="ddim, ddpm, euler, euler_a, heun, dpm++, unipc.")
+@click.option(
+    "--guidance",
+    type=float,
+    default=DEFAULTS["guidance"],
+    show_default=True,
+    help="Classifier-free guidance, 0 to 30 (1: none).",
+)
+@click.option("--scheduler", default=DEFAULTS["scheduler"], show_default=True, help=", ".join(SCHEDULERS) + ".")
 @click.option(
     "--codec",
     default=None,
     help="Codec folder replacing the checkpoint's (e.g. the 'vae' folder of Stable Diffusion v1.4 on disk).",
 )
 @depth_model_option
-@click.option("--d-shift", default="auto", show_default=True, help="Depth shift on [0, 1] depth, or 'auto'.")
+@click.option(
+    "--d-shift", default=DEFAULTS["d_shift"], show_default=True, help="Depth shift on [0, 1] depth, or 'auto'."
+)
 @handles_input_errors
 def extract_command(
     image: str,
@@ -117,6 +143,9 @@ def extract_command(
     from mate_engine.maps import check_export_options, write_material_zip
 
     out_path = output_zip(output)
+    options = {"engine": engine, "size": size, "steps": steps, "seed": seed, "tileable": tileable,
+               "normal_convention": normal_convention, "guidance": guidance, "scheduler": scheduler}  # fmt: skip
+    check_options(options)  # the contract, before any work (the pipeline adds its model's granularity once loaded)
     check_export_options(normal_bits, normal_strength, height_scale)  # before minutes of work, not after
     image_sha256 = hashlib.sha256(Path(image).read_bytes()).hexdigest() if Path(image).is_file() else ""
     request = load_inputs(
@@ -129,8 +158,9 @@ def extract_command(
         mode=rectify_mode,  # type: ignore[arg-type]
         d_shift=d_shift,
     )
+    del options["engine"]  # ExtractOptions holds the knobs of one engine, not the choice between them
     if engine == "classical":
-        maps, rgba, info, notes = _classical(request, depth_model, tileable, normal_convention, image_sha256)
+        result = _classical(request, depth_model, options, image_sha256)
     else:
         result = _diffusion(
             request,
@@ -138,18 +168,10 @@ def extract_command(
             device=device,
             codec=codec,
             depth_model=depth_model,
-            options={
-                "size": size,
-                "steps": steps,
-                "seed": seed,
-                "tileable": tileable,
-                "normal_convention": normal_convention,
-                "guidance": guidance,
-                "scheduler": scheduler,
-            },
+            options=options,
             image_sha256=image_sha256,
         )
-        maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.rectified.notes
+    maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.rectified.notes
     info.normal_bits, info.normal_strength, info.height_scale = normal_bits, normal_strength, height_scale
     write_material_zip(out_path, maps, rgba, info)
     for note in notes:
@@ -192,32 +214,12 @@ def _diffusion(
         return pipeline.run(request, extract_options, progress=progress, image_sha256=image_sha256)
 
 
-def _classical(
-    request: Any, depth_model: str | None, tileable: bool, normal_convention: str, image_sha256: str
-) -> tuple[Any, Any, Any, list[str]]:
-    """The hand-made baseline on the rectified region (no model); its zip has the same contract."""
-    import time
-
-    from mate_engine.evaluation.baselines import classical_maps
-    from mate_engine.geometry.rectify import rectify_request
-    from mate_engine.maps import MaterialInfo
+def _classical(request: Any, depth_model: str | None, options: dict[str, Any], image_sha256: str) -> Any:
+    """The classical engine (no model) at the asked size, seamless when tileable; its zip has the same contract."""
+    from mate_engine.evaluation.baselines import run_classical
     from mate_engine.models.depth_net import load_depth_provider
+    from mate_engine.pipeline import ExtractOptions
 
     needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
     provider = load_depth_provider(depth_model) if needs_depth else None
-    start = time.perf_counter()
-    rectified = rectify_request(request, depth_provider=provider)
-    rectify_ms = (time.perf_counter() - start) * 1000.0
-    start = time.perf_counter()
-    maps = classical_maps(rectified.image, rectified.mask)
-    info = MaterialInfo(
-        seed=None,
-        steps=None,
-        tileable=False,
-        normal_convention=normal_convention,  # type: ignore[arg-type]
-        model={"name": "classical", "version": "1", "sha256": ""},
-        timings_ms={"rectifying": rectify_ms, "classical": (time.perf_counter() - start) * 1000.0},
-        image_sha256=image_sha256,
-        extra={"engine": {"engine": "classical", "tileable_requested": tileable}},
-    )
-    return maps, rectified.rgba(), info, rectified.notes
+    return run_classical(request, ExtractOptions(**options), depth_provider=provider, image_sha256=image_sha256)

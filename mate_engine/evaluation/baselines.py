@@ -3,17 +3,33 @@
 - `identity_maps`: the rectified crop as albedo, a flat normal, constant roughness and flat height.
 - `classical_maps`: a hand-made method: de-lighting by dividing out large-scale luminance, height from luminance
   detail (a band-pass of the de-lit luminance), normals from that height, roughness from local contrast.
-  `mate extract --engine classical` calls it.
+  With `size` it works on a square crop of the region at that edge; with `tileable` it first makes the photo
+  seamless (`make_seamless`: offset-and-blend) and then filters with wrap-around, so every map tiles.
+- `run_classical`: the classical engine of `mate extract --engine classical` and of the service's
+  `"engine": "classical"`: rectify, classical_maps at the options' size and tileability, the result as the pipeline
+  gives it.
 
 Both take the coarse rectified image (HxWx3 float [0, 1], sRGB-encoded) and its mask (HxW bool, or None for all).
 """
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.ndimage import gaussian_filter
+import dataclasses
+import time
+from typing import TYPE_CHECKING
 
-from mate_engine.maps import MaterialMaps, linear_to_srgb, normal_from_height, srgb_to_linear
+import cv2
+import numpy as np
+from scipy.ndimage import fourier_gaussian, gaussian_filter
+
+from mate_engine.geometry.depth import DepthProvider
+from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.geometry.rectify import rectify_request
+from mate_engine.maps import MaterialInfo, MaterialMaps, linear_to_srgb, normal_from_height, srgb_to_linear
+from mate_engine.options import check_options
+
+if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
+    from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
 
 # Luminance weights of linear Rec. 709 primaries.
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
@@ -22,6 +38,7 @@ ILLUMINATION_SIGMA = 0.125  # of the image's shorter side: what counts as "large
 DETAIL_SIGMA = 0.03  # of the shorter side: the band-pass's upper cut, the scale of bumps that read as relief
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
+CLASSICAL_VERSION = "2"  # 2: honours size and tileable (1 worked at the region's own size, never seamless)
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -42,12 +59,55 @@ def _fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _masked_blur(x: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
+def _blur(x: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
+    """Gaussian blur of HxW `x`: mirrored at the edges, or periodic (wrap) through the FFT, which is exact for a
+    tileable map and costs the same at any sigma (illumination sigmas reach hundreds of pixels at 4096 px)."""
+    if not wrap:
+        return np.asarray(gaussian_filter(x, sigma, mode="reflect"), np.float64)
+    spectrum = fourier_gaussian(np.fft.rfft2(x), sigma, n=x.shape[1])
+    return np.fft.irfft2(spectrum, s=x.shape)
+
+
+def _masked_blur(x: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
     """Normalised convolution: a Gaussian blur of HxW `x` that only averages pixels inside the mask."""
     w = mask.astype(np.float64)
-    num = gaussian_filter(x * w, sigma, mode="reflect")
-    den = gaussian_filter(w, sigma, mode="reflect")
+    num = _blur(x * w, sigma, wrap)
+    den = _blur(w, sigma, wrap)
     return np.asarray(num / np.maximum(den, 1e-6), np.float64)
+
+
+def square_crop(image: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The centred square of the region's bounding box (texture kept undistorted), resized to size x size:
+    (size x size x 3 float, size x size bool)."""
+    ys, xs = np.nonzero(mask)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    side = min(y1 - y0, x1 - x0)
+    cy, cx = (y0 + y1 - side) // 2, (x0 + x1 - side) // 2
+    crop, crop_mask = image[cy : cy + side, cx : cx + side], mask[cy : cy + side, cx : cx + side]
+    interpolation = cv2.INTER_AREA if side >= size else cv2.INTER_CUBIC
+    out = np.clip(cv2.resize(crop, (size, size), interpolation=interpolation), 0.0, 1.0)
+    out_mask = cv2.resize(crop_mask.astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST) > 0
+    return out.astype(np.float32), out_mask
+
+
+def make_seamless(image: np.ndarray) -> np.ndarray:
+    """Offset-and-blend: HxWxC -> HxWxC that wraps around without a seam.
+
+    One axis at a time, the image is blended with itself shifted by half its length: the weight of the original is
+    sin^2 (1 in the middle, 0 at both ends), so the ends come from the shifted copy, whose wrap-around is the
+    original's continuous middle, and the shifted copy's own seam (in the middle) gets no weight. The blend keeps
+    the texture's contrast: deviations from the mean are divided by sqrt(w^2 + (1 - w)^2), as two uncorrelated
+    textures mixed by w and 1 - w lose that much."""
+    out = np.asarray(image, np.float64)
+    for axis in (0, 1):
+        n = out.shape[axis]
+        shape = [1] * out.ndim
+        shape[axis] = n
+        w = (np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2).reshape(shape)
+        shifted = np.roll(out, n // 2, axis=axis)
+        mean = out.mean(axis=(0, 1), keepdims=True)
+        out = mean + (w * (out - mean) + (1 - w) * (shifted - mean)) / np.sqrt(w**2 + (1 - w) ** 2)
+    return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 
 def identity_maps(image: np.ndarray, mask: np.ndarray | None = None) -> MaterialMaps:
@@ -60,35 +120,88 @@ def identity_maps(image: np.ndarray, mask: np.ndarray | None = None) -> Material
     return flat
 
 
-def classical_maps(image: np.ndarray, mask: np.ndarray | None = None) -> MaterialMaps:
-    """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW)."""
+def classical_maps(
+    image: np.ndarray, mask: np.ndarray | None = None, *, size: int | None = None, tileable: bool = False
+) -> MaterialMaps:
+    """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW).
+
+    size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
+    tileable: seamless maps (the photo made seamless first, every filter wrapping around); the mask then covers all,
+    since the blend spreads the region over the whole square."""
     image, mask = _checked(image, mask)
     image = _fill_outside(image, mask)
+    if size is not None:
+        image, mask = square_crop(image, mask, size)
+    if tileable:
+        image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
     linear = srgb_to_linear(image).astype(np.float64)  # HxWx3
     luminance = np.maximum(linear @ LUMA.astype(np.float64), 1e-4)  # HxW
 
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
-    shading = _masked_blur(luminance, mask, ILLUMINATION_SIGMA * side)
+    shading = _masked_blur(luminance, mask, ILLUMINATION_SIGMA * side, tileable)
     shading = shading / max(float(shading[mask].mean()), 1e-4)
     albedo_linear = np.clip(linear / shading[..., None], 0.0, 1.0)
     albedo = linear_to_srgb(albedo_linear.astype(np.float32))
 
     # Height: darker de-lit detail reads as deeper (cavities are shadowed); band-pass of log luminance.
     log_lum = np.log(np.maximum(albedo_linear @ LUMA.astype(np.float64), 1e-4))
-    detail = gaussian_filter(log_lum, 1.0) - _masked_blur(log_lum, mask, DETAIL_SIGMA * side)
+    detail = _blur(log_lum, 1.0, tileable) - _masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
     lo, hi = np.percentile(detail[mask], [1, 99])
     height = np.clip((detail - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
-    normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=False)
+    normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
     sigma = max(CONTRAST_SIGMA * side, 1.0)
-    mean = gaussian_filter(log_lum, sigma)
-    local_std = np.sqrt(np.maximum(gaussian_filter(log_lum**2, sigma) - mean**2, 0.0))
+    mean = _blur(log_lum, sigma, tileable)
+    local_std = np.sqrt(np.maximum(_blur(log_lum**2, sigma, tileable) - mean**2, 0.0))
     contrast = local_std / max(float(np.percentile(local_std[mask], 95)), 1e-6)
     roughness = np.clip(0.35 + 0.55 * contrast, 0.05, 1.0).astype(np.float32)
 
     return MaterialMaps(albedo=albedo, normal=normal, roughness=roughness, height=height)
+
+
+def run_classical(
+    request: RectifyRequest,
+    options: ExtractOptions,
+    *,
+    depth_provider: DepthProvider | None = None,
+    progress: ProgressCallback | None = None,
+    image_sha256: str = "",
+) -> ExtractionResult:
+    """The classical engine, with the pipeline's interface: rectify the request, make size x size maps (seamless when
+    tileable) and record them as the diffusion engine does. The options are judged by the contract (no model, so
+    its own granularity); seed, steps, guidance and scheduler do not apply. `image_sha256`: the uploaded file's."""
+    from mate_engine.pipeline import ExtractionResult
+
+    check_options(dataclasses.asdict(options))
+    report = progress or (lambda stage, step, total: None)
+    report("rectifying", 0, 1)
+    start = time.perf_counter()
+    rectified = rectify_request(request, depth_provider=depth_provider)
+    rectify_ms = (time.perf_counter() - start) * 1000.0
+    report("rectifying", 1, 1)
+    report("decoding", 0, 1)  # the stage in which the diffusion engine makes its maps
+    start = time.perf_counter()
+    maps = classical_maps(rectified.image, rectified.mask, size=options.size, tileable=options.tileable)
+    info = MaterialInfo(
+        seed=None,
+        steps=None,
+        tileable=options.tileable,
+        normal_convention=options.normal_convention,
+        model={"name": "classical", "version": CLASSICAL_VERSION, "sha256": ""},
+        timings_ms={"rectifying": rectify_ms, "classical": (time.perf_counter() - start) * 1000.0},
+        image_sha256=image_sha256,
+        extra={
+            "engine": {
+                "engine": "classical",
+                "tileable_requested": options.tileable,  # kept from version 1, which ignored it
+                "rectify": {"method": rectified.method, "d_shift": rectified.d_shift},
+            }
+        },
+    )
+    report("decoding", 1, 1)
+    return ExtractionResult(maps=maps, rectified=rectified, info=info)
 
 
 BASELINES = {"identity": identity_maps, "classical": classical_maps}

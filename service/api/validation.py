@@ -21,17 +21,16 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageOps, UnidentifiedImageError
 from pydantic import ValidationError
 
+from mate_engine import options as contract
+from mate_engine.errors import InputError
+from mate_engine.options import MIN_BOX_SIDE, MIN_IMAGE_SIDE, MIN_QUAD_AREA, QUAD_MARGIN
 from service.api.problems import ApiProblem
 from service.jobs import Submission
-from service.schemas import ExtractionOptions, ExtractionSpec, FieldProblem, ResolvedOptions
+from service.schemas import ExtractionOptions, ExtractionSpec, FieldProblem, ResolvedOptions, api_field
 from service.settings import Settings
 
 IMAGE_KINDS = ("png", "jpeg", "webp", "tiff", "bmp")
 DEPTH_KINDS = ("png", "tiff", "npy")
-QUAD_MARGIN = 0.10  # as the engine: corners may lie this fraction of the image outside it
-MIN_QUAD_AREA = 64.0  # pixels^2
-MIN_BOX_SIDE = 4  # pixels
-MIN_IMAGE_SIDE = 8
 _EXIF_ORIENTATION = 0x0112
 _TRANSPOSING_ORIENTATIONS = (5, 6, 7, 8)  # EXIF orientations that swap width and height
 
@@ -251,6 +250,11 @@ def check_size(field: str, size: tuple[int, int], width: int, height: int) -> No
         )
 
 
+def problem_of(error: InputError) -> ApiProblem:
+    """An engine InputError in the API's words: problem+json with the field, every input named as the API names it."""
+    return ApiProblem.field("invalid-input", api_field(error.field or "options"), error.worded(api_field))
+
+
 def parse_options(text: str | None, settings: Settings) -> ResolvedOptions:
     """The `options` JSON -> options with the service's defaults, or 400 (not JSON) / 422 (out of range)."""
     raw: object = {}
@@ -272,10 +276,14 @@ def parse_options(text: str | None, settings: Settings) -> ResolvedOptions:
             for err in e.errors()
         ]
         raise ApiProblem("invalid-input", "; ".join(f"{p.field}: {p.message}" for p in errors), errors) from None
+    try:  # the ranges: the extraction contract's own check, the one `mate extract` runs
+        contract.check_options(options.model_dump(exclude_none=True))
+    except InputError as e:
+        raise problem_of(e) from None
     problems = []
     size = options.size or settings.default_size
     steps = options.steps or settings.default_steps
-    if size > settings.max_size:
+    if size > settings.max_size:  # the operator's caps, below the contract's ranges
         problems.append(FieldProblem(field="options.size", message=f"must be at most {settings.max_size}"))
     if steps > settings.max_steps:
         problems.append(FieldProblem(field="options.steps", message=f"must be at most {settings.max_steps}"))

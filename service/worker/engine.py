@@ -18,10 +18,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mate_engine.errors import Canceled, InputError
-from service.schemas import ExtractionSpec, TrainingSpec
+from service.schemas import ExtractionSpec, TrainingSpec, api_field
 from service.settings import Settings
 
 if TYPE_CHECKING:
+    from mate_engine.geometry.depth import DepthProvider
     from mate_engine.pipeline import ExtractionPipeline
 
 log = logging.getLogger(__name__)
@@ -50,7 +51,9 @@ def pipeline(settings: Settings) -> ExtractionPipeline:
 
             started = time.perf_counter()
             # MATE_DEVICE (cpu, cuda, cuda:N, auto) is resolved by the engine's one resolve_device.
-            loaded = ExtractionPipeline.load(settings.checkpoint, device=settings.device, **_depth_kwargs(settings))
+            loaded = ExtractionPipeline.load(
+                settings.checkpoint, device=settings.device, depth_model=_depth_model(settings)
+            )
             log.info(
                 "pipeline loaded on %s in %.1f s (pid %d)", loaded.device, time.perf_counter() - started, os.getpid()
             )
@@ -58,18 +61,32 @@ def pipeline(settings: Settings) -> ExtractionPipeline:
         return _loaded[1]
 
 
-def _depth_kwargs(settings: Settings) -> dict[str, Any]:
-    """The depth provider (MATE_DEPTH_MODEL, else the built-in network), when the pipeline's `load` takes one."""
-    import inspect
+def _depth_model(settings: Settings) -> str:
+    """MATE_DEPTH_MODEL, else the built-in network (as `mate extract --depth-model`)."""
+    return str(settings.depth_model or "builtin")
 
-    from mate_engine.pipeline import ExtractionPipeline
 
-    if "depth_model" in inspect.signature(ExtractionPipeline.load).parameters:
-        return {"depth_model": settings.depth_model or "builtin"}
-    if settings.depth_model is None:
-        return {}
-    log.warning("MATE_DEPTH_MODEL is set but this engine's pipeline takes no depth model; ignored")
-    return {}
+_depth: tuple[int, DepthProvider | None] | None = None  # (pid, provider) of the classical engine
+
+
+def depth_provider(settings: Settings) -> DepthProvider | None:
+    """The classical engine's depth provider: the loaded pipeline's when there is one (one depth model a worker),
+    else loaded alone on first use, so a classical job never loads the diffusion model."""
+    global _depth
+    with _lock:
+        if _loaded is not None and _loaded[0] == os.getpid():
+            return _loaded[1].depth_provider
+        if _depth is None or _depth[0] != os.getpid():
+            from mate_engine.models.depth_net import load_depth_provider
+
+            _depth = (os.getpid(), load_depth_provider(_depth_model(settings)))
+        return _depth[1]
+
+
+def api_worded(error: InputError) -> InputError:
+    """An engine InputError in the API's words (the field as problem+json names it, e.g. options.size), for the
+    job's error record."""
+    return InputError(error.worded(api_field), field=api_field(error.field) if error.field else None)
 
 
 def extract(
@@ -82,7 +99,23 @@ def extract(
 ) -> dict[str, Any]:
     """Run one extraction from a job's inputs folder and write its zip to `out_zip`; material.json's content.
 
-    Raises InputError for inputs the engine refuses and Canceled when `should_cancel` said stop."""
+    Raises InputError (in the API's words) for inputs the engine refuses and Canceled when `should_cancel` said
+    stop."""
+    try:
+        return _extract(settings, inputs, spec, out_zip, progress, should_cancel)
+    except InputError as e:
+        raise api_worded(e) from e
+
+
+def _extract(
+    settings: Settings,
+    inputs: Path,
+    spec: ExtractionSpec,
+    out_zip: Path,
+    progress: ProgressCallback,
+    should_cancel: Callable[[], bool],
+) -> dict[str, Any]:
+    from mate_engine.evaluation.baselines import run_classical
     from mate_engine.geometry.inputs import load_inputs
     from mate_engine.maps import write_material_zip
     from mate_engine.pipeline import ExtractOptions
@@ -99,21 +132,28 @@ def extract(
         d_shift=spec.options.d_shift,
     )
     options = spec.options
-    result = pipeline(settings).run(
-        request,
-        ExtractOptions(
-            size=options.size,
-            steps=options.steps,
-            seed=options.seed,
-            tileable=options.tileable,
-            normal_convention=options.normal_convention,
-            guidance=options.guidance,
-        ),
-        progress=progress,
-        should_cancel=should_cancel,
+    extract_options = ExtractOptions(
+        size=options.size,
+        steps=options.steps,
+        seed=options.seed,
+        tileable=options.tileable,
+        normal_convention=options.normal_convention,
+        guidance=options.guidance,
+        scheduler=options.scheduler,
     )
-    if not result.info.image_sha256:
-        result.info.image_sha256 = spec.image_sha256
+    # The hash of the uploaded file's bytes (the gateway's, of the stored file), as `mate extract` records the file's.
+    if options.engine == "classical":
+        result = run_classical(
+            request,
+            extract_options,
+            depth_provider=depth_provider(settings) if _needs_depth(request) else None,
+            progress=progress,
+            image_sha256=spec.image_sha256,
+        )
+    else:
+        result = pipeline(settings).run(
+            request, extract_options, progress=progress, should_cancel=should_cancel, image_sha256=spec.image_sha256
+        )
     progress("packaging", 0, 1)
     write_material_zip(out_zip, result.maps, result.rectified.rgba(), result.info)
     progress("packaging", 1, 1)
@@ -122,28 +162,28 @@ def extract(
     return material
 
 
-def train(spec: TrainingSpec, settings: Settings) -> None:
-    """One training run through the engine's `mate train` command (DESIGN section 2 is its contract), in this
-    process. Raises InputError for a refused spec, RuntimeError when the run fails."""
-    from mate_engine.cli.train import train_command
+def _needs_depth(request: Any) -> bool:
+    """Depth rectification without a depth map or a quad: what a depth provider is for (as in `mate extract`)."""
+    return bool(request.depth is None and request.quad is None and request.mode in ("auto", "depth"))
+
+
+def train(spec: TrainingSpec, settings: Settings) -> dict[str, Any]:
+    """One training run through the engine's typed entry point, `run_training` (what `mate train` calls too), in
+    this process; the run's summary. Raises InputError for a refused spec, RuntimeError when the run fails."""
+    from mate_engine.training.presets import get_preset
+    from mate_engine.training.runner import run_training
 
     data = Path(spec.data)
     if not data.is_absolute() and settings.training_data_dir is not None:
         data = settings.training_data_dir / data
-    args = ["--target", spec.target, "--preset", spec.preset, "--data", str(data), "--out", spec.out]
-    if spec.steps is not None:
-        args += ["--steps", str(spec.steps)]
-    if spec.resume:
-        args.append("--resume")
-    import click
-
+    try:  # before the run folder is made: a refused preset leaves nothing behind
+        get_preset(spec.target, spec.preset)
+    except ValueError as e:
+        raise InputError(str(e), field="preset") from None
     try:
-        train_command.main(args=args, prog_name="mate train", standalone_mode=False)
-    except SystemExit as e:  # the CLI's exit-2 contract for bad input
-        if e.code not in (0, None):
-            raise InputError(f"mate train {' '.join(args)} exited {e.code}", field="spec") from None
-    except click.ClickException as e:  # an option the command refuses (click's own checks)
-        raise InputError(e.format_message(), field="spec") from None
+        return run_training(
+            spec.target, spec.preset, str(data), spec.out, steps=spec.steps, resume=spec.resume, progress=False
+        )
     except InputError:
         raise
     except Exception as e:

@@ -1,4 +1,5 @@
-"""The worker's bridge to the engine, in process: the training entry goes through `mate train` itself."""
+"""The worker's bridge to the engine, in process: training through the engine's typed `run_training`, engine
+errors worded for the API."""
 
 from __future__ import annotations
 
@@ -21,6 +22,19 @@ def test_training_spec_refused_by_mate_train_is_an_input_error(tmp_path: Path) -
         engine.train(spec, Settings())
     assert "enormous" in str(refused.value)
     assert not (tmp_path / "run").exists()
+
+
+def test_engine_errors_reach_the_job_in_the_apis_words() -> None:
+    worded = engine.api_worded(InputError("`rectify` quad needs `quad` X1,Y1,...,X4,Y4", field="rectify"))
+    assert worded.field == "options.rectify" and worded.message == "options.rectify quad needs quad X1,Y1,...,X4,Y4"
+    assert engine.api_worded(InputError("is empty", field="mask")).field == "mask"
+
+
+def test_the_bridge_calls_the_engine_not_the_cli() -> None:
+    import inspect
+
+    source = inspect.getsource(engine)
+    assert "mate_engine.cli" not in source and "inspect.signature" not in source
 
 
 def test_overall_fraction_runs_forward_through_the_stages() -> None:

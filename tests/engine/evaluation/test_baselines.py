@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.evaluation.baselines import classical_maps, identity_maps, make_seamless
 from mate_engine.maps import srgb_to_linear
 
 
@@ -59,3 +59,47 @@ def test_classical_accepts_an_empty_mask_and_a_partial_one() -> None:
     mask = np.zeros((40, 40), bool)
     mask[10:30, 5:35] = True
     assert np.isfinite(classical_maps(photo, mask).albedo).all()
+
+
+def seam_and_rows(x: np.ndarray, axis: int) -> tuple[float, np.ndarray]:
+    """(mean step across the wrap-around between the last and the first line, mean step between neighbouring lines)
+    along `axis` of an HxW(xC) map."""
+    lines = np.moveaxis(np.asarray(x, np.float64), axis, 0).reshape(x.shape[axis], -1)
+    return float(np.abs(lines[0] - lines[-1]).mean()), np.abs(np.diff(lines, axis=0)).mean(axis=1)
+
+
+def lit_texture() -> np.ndarray:
+    """A 150x200 random texture under a ramp in both directions: far from tileable as it is."""
+    rng = np.random.default_rng(1)
+    y, x = np.mgrid[0:150, 0:200]
+    texture = gaussian_filter(rng.random((150, 200)), 2.0)
+    texture = (texture - texture.min()) / np.ptp(texture)
+    photo = (0.2 + 0.6 * texture) * (0.4 + 0.6 * x / 200) * (0.6 + 0.4 * y / 150)
+    return np.repeat(photo[..., None], 3, -1).astype(np.float32)
+
+
+def test_classical_honours_size_and_tileable() -> None:
+    photo = lit_texture()
+    mask = np.zeros((150, 200), bool)
+    mask[10:140, 20:190] = True
+    tiled = classical_maps(photo, mask, size=96, tileable=True)
+    plain = classical_maps(photo, mask, size=96, tileable=False)
+    for maps in (tiled, plain):
+        assert maps.size == (96, 96) and maps.albedo.shape == (96, 96, 3)
+    for name in ("albedo", "normal", "roughness", "height"):
+        for axis in (0, 1):
+            seam, rows = seam_and_rows(getattr(tiled, name), axis)
+            # Opposite edges continue each other: the step across the seam is an ordinary step of the map.
+            assert seam <= rows.max() and seam <= 1.5 * np.median(rows), (name, axis, seam, np.median(rows))
+            seam, rows = seam_and_rows(getattr(plain, name), axis)
+            assert seam > 1.5 * np.median(rows), (name, axis)  # the measure sees the seam of the untreated maps
+    assert tiled.albedo.std() > 0.5 * plain.albedo.std()  # the blend keeps the texture's contrast
+
+
+def test_make_seamless_wraps_without_a_step() -> None:
+    photo = lit_texture()
+    out = make_seamless(photo)
+    assert out.shape == photo.shape and out.dtype == np.float32
+    for axis in (0, 1):
+        seam, rows = seam_and_rows(out, axis)
+        assert seam <= 1.5 * np.median(rows)
