@@ -276,7 +276,12 @@ class ExtractionPipeline:
                         "scheduler": options.scheduler,
                         "guidance": float(options.guidance),
                         "reference_mode": self.model.config.reference_mode,
-                        "rectify": {"method": rectified.method, "d_shift": rectified.d_shift},
+                        "rectify": {
+                            "method": rectified.method,
+                            "d_shift": rectified.d_shift,
+                            "reason": rectified.reason,
+                            "plane": rectified.plane,
+                        },
                         "device": str(self.device),
                     }
                 },

@@ -25,6 +25,7 @@ from mate_engine.errors import InputError
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider, check_depth, prepare_depth_values, z_from_depth
 from mate_engine.geometry.inputs import DepthMode, RectifyRequest
+from mate_engine.geometry.photo_plane import PlaneEstimate, estimate_plane, plane_homography
 from mate_engine.geometry.planarity import PAPER_D_SHIFT, auto_shift, cloud, fit_plane, subsample
 
 MAX_OUTPUT_EDGE = 2048  # pixels: the longest edge of a rectified texture
@@ -40,9 +41,11 @@ class Rectified:
 
     image: np.ndarray  # hxwx3 float32 in [0, 1] (sRGB-encoded like the photo)
     mask: np.ndarray  # hxw bool
-    method: str  # "quad", "depth" or "none"
+    method: str  # "quad", "depth", "plane" (estimated from the photo) or "none"
     d_shift: float | None = None  # the shift used (chosen by `auto` or given)
     notes: list[str] = field(default_factory=list)
+    reason: str | None = None  # why this method (the default path's decision, for material.json and the page)
+    plane: dict[str, object] | None = None  # the photo-plane estimate's evidence, when one was made
 
     def rgba(self) -> np.ndarray:
         """hxwx4 uint8: the texture with alpha = mask (what rectified.png holds)."""
@@ -118,6 +121,57 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
     inside = np.ones(image.shape[:2], np.uint8)
     mask = cv2.warpPerspective(inside, dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
     return Rectified(image=warped.astype(np.float32) / 255.0, mask=mask, method="quad")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Plane: the homography of a plane estimated from the photo (the default path)
+
+# Depth providers too coarse to rectify by: with no depth file, `auto` estimates the plane from the photo's own
+# straight edges instead (the built-in network's depth left the grid worse than no rectification; issue 13).
+PHOTO_PLANE_PROVIDERS = frozenset({"builtin"})
+
+
+def rectify_plane(
+    image: np.ndarray, mask: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0
+) -> Rectified:
+    """Warp the region onto the plane `normal` (3, camera frame): the region's bounding box on the plane, at about
+    sample_scale^2 x its pixel area, the mask carried along. image: HxWx3 uint8; mask: HxW bool."""
+    to_plane = plane_homography(normal, intrinsics)
+    ys, xs = np.nonzero(mask)
+    outline, _ = region_outline(mask)
+    pts = np.concatenate(outline).astype(np.float64) if outline else np.stack([xs, ys], axis=1).astype(np.float64)
+    q = np.c_[pts, np.ones(len(pts))] @ to_plane.T
+    plane_pts = q[:, :2] / q[:, 2:3]
+    lo, hi = plane_pts.min(axis=0), plane_pts.max(axis=0)
+    area_plane = float(cv2.contourArea(plane_pts.astype(np.float32))) if len(pts) >= 3 else 0.0
+    if area_plane <= 0:
+        area_plane = float(np.prod(hi - lo))
+    per_unit = sample_scale * math.sqrt(len(xs) / max(area_plane, 1e-30))
+    w, h = capped_size((hi[0] - lo[0]) * per_unit + 1, (hi[1] - lo[1]) * per_unit + 1)
+    sx, sy = (w - 1) / max(hi[0] - lo[0], 1e-30), (h - 1) / max(hi[1] - lo[1], 1e-30)
+    dst_from_src = np.array([[sx, 0, -lo[0] * sx], [0, sy, -lo[1] * sy], [0, 0, 1]]) @ to_plane
+    warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out_mask = cv2.warpPerspective(
+        mask.astype(np.uint8), dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0
+    ).astype(bool)
+    return Rectified(image=warped.astype(np.float32) / 255.0, mask=out_mask, method="plane")
+
+
+def rectify_default(
+    image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0
+) -> tuple[Rectified, PlaneEstimate]:
+    """The default path (a photo and a region, no depth): the plane from the photo when it can be trusted, else the
+    region untouched; either way the result says why (`reason`, and a note)."""
+    estimate = estimate_plane(image, mask, intrinsics)
+    if estimate.trusted and estimate.normal is not None:
+        result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale)
+        result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
+    else:
+        result = rectify_none(image, mask, sample_scale)
+        result.notes.append(f"left the region as it is (no rectification): {estimate.reason}")
+    result.reason = estimate.reason
+    result.plane = estimate.record()
+    return result, estimate
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -343,7 +397,8 @@ def rectify_request(request: RectifyRequest, depth_provider: DepthProvider | Non
     """Rectify the request's region by its mode (auto: quad if given, else depth if any, else none).
 
     Depth comes from the request (an uploaded map) or else from `depth_provider`; the request's notes and any new
-    ones (fallbacks) are carried in the result's notes."""
+    ones (fallbacks) are carried in the result's notes. `auto` with no depth file and a provider in
+    PHOTO_PLANE_PROVIDERS (the built-in network, the default) takes the default path: `rectify_default`."""
     notes = list(request.notes)
     h, w = request.mask.shape
     intrinsics = Intrinsics.resolve(w, h, request.fov_deg, request.focal_35mm)
@@ -351,6 +406,10 @@ def rectify_request(request: RectifyRequest, depth_provider: DepthProvider | Non
     if mode == "auto":
         if request.quad is not None:
             mode = "quad"
+        elif request.depth is None and depth_provider is not None and depth_provider.name in PHOTO_PLANE_PROVIDERS:
+            result, _ = rectify_default(request.image, request.mask, intrinsics, request.sample_scale)
+            result.notes = notes + result.notes
+            return result
         elif request.depth is not None or depth_provider is not None:
             mode = "depth"
         else:

@@ -355,11 +355,28 @@ async function showResults(id, signal) {
   const link = $("download");
   link.href = objectUrl(zip);
   link.download = `mate-${id}.zip`;
+  showRectifyNote(state.job?.result?.material);
   $("results").hidden = false;
   const { albedo, normal, roughness, height } = images;
   const convention = state.job?.options?.normal_convention || state.normalConvention;
   preview.setMaps({ albedo, normal, roughness, height }, convention);
   $("results").scrollIntoView({ behavior: "smooth", block: "start" });
+}
+
+/** The coarse rectification's method and why: the default path may leave the region as it is, never silently. */
+function showRectifyNote(material) {
+  const rectify = material?.engine?.rectify;
+  const note = $("rectify-note");
+  note.hidden = !rectify;
+  if (!rectify) return;
+  const methods = {
+    plane: "rectified by the plane estimated from the photo",
+    none: "not rectified",
+    depth: "rectified by depth",
+    quad: "rectified by the four corners",
+  };
+  const reason = rectify.reason ? ` (${rectify.reason})` : "";
+  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.`;
 }
 
 function objectUrl(blob) {

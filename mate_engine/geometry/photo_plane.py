@@ -1,0 +1,343 @@
+"""The plane of a photographed region from the photo alone (no depth), and whether to trust it.
+
+The cue: straight edges. Man-made surfaces (tiles, planks, weave, bricks, paving) carry two families of lines that
+are parallel on the plane; in the photo each family meets at a vanishing point, and the line through the two points
+(the vanishing line l) fixes the plane's orientation: n ~ K^T l. The homography that sends l back to infinity removes
+all of the perspective; what it leaves is an affine map (scale, aspect, shear), which the coarse rectification
+tolerates (the measure is the non-affine residual). That homography does not depend on the intrinsics at all, so a
+wrong field of view changes only the output's aspect, never its residual (measured in docs/RECTIFY.md).
+
+Finding the points: RANSAC over hypotheses of two directions orthogonal on the plane (a pair of segments gives the
+first point, one more segment on the first point's orthogonal image line the second), scored by the length of the
+segments that point at them; each point is then refined on its own inliers without the orthogonality.
+
+Trust (`decide`): enough segments in both families; refined directions still near orthogonal (the agreement of the
+two families with one rectangle-like texture); the vanishing line outside the region; and the bootstrap spread of
+the estimate (resampled inliers), turned into the residual it would leave, clearly below the residual of leaving
+the region as it is (under the estimate). Otherwise the region is left untouched, with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from mate_engine.geometry.camera import Intrinsics
+
+WORK_EDGE = 512  # the line detector runs on a copy whose longest edge is this (long edges need no more)
+MIN_SEGMENT = 12.0  # work pixels
+VP_ANGLE_TOL = math.radians(1.5)  # a segment supports a vanishing point when it points at it within this angle
+RANSAC_TRIALS = 400
+MIN_FAMILY = 12  # segments per family before a vanishing point counts
+ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (loose: the FOV is a guess)
+BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
+PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
+TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
+HEAD_ON = 0.01  # predicted residual of leaving the region as it is, below which there is nothing to remove
+SEED = 0
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Vanishing points of the region's straight edges
+
+
+MIN_SEGMENT = 12.0  # work pixels
+VP_ANGLE_TOL = math.radians(1.5)  # a segment supports a vanishing point when it points at it within this angle
+RANSAC_TRIALS = 400
+MIN_FAMILY = 6  # segments per family
+
+
+@dataclass(frozen=True)
+class Segments:
+    """Line segments inside the region, in full-image pixels."""
+
+    p: np.ndarray  # Nx2 one end
+    q: np.ndarray  # Nx2 the other end
+
+    @property
+    def lines(self) -> np.ndarray:
+        """Nx3 homogeneous lines through the ends (unit normal part)."""
+        a = np.c_[self.p, np.ones(len(self.p))]
+        b = np.c_[self.q, np.ones(len(self.q))]
+        line = np.cross(a, b)
+        return line / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+
+    @property
+    def length(self) -> np.ndarray:
+        return np.linalg.norm(self.q - self.p, axis=1)
+
+
+def region_segments(image: np.ndarray, mask: np.ndarray) -> Segments:
+    """Straight edges (FastLineDetector on a WORK_EDGE copy) lying inside the mask."""
+    h, w = mask.shape
+    scale = min(1.0, WORK_EDGE / max(h, w))
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    small_mask = mask
+    if scale < 1.0:
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+        small_mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
+    inside = cv2.erode(small_mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0) > 0
+    found = cv2.ximgproc.createFastLineDetector(int(MIN_SEGMENT)).detect(gray)
+    if found is None:
+        return Segments(np.zeros((0, 2)), np.zeros((0, 2)))
+    seg = found.reshape(-1, 4).astype(np.float64)
+    ends = np.clip(np.round(seg).astype(int), 0, [size[0] - 1, size[1] - 1, size[0] - 1, size[1] - 1])
+    keep = inside[ends[:, 1], ends[:, 0]] & inside[ends[:, 3], ends[:, 2]]
+    seg = (seg[keep] + 0.5) / scale - 0.5
+    return Segments(seg[:, :2], seg[:, 2:])
+
+
+def vp_support(segments: Segments, vp: np.ndarray) -> np.ndarray:
+    """N: the angle (radians, in [0, pi/2]) between each segment and the direction from its midpoint to `vp`."""
+    mid = (segments.p + segments.q) / 2
+    d = segments.q - segments.p
+    to_vp = vp[:2][None, :] - mid * vp[2]  # homogeneous: a point at infinity gives its direction
+    cross = d[:, 0] * to_vp[:, 1] - d[:, 1] * to_vp[:, 0]
+    dot = np.sum(d * to_vp, axis=1)
+    return np.abs(np.arctan2(np.abs(cross), np.abs(dot)))
+
+
+def refine_vp(lines: np.ndarray, weights: np.ndarray, scale: float) -> np.ndarray:
+    """3: the homogeneous point nearest (weighted least squares) to all `lines` (Mx3 in pixels): the smallest
+    singular vector, in coordinates divided by `scale` (else the offset term dominates the fit)."""
+    conditioned = lines * np.array([1.0, 1.0, 1.0 / scale])
+    _, _, vt = np.linalg.svd(conditioned * weights[:, None])
+    vp = vt[-1] * np.array([1.0, 1.0, 1.0 / scale])
+    return vp / np.linalg.norm(vp)
+
+
+def _gather(segments: Segments, left: np.ndarray, vp: np.ndarray) -> np.ndarray:
+    return left & (vp_support(segments, vp) < VP_ANGLE_TOL)
+
+
+def find_vps(
+    segments: Segments, intrinsics: Intrinsics, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Two vanishing points of directions orthogonal on the plane (bricks, tiles, planks, weave have them): RANSAC
+    over (a pair of segments for the first, one segment on the first's orthogonal line for the second), scored by
+    the inlier length of both families, then each refined by least squares on its own inliers.
+
+    -> (vp1 3, vp2 3, inliers1 N bool, inliers2 N bool) in pixels, or None. The orthogonality only picks the
+    hypothesis; the refinement drops it, so a wrong field of view does not bend the vanishing line."""
+    n = len(segments.p)
+    if n < 2 * MIN_FAMILY:
+        return None
+    lines = segments.lines
+    length = segments.length
+    k_inv = np.linalg.inv(intrinsics.K)
+    probs = length / length.sum()
+    everything = np.ones(n, bool)
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    for _ in range(RANSAC_TRIALS):
+        i, j, k = rng.choice(n, size=3, replace=False, p=probs)
+        vp1 = np.cross(lines[i], lines[j])
+        if not np.any(vp1):
+            continue
+        d1 = k_inv @ vp1
+        ortho = k_inv.T @ d1  # the image line of vanishing points orthogonal to d1
+        vp2 = np.cross(ortho, lines[k])
+        if not np.any(vp2):
+            continue
+        in1 = _gather(segments, everything, vp1)
+        in2 = _gather(segments, ~in1, vp2)
+        if in1.sum() < MIN_FAMILY or in2.sum() < MIN_FAMILY:
+            continue
+        score = float(length[in1].sum() + length[in2].sum())
+        if best is None or score > best[0]:
+            best = (score, vp1, vp2)
+    if best is None:
+        return None
+    _, vp1, vp2 = best
+    for _ in range(3):  # refit each family alone and re-gather
+        in1 = _gather(segments, everything, vp1)
+        in2 = _gather(segments, ~in1, vp2)
+        if in1.sum() < MIN_FAMILY or in2.sum() < MIN_FAMILY:
+            return None
+        scale = float(max(intrinsics.width, intrinsics.height))
+        vp1, vp2 = refine_vp(lines[in1], length[in1], scale), refine_vp(lines[in2], length[in2], scale)
+    return vp1, vp2, in1, in2
+
+
+def normal_from_vps(vp1: np.ndarray, vp2: np.ndarray, intrinsics: Intrinsics) -> np.ndarray | None:
+    """The plane normal whose vanishing line passes through both points: n ~ K^T (vp1 x vp2), facing away."""
+    line = np.cross(vp1, vp2)
+    n = intrinsics.K.T @ line
+    norm = np.linalg.norm(n)
+    if norm < 1e-12:
+        return None
+    n /= norm
+    return n if n[2] >= 0 else -n
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Plane -> homography, predicted residual
+
+
+def plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane unit axes following the image's right and down (as `planarity.fit_plane` chooses them)."""
+    ex = np.array([1.0, 0.0, 0.0])
+    x_axis = ex - (ex @ normal) * normal
+    if np.linalg.norm(x_axis) < 0.1:  # seen edge-on along X: use the camera's Y instead
+        ey = np.array([0.0, 1.0, 0.0])
+        y_axis = ey - (ey @ normal) * normal
+        y_axis /= np.linalg.norm(y_axis)
+        x_axis = np.cross(y_axis, normal)
+    x_axis /= np.linalg.norm(x_axis)
+    return x_axis, np.cross(normal, x_axis)
+
+
+def plane_homography(normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """3x3: image pixels -> coordinates on the plane n . P = 1 along `plane_axes` (up to scale)."""
+    x_axis, y_axis = plane_axes(normal)
+    return np.stack([x_axis, y_axis, normal]) @ np.linalg.inv(intrinsics.K)
+
+
+def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Nx2 -> Nx2."""
+    q = np.c_[points, np.ones(len(points))] @ h.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def region_grid(mask: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Mx2 pixels of a lattice that is regular on the plane `normal`, about PREDICT_GRID steps across the region,
+    inside the mask: what the benchmark's dot grid would be if `normal` were the truth."""
+    ys, xs = np.nonzero(mask)
+    pick = np.linspace(0, len(xs) - 1, min(len(xs), 4096)).astype(int)
+    pix = np.stack([xs[pick], ys[pick]], axis=1).astype(np.float64)
+    h = plane_homography(normal, intrinsics)
+    plane = apply_homography(h, pix)
+    lo, hi = plane.min(axis=0), plane.max(axis=0)
+    step = float(max(hi - lo)) / PREDICT_GRID
+    a, b = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
+    lattice = np.stack([a.ravel(), b.ravel()], axis=1)
+    back = apply_homography(np.linalg.inv(h), lattice)
+    inside = (
+        (back[:, 0] >= 0) & (back[:, 0] <= mask.shape[1] - 1) & (back[:, 1] >= 0) & (back[:, 1] <= mask.shape[0] - 1)
+    )
+    back = back[inside]
+    keep = mask[np.round(back[:, 1]).astype(int), np.round(back[:, 0]).astype(int)]
+    return back[keep]
+
+
+def nonaffine_residual(points: np.ndarray, truth: np.ndarray, mapped: np.ndarray) -> float:
+    """RMS of what an affine fit truth -> mapped leaves, in units of the truth lattice's step (1 / PREDICT_GRID of
+    the region): the benchmark's measure, predicted. points unused but for the count; truth, mapped: Mx2."""
+    if len(points) < 6:
+        return math.inf
+    design = np.c_[truth, np.ones(len(truth))]
+    coef, *_ = np.linalg.lstsq(design, mapped, rcond=None)
+    residual = (mapped - design @ coef) @ np.linalg.inv(coef[:2])
+    return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+
+def predicted_residual(
+    grid: np.ndarray, truth_normal: np.ndarray, used: np.ndarray | None, intrinsics: Intrinsics
+) -> float:
+    """The residual of rectifying by the plane `used` (None: not rectifying) if `truth_normal` is the truth, on the
+    region lattice `grid` (pixels, regular on the true plane)."""
+    true_h = plane_homography(truth_normal, intrinsics)
+    truth = apply_homography(true_h, grid)
+    step = float(max(truth.max(axis=0) - truth.min(axis=0))) / PREDICT_GRID
+    truth = truth / max(step, 1e-30)
+    mapped = grid if used is None else apply_homography(plane_homography(used, intrinsics), grid)
+    return nonaffine_residual(grid, truth, mapped)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The estimate and the decision
+
+
+@dataclass(frozen=True)
+class PlaneEstimate:
+    """What the photo says about the region's plane, and the decision."""
+
+    trusted: bool
+    reason: str  # why (a sentence for the user)
+    normal: np.ndarray | None = None  # 3, unit, camera frame, away from the camera
+    tilt_deg: float | None = None  # angle between the normal and the optical axis
+    uncertainty_deg: float | None = None  # 90th percentile of the bootstrap normals' angle to the estimate
+    predicted_residual: float | None = None  # of rectifying, at the bootstrap's 90th percentile
+    predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
+    segments: tuple[int, int] = (0, 0)  # inliers of the two families
+
+    def record(self) -> dict[str, object]:
+        """JSON-ready evidence (material.json)."""
+        out: dict[str, object] = {"trusted": self.trusted, "reason": self.reason, "segments": list(self.segments)}
+        for key in ("tilt_deg", "uncertainty_deg", "predicted_residual", "predicted_none"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = round(float(value), 4)
+        return out
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
+
+
+def line_outside_region(normal: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> bool:
+    """Every region pixel sees the plane in front of the camera (the vanishing line does not cross the region)."""
+    ys, xs = np.nonzero(mask)
+    r = np.stack([(xs - intrinsics.cx) / intrinsics.fx, (ys - intrinsics.cy) / intrinsics.fy, np.ones(len(xs))], axis=1)
+    depth = r @ normal
+    return bool(depth.min() > 0.05 * depth.max())  # 20:1 depth ratio at most: farther is a grazing view
+
+
+def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The region's plane from its straight edges, and whether to trust it (module docstring).
+
+    image: HxWx3 uint8; mask: HxW bool."""
+    segments = region_segments(image, mask)
+    rng = np.random.default_rng(SEED)
+    found = find_vps(segments, intrinsics, rng)
+    if found is None:
+        return PlaneEstimate(False, f"too few straight edges for two vanishing points ({len(segments.p)} segments)")
+    vp1, vp2, in1, in2 = found
+    counts = (int(in1.sum()), int(in2.sum()))
+    normal = normal_from_vps(vp1, vp2, intrinsics)
+    if normal is None:
+        return PlaneEstimate(False, "the two edge families meet at one point", segments=counts)
+    k_inv = np.linalg.inv(intrinsics.K)
+    skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts)
+    if skew > ORTHOGONAL_TOL_DEG:
+        return replace(
+            base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
+        )
+    if not line_outside_region(normal, mask, intrinsics):
+        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    lines, length = segments.lines, segments.length
+    scale = float(max(intrinsics.width, intrinsics.height))
+    idx1, idx2 = np.flatnonzero(in1), np.flatnonzero(in2)
+    boot = []
+    for _ in range(BOOTSTRAP):
+        s1, s2 = rng.choice(idx1, len(idx1)), rng.choice(idx2, len(idx2))
+        n = normal_from_vps(
+            refine_vp(lines[s1], length[s1], scale), refine_vp(lines[s2], length[s2], scale), intrinsics
+        )
+        if n is not None:
+            boot.append(n)
+    grid = region_grid(mask, normal, intrinsics)
+    none = predicted_residual(grid, normal, None, intrinsics)
+    spread = [predicted_residual(region_grid(mask, n, intrinsics), n, normal, intrinsics) for n in boot]
+    spread_deg = [_angle_deg(n, normal) for n in boot]
+    rect = float(np.quantile(spread, 0.9)) if spread else math.inf
+    unc = float(np.quantile(spread_deg, 0.9)) if spread_deg else math.inf
+    est = replace(base, uncertainty_deg=unc, predicted_residual=rect, predicted_none=none)
+    if none < HEAD_ON:
+        return replace(est, reason=f"the region is seen nearly head-on (tilt {tilt:.1f} degrees); nothing to remove")
+    if not rect <= TRUST_RATIO * none:
+        return replace(
+            est,
+            reason=f"the estimate is too uncertain to help (tilt {tilt:.1f} +- {unc:.1f} degrees: predicted residual "
+            f"{rect:.3f} against {none:.3f} untouched)",
+        )
+    return replace(
+        est,
+        trusted=True,
+        reason=f"plane from {counts[0]} + {counts[1]} straight edges: tilt {tilt:.1f} +- {unc:.1f} degrees",
+    )
