@@ -196,7 +196,12 @@ def run_classical(
             "engine": {
                 "engine": "classical",
                 "tileable_requested": options.tileable,  # kept from version 1, which ignored it
-                "rectify": {"method": rectified.method, "d_shift": rectified.d_shift},
+                "rectify": {
+                    "method": rectified.method,
+                    "d_shift": rectified.d_shift,
+                    "reason": rectified.reason,
+                    "plane": rectified.plane,
+                },
             }
         },
     )
