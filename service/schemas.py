@@ -15,7 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from mate_engine import options
 from mate_engine.options import DepthMode, Engine, NormalConvention, RectifyMode, Scheduler
 
-MAP_NAMES = ("albedo", "normal", "roughness", "height", "rectified")  # the previews of GET .../maps/{name}.png
+# The previews of GET .../maps/{name}.png (ao: the ambient occlusion the zip computes from the height).
+MAP_NAMES = ("albedo", "normal", "roughness", "height", "ao", "rectified")
 
 
 def api_field(name: str) -> str:
@@ -103,6 +104,21 @@ class ExtractionOptions(BaseModel):
         json_schema_extra=_bounds(options.GUIDANCE_MIN, options.GUIDANCE_MAX),
     )
     scheduler: Scheduler = Field(default=options.DEFAULTS["scheduler"], description="The diffusion sampler.")
+    normal_bits: int = Field(
+        default=options.DEFAULTS["normal_bits"],
+        description="normal.png's bit depth: 8 or 16.",
+        json_schema_extra={"enum": list(options.NORMAL_BITS)},
+    )
+    normal_strength: float = Field(
+        default=options.DEFAULTS["normal_strength"],
+        description="How strongly viewers apply the normal map (material.json, glTF normalTexture.scale); 1 = as made.",
+        json_schema_extra=_bounds(options.NORMAL_STRENGTH_MIN, options.NORMAL_STRENGTH_MAX),
+    )
+    height_scale: float = Field(
+        default=options.DEFAULTS["height_scale"],
+        description="Relief of height 0 to 1 in material widths (material.json, viewers' displacement); shapes ao.png.",
+        json_schema_extra=_bounds(options.HEIGHT_SCALE_MIN, options.HEIGHT_SCALE_MAX),
+    )
 
 
 class ResolvedOptions(ExtractionOptions):
@@ -219,10 +235,17 @@ class OptionRule(BaseModel):
     minimum: int | float | None = None
     maximum: int | float | None = None
     multiple_of: int | None = None
-    choices: list[str | int] | None = None
+    choices: list[str | int] | None = None  # int: normal_bits (8 or 16)
 
 
 class OptionsContract(BaseModel):
     """GET /v1/options: the `options` this service takes, with its caps and defaults applied (what the page reads)."""
 
     options: dict[str, OptionRule]
+
+
+class UploadLimits(BaseModel):
+    """GET /v1/limits: how large an upload this service takes, so a client can downsize a photo before sending it."""
+
+    max_pixels: int = Field(..., description="Width x height of the image (and mask, depth) at most (MATE_MAX_PIXELS).")
+    max_upload_bytes: int = Field(..., description="The whole multipart body at most (MATE_MAX_UPLOAD_BYTES).")

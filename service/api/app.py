@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 from service.api.deps import ServiceState
 from service.api.metrics import Metrics, MetricsMiddleware
 from service.api.problems import PROBLEM_MEDIA_TYPE, install_problem_handlers
-from service.api.routes import extractions, health, options, web
+from service.api.routes import extractions, health, limits, options, web
 from service.schemas import ExtractionOptions, FieldProblem, Problem
 from service.settings import Settings, get_settings
 
@@ -75,6 +75,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_problem_handlers(app)
     app.include_router(extractions.router)
     app.include_router(options.router)
+    app.include_router(limits.router)
     app.include_router(health.router)
     app.include_router(web.router)
     web.mount_static(app)

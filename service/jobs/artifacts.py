@@ -2,7 +2,7 @@
 
   <artifact_dir>/<job id>/inputs/   image.<ext>, mask.png, depth.<ext>, request.json (the ExtractionSpec)
   <artifact_dir>/<job id>/result.zip
-  <artifact_dir>/<job id>/maps/     albedo.png, normal.png, roughness.png, height.png, rectified.png
+  <artifact_dir>/<job id>/maps/     albedo.png, normal.png, roughness.png, height.png, ao.png, rectified.png
 
 Inputs appear all at once (written into a staging folder, then renamed), and every output file is written to a
 temporary name and renamed, so nobody ever reads half a job. Results never go through the broker.

@@ -154,6 +154,12 @@ def _extract(
         result = pipeline(settings).run(
             request, extract_options, progress=progress, should_cancel=should_cancel, image_sha256=spec.image_sha256
         )
+    info = result.info
+    info.normal_bits, info.normal_strength, info.height_scale = (
+        options.normal_bits,
+        options.normal_strength,
+        options.height_scale,
+    )
     progress("packaging", 0, 1)
     write_material_zip(out_zip, result.maps, result.rectified.rgba(), result.info)
     progress("packaging", 1, 1)
