@@ -50,6 +50,11 @@ export class MateApi {
     return this.request("POST", "/v1/extractions", { body: form, signal });
   }
 
+  /** GET /v1/options -> {options: {name: {type, default, minimum, maximum, multiple_of, choices}}}: the contract. */
+  options(signal) {
+    return this.request("GET", "/v1/options", { signal });
+  }
+
   /** GET /v1/extractions/{id} -> the job. */
   job(id, signal) {
     return this.request("GET", `/v1/extractions/${encodeURIComponent(id)}`, { signal });

@@ -22,6 +22,7 @@ const FIELD_SLOTS = {
   quad: ["photo-canvas", "region-error"],
   box: ["photo-canvas", "region-error"],
   region: ["photo-canvas", "region-error"],
+  engine: ["opt-engine", "opt-engine-error"],
   size: ["opt-size", "opt-size-error"],
   steps: ["opt-steps", "opt-steps-error"],
   seed: ["opt-seed", "opt-seed-error"],
@@ -40,6 +41,7 @@ const state = {
   canceling: false, // Cancel was pressed for the current job
   urls: [], // object URLs to revoke when the next job starts
   normalConvention: "opengl",
+  contract: null, // GET /v1/options, once it answered
 };
 
 const api = new MateApi(() => $("api-key").value, logCall);
@@ -109,6 +111,40 @@ function setUp() {
   $("reset-light").addEventListener("click", () => preview.resetLight());
   if (!preview.supported) $("preview-fallback").hidden = false;
   $("region-summary").textContent = region.summary();
+  key.addEventListener("change", loadContract); // a key typed now may open GET /v1/options
+  loadContract();
+}
+
+// --- the options contract ----------------------------------------------------------------------------------------
+
+/** Ranges, defaults and choices from GET /v1/options (the rules `mate extract` follows too), so the form never
+ * carries its own copy. Until it answers (no key yet, an older gateway), the form keeps its HTML defaults and the
+ * service still judges every value. */
+async function loadContract() {
+  let contract;
+  try {
+    contract = (await api.options()).options;
+  } catch {
+    return;
+  }
+  const number = (id, rule) => {
+    const input = $(id);
+    if (rule.minimum != null) input.min = rule.minimum;
+    if (rule.maximum != null) input.max = rule.maximum;
+    if (rule.multiple_of != null) input.step = rule.multiple_of;
+  };
+  number("opt-size", contract.size);
+  number("opt-steps", contract.steps);
+  number("opt-seed", contract.seed);
+  const size = contract.size;
+  $("opt-size-help").textContent =
+    `Edge of the square maps, a multiple of ${size.multiple_of} from ${size.minimum} to ${size.maximum}.`;
+  const engine = $("opt-engine");
+  const known = new Set([...engine.options].map((o) => o.value));
+  for (const choice of contract.engine.choices) {
+    if (!known.has(choice)) engine.add(new Option(choice, choice));
+  }
+  state.contract = contract;
 }
 
 // --- the photo ---------------------------------------------------------------------------------------------------
@@ -149,6 +185,7 @@ function readOptions() {
     tileable: $("opt-tileable").checked,
     normal_convention: $("opt-normal").value,
   };
+  if ($("opt-engine").value !== "diffusion") options.engine = $("opt-engine").value;
   if ($("opt-rectify").value !== "auto") options.rectify = $("opt-rectify").value;
   return options;
 }

@@ -175,11 +175,11 @@ def test_an_option_out_of_range_is_shown_next_to_its_field(
     page = web.page
     open_page(page, mate_server)
     choose_photo(page, photo_png)
-    set_options(page, size=100, steps=2)  # not a multiple of 32
+    set_options(page, size=100, steps=2)  # not a multiple of 16
     page.get_by_role("button", name="Extract").click()
     error = page.locator("#opt-size-error")
     expect(error).to_be_visible()
-    expect(error).to_contain_text("32")
+    expect(error).to_contain_text("a multiple of 16")
     expect(page.get_by_label("Size (px)")).to_have_attribute("aria-invalid", "true")
     assert "POST /v1/extractions → 422" in api_log(page)
     expect(page.locator("#photo-error")).to_be_hidden()
