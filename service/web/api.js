@@ -1,4 +1,4 @@
-// The MatE HTTP API v1 (DESIGN section 3) as the page uses it: every call is a plain fetch, so this file doubles as
+// The MatE HTTP API v1 (docs/DESIGN.md section 3) as the page uses it: every call is a plain fetch, so this file doubles as
 // an integration example. Auth is an optional `Authorization: Bearer <key>` header; errors are RFC 9457 problem+json.
 
 export const TERMINAL = new Set(["succeeded", "failed", "canceled"]);
@@ -48,6 +48,11 @@ export class MateApi {
   /** POST /v1/extractions (multipart) -> the job, 202. */
   submit(form, signal) {
     return this.request("POST", "/v1/extractions", { body: form, signal });
+  }
+
+  /** GET /v1/limits -> {max_pixels, max_upload_bytes}: the largest upload the service takes. */
+  limits(signal) {
+    return this.request("GET", "/v1/limits", { signal });
   }
 
   /** GET /v1/options -> {options: {name: {type, default, minimum, maximum, multiple_of, choices}}}: the contract. */

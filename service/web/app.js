@@ -5,7 +5,8 @@ import { RegionEditor } from "./region.js";
 
 const $ = (id) => document.getElementById(id);
 const KEY_STORAGE = "mate.apiKey";
-const MAP_NAMES = ["albedo", "normal", "roughness", "height", "rectified"];
+const MAP_NAMES = ["albedo", "normal", "roughness", "height", "ao", "rectified"];
+const OPTIONAL_MAPS = new Set(["ao"]); // a result made before the service computed AO has none
 const STAGE_WORDS = {
   rectifying: "Rectifying the region",
   encoding: "Encoding",
@@ -42,6 +43,7 @@ const state = {
   urls: [], // object URLs to revoke when the next job starts
   normalConvention: "opengl",
   contract: null, // GET /v1/options, once it answered
+  limits: null, // GET /v1/limits, once it answered
 };
 
 const api = new MateApi(() => $("api-key").value, logCall);
@@ -152,6 +154,7 @@ async function loadContract() {
 async function choosePhoto(file) {
   state.file = file;
   clearAllErrors();
+  showPhotoNote("");
   $("drop-zone").classList.toggle("has-photo", Boolean(file));
   if (!file) {
     region.removePhoto();
@@ -163,7 +166,19 @@ async function choosePhoto(file) {
   image.src = url;
   try {
     await image.decode();
-    region.setPhoto(image);
+    let fitted = null;
+    try {
+      fitted = await fitToPixelLimit(file, image);
+    } catch {
+      // Too large for this browser's canvas: send it as it is, and the service says what it thinks of it.
+    }
+    if (state.file !== file) return; // another photo was chosen meanwhile
+    if (fitted) {
+      // The region is marked on the photo that is sent, so its pixel coordinates are the service's.
+      state.file = fitted.file;
+      showPhotoNote(fitted.note);
+    }
+    region.setPhoto(fitted ? fitted.image : image);
     $("drop-hint").hidden = true;
   } catch {
     // The service is the judge of what it takes (it sniffs the bytes); we only could not draw it here.
@@ -173,6 +188,68 @@ async function choosePhoto(file) {
   } finally {
     URL.revokeObjectURL(url);
   }
+}
+
+function showPhotoNote(text) {
+  $("photo-note").textContent = text;
+  $("photo-note").hidden = !text;
+}
+
+/** The service's upload limits; null when it cannot say (no key yet, an older gateway): then it judges the upload. */
+async function uploadLimits() {
+  if (!state.limits) {
+    try {
+      state.limits = await api.limits();
+    } catch {
+      return null;
+    }
+  }
+  return state.limits;
+}
+
+/**
+ * A photo over the service's megapixel limit, downsized in the browser to fit it (a canvas resize), rather than
+ * refused after its upload: {file, image, note}; null when it fits or the limit is unknown.
+ */
+async function fitToPixelLimit(file, image) {
+  const limits = await uploadLimits();
+  const [w, h] = [image.naturalWidth, image.naturalHeight];
+  if (!limits || w * h <= limits.max_pixels) return null;
+  const scale = Math.sqrt(limits.max_pixels / (w * h));
+  const [width, height] = [Math.max(1, Math.floor(w * scale)), Math.max(1, Math.floor(h * scale))];
+  const canvas = document.createElement("canvas");
+  canvas.width = width;
+  canvas.height = height;
+  const context = canvas.getContext("2d");
+  context.imageSmoothingQuality = "high";
+  context.drawImage(image, 0, 0, width, height); // drawn upright: the EXIF orientation is applied, then dropped
+  const keep = file.type === "image/png" || file.type === "image/webp";
+  let blob = await canvasBlob(canvas, keep ? file.type : "image/jpeg", 0.92);
+  // A lossless photo near the pixel limit can still pass the byte limit; a JPEG of it will not.
+  if (blob.size > limits.max_upload_bytes * 0.9) blob = await canvasBlob(canvas, "image/jpeg", 0.9);
+  const extension = { "image/png": ".png", "image/webp": ".webp" }[blob.type] || ".jpg";
+  const name = (file.name || "photo").replace(/\.[^.]*$/, "") + extension;
+  const resized = new File([blob], name, { type: blob.type });
+  const shown = new Image();
+  const url = URL.createObjectURL(resized);
+  shown.src = url;
+  try {
+    await shown.decode();
+  } finally {
+    URL.revokeObjectURL(url);
+  }
+  const mp = (pixels) => (pixels / 1e6).toFixed(1);
+  const note =
+    `The photo is ${w} × ${h} (${mp(w * h)} MP), over the service's ${mp(limits.max_pixels)} MP limit: ` +
+    `it was downsized to ${width} × ${height} in this browser and that is what will be sent.`;
+  return { file: resized, image: shown, note };
+}
+
+function canvasBlob(canvas, type, quality) {
+  return new Promise((resolve, reject) => {
+    const done = (blob) => (blob ? resolve(blob) : reject(new Error("The photo could not be downsized.")));
+    canvas.toBlob(done, type, quality);
+  });
 }
 
 // --- extraction --------------------------------------------------------------------------------------------------
@@ -381,7 +458,13 @@ async function showResults(id, signal) {
   const images = {};
   await Promise.all(
     MAP_NAMES.map(async (name) => {
-      const blob = await api.file(id, `maps/${name}.png`, signal);
+      let blob;
+      try {
+        blob = await api.file(id, `maps/${name}.png`, signal);
+      } catch (err) {
+        if (OPTIONAL_MAPS.has(name) && isGone(err)) return;
+        throw err;
+      }
       const img = $(`map-${name}`);
       img.src = objectUrl(blob);
       await img.decode();
@@ -394,9 +477,12 @@ async function showResults(id, signal) {
   link.download = `mate-${id}.zip`;
   showRectifyNote(state.job?.result?.material);
   $("results").hidden = false;
-  const { albedo, normal, roughness, height } = images;
+  $("map-ao").closest("figure").hidden = !images.ao;
+  const { albedo, normal, roughness, height, ao } = images;
   const convention = state.job?.options?.normal_convention || state.normalConvention;
-  preview.setMaps({ albedo, normal, roughness, height }, convention);
+  const material = state.job?.result?.material || {};
+  const view = { normalStrength: material.normal_strength, heightScale: material.height_scale };
+  preview.setMaps({ albedo, normal, roughness, height, ...(ao ? { ao } : {}) }, convention, view);
   $("results").scrollIntoView({ behavior: "smooth", block: "start" });
 }
 

@@ -1,6 +1,7 @@
 // The live 3D preview in raw WebGL 2: a lit plane and a sphere with the material's maps. Albedo (sRGB), tangent-space
-// normal mapping, GGX (Cook-Torrance) specular driven by the roughness map, the height map as a small displacement,
-// one directional light the user drags, and a 2x2 tiling switch that shows whether the seams are gone.
+// normal mapping at the material's normal strength, GGX (Cook-Torrance) specular driven by the roughness map, the
+// height map as a displacement of the material's height scale, ambient occlusion on the sky light, one directional
+// light the user drags, and a 2x2 tiling switch that shows whether the seams are gone.
 
 const VERTEX_SHADER = `#version 300 es
 layout(location = 0) in vec3 aPosition;
@@ -10,7 +11,7 @@ layout(location = 3) in vec2 aUv;
 uniform mat4 uModel;
 uniform mat4 uViewProjection;
 uniform vec2 uUvScale;      // tiling: the uv range the object spans
-uniform float uDisplacement; // object units at height 1 (height 0.5 stays put)
+uniform float uDisplacement; // object units from height 0 to 1 (height 0.5 stays put)
 uniform sampler2D uHeight;
 out vec3 vWorld;
 out vec3 vNormal;
@@ -36,6 +37,8 @@ in vec2 vUv;
 uniform sampler2D uAlbedo;
 uniform sampler2D uNormalMap;
 uniform sampler2D uRoughness;
+uniform sampler2D uOcclusion;
+uniform float uNormalStrength; // scales the normal map's tilt, as glTF normalTexture.scale and three.js normalScale
 uniform vec3 uLightDirection; // toward the light, world space, unit
 uniform vec3 uLightColor;
 uniform vec3 uCameraPosition;
@@ -51,6 +54,7 @@ void main() {
   vec3 B = cross(N, T);                               // texture +v (image up) on both meshes
   vec3 m = texture(uNormalMap, vUv).xyz * 2.0 - 1.0;
   m.y *= uGreenSign;
+  m.xy *= uNormalStrength;
   vec3 n = normalize(mat3(T, B, N) * m);
 
   vec3 albedo = srgbToLinear(texture(uAlbedo, vUv).rgb);
@@ -78,7 +82,8 @@ void main() {
   float facing = smoothstep(-0.05, 0.15, dot(N, L));
   vec3 direct = (diffuse + specular) * uLightColor * NdotL * facing;
   vec3 sky = mix(vec3(0.035, 0.03, 0.028), vec3(0.10, 0.115, 0.14), n.y * 0.5 + 0.5);
-  vec3 color = direct + albedo * sky;
+  // Occlusion dims the sky light only: a direct light's shadowing is the geometry's (glTF applies it the same way).
+  vec3 color = direct + albedo * sky * texture(uOcclusion, vUv).r;
 
   color = color / (1.0 + color);                // Reinhard tone map
   outColor = vec4(pow(color, vec3(1.0 / 2.2)), 1.0);
@@ -100,6 +105,8 @@ void main() {
 }`;
 
 const DEFAULT_LIGHT = { azimuth: -0.7, elevation: 0.6 }; // radians: from the upper left, in front
+const DEFAULT_HEIGHT_SCALE = 0.02; // material.json's height_scale when a result does not say (material widths)
+const WHITE = [255, 255, 255, 255];
 const CAMERA_DISTANCE = 3.2;
 
 export class MaterialPreview {
@@ -123,8 +130,11 @@ export class MaterialPreview {
       normal: solidTexture(gl, [128, 128, 255, 255]),
       roughness: solidTexture(gl, [128, 128, 128, 255]),
       height: solidTexture(gl, [128, 128, 128, 255]),
+      ao: solidTexture(gl, [255, 255, 255, 255]),
     };
     this.greenSign = 1;
+    this.normalStrength = 1;
+    this.heightScale = DEFAULT_HEIGHT_SCALE;
     this.tiles = 1;
     this.light = { ...DEFAULT_LIGHT };
     this.frame = 0;
@@ -140,16 +150,21 @@ export class MaterialPreview {
 
   /**
    * Use the maps of a finished extraction.
-   * @param {Record<"albedo"|"normal"|"roughness"|"height", HTMLImageElement>} maps decoded map images
+   * @param {Record<"albedo"|"normal"|"roughness"|"height"|"ao", HTMLImageElement>} maps decoded map images (ao
+   *   may be left out: no occlusion)
    * @param {"opengl"|"directx"} normalConvention how the normal map's green channel points
+   * @param {{normalStrength?: number, heightScale?: number}} view material.json's normal_strength and height_scale
    */
-  setMaps(maps, normalConvention = "opengl") {
+  setMaps(maps, normalConvention = "opengl", view = {}) {
     if (!this.gl) return;
-    for (const [name, image] of Object.entries(maps)) {
+    const all = { ao: null, ...maps };
+    for (const [name, image] of Object.entries(all)) {
       this.gl.deleteTexture(this.textures[name]);
-      this.textures[name] = imageTexture(this.gl, image, this.anisotropy);
+      this.textures[name] = image ? imageTexture(this.gl, image, this.anisotropy) : solidTexture(this.gl, WHITE);
     }
     this.greenSign = normalConvention === "directx" ? -1 : 1;
+    this.normalStrength = Number.isFinite(view.normalStrength) ? view.normalStrength : 1;
+    this.heightScale = Number.isFinite(view.heightScale) ? view.heightScale : DEFAULT_HEIGHT_SCALE;
     this.hasMaps = true;
     this.draw();
   }
@@ -237,12 +252,19 @@ export class MaterialPreview {
     const views = sideBySide
       ? [[0, 0, Math.floor(width / 2), height], [Math.floor(width / 2), 0, width - Math.floor(width / 2), height]]
       : [[0, Math.floor(height / 2), width, height - Math.floor(height / 2)], [0, 0, width, Math.floor(height / 2)]];
-    const plane = { mesh: this.plane, model: rotationX(-0.6), uvScale: [this.tiles, this.tiles], displacement: 0.06 };
+    // The height scale is in material widths: one repeat of the texture spans 2 / tiles units of the plane and
+    // pi / tiles of the sphere's equator, so the relief keeps its proportion to the texture at any tiling.
+    const plane = {
+      mesh: this.plane,
+      model: rotationX(-0.6),
+      uvScale: [this.tiles, this.tiles],
+      displacement: (this.heightScale * 2) / this.tiles,
+    };
     const sphere = {
       mesh: this.sphere,
       model: rotationX(0.25),
       uvScale: [2 * this.tiles, this.tiles], // the equator is twice the meridian: keep texels square
-      displacement: 0.04,
+      displacement: (this.heightScale * Math.PI) / this.tiles,
     };
     [plane, sphere].forEach((object, i) => this.renderObject(object, views[i]));
   }
@@ -263,7 +285,14 @@ export class MaterialPreview {
     gl.uniform3fv(u.uLightColor, [3.2, 3.1, 2.95]);
     gl.uniform3fv(u.uCameraPosition, eye);
     gl.uniform1f(u.uGreenSign, this.greenSign);
-    const units = [["uAlbedo", "albedo"], ["uNormalMap", "normal"], ["uRoughness", "roughness"], ["uHeight", "height"]];
+    gl.uniform1f(u.uNormalStrength, this.normalStrength);
+    const units = [
+      ["uAlbedo", "albedo"],
+      ["uNormalMap", "normal"],
+      ["uRoughness", "roughness"],
+      ["uHeight", "height"],
+      ["uOcclusion", "ao"],
+    ];
     units.forEach(([uniform, map], unit) => {
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(gl.TEXTURE_2D, this.textures[map]);
