@@ -88,6 +88,22 @@ def test_compose_file_describes_the_deployment() -> None:
     assert "TORCH_VARIANT" in (ROOT / "docker" / "Dockerfile.worker").read_text()
 
 
+def test_the_images_install_extras_that_exist() -> None:
+    """The worker image's `pip install ".[...]"` names only extras of pyproject.toml (a renamed one would fail)."""
+    import re
+    import tomllib
+
+    extras = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"])
+    worker = (ROOT / "docker" / "Dockerfile.worker").read_text()
+    named = re.findall(r"\.\[([a-z,-]+)\]", worker)
+    assert named, "the worker image installs the package with its extras"
+    for group in named:
+        assert set(group.split(",")) <= extras, group
+    assert "service" in named[0] and "dev" not in named[0]
+    # The gateway image reads the `service` extra by name from pyproject.toml.
+    assert '["optional-dependencies"]["service"]' in (ROOT / "docker" / "Dockerfile.api").read_text()
+
+
 def _compose_command() -> list[str] | None:
     docker = shutil.which("docker")
     if docker and subprocess.run([docker, "compose", "version"], capture_output=True).returncode == 0:
