@@ -1,4 +1,4 @@
-"""Material maps, their conventions, and the files they travel in (DESIGN section 4, a contract).
+"""Material maps, their conventions, and the files they travel in (docs/DESIGN.md section 4, a contract).
 
 In memory every map is float32 NumPy, H x W (x C), with one convention each:
 
@@ -467,7 +467,7 @@ def gltf_document(
 
 @dataclass
 class MaterialInfo:
-    """What material.json records beside the maps (DESIGN section 4)."""
+    """What material.json records beside the maps (docs/DESIGN.md section 4)."""
 
     seed: int | None = None
     steps: int | None = None

@@ -1,4 +1,4 @@
-"""The HTTP and task contract (DESIGN section 3) as pydantic models.
+"""The HTTP and task contract (docs/DESIGN.md section 3) as pydantic models.
 
 The gateway answers with these, the worker reads `ExtractionSpec` from the job's folder, and `openapi/openapi.json`
 is generated from them. Light on purpose: no torch, no engine.

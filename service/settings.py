@@ -1,4 +1,4 @@
-"""The service's settings (DESIGN section 6, a contract): environment variables with the prefix MATE_.
+"""The service's settings (docs/DESIGN.md section 6, a contract): environment variables with the prefix MATE_.
 
 One validated class, read once per process through `get_settings()`. The gateway, the workers and `mate serve` all
 build themselves from it, so one set of variables configures a whole deployment.
@@ -50,7 +50,7 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="MATE_", extra="ignore")
 
-    # --- The contract of DESIGN section 6
+    # --- The contract of docs/DESIGN.md section 6
     broker_url: str | None = None  # redis://host:6379/0; unset = embedded mode (`mate serve`, no Redis)
     artifact_dir: Path = Path("data/service")  # <job id>/ folders: inputs, result.zip, map previews
     api_keys: Annotated[list[str], NoDecode] = Field(default_factory=list)  # comma-separated; empty = no auth

@@ -1,4 +1,4 @@
-"""The import rules of DESIGN section 1, checked on every run."""
+"""The import rules of docs/DESIGN.md section 1, checked on every run."""
 
 import subprocess
 import sys

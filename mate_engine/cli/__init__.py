@@ -1,4 +1,4 @@
-"""The engine's subcommands as one click group (DESIGN section 2, a contract).
+"""The engine's subcommands as one click group (docs/DESIGN.md section 2, a contract).
 
 One module a subcommand, so each stays small; every module imports only click at the top and loads torch inside the
 command, so `mate --help` and the service's commands start fast.

@@ -1,4 +1,4 @@
-"""`mate eval` (DESIGN section 2): an engine against ground truth, per map, beside the identity and classical
+"""`mate eval` (docs/DESIGN.md section 2): an engine against ground truth, per map, beside the identity and classical
 baselines; a Markdown report on stdout (or --markdown FILE) and JSON with --json."""
 
 from __future__ import annotations

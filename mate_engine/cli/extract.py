@@ -1,4 +1,4 @@
-"""`mate extract` (DESIGN section 2): a photo and a region -> the result zip of tileable PBR maps (section 4)."""
+"""`mate extract` (docs/DESIGN.md section 2): a photo and its region -> the zip of tileable PBR maps (section 4)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,9 @@ def output_zip(path: str) -> str:
 
 @click.command("extract")
 @click.argument("image", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output zip (DESIGN section 4).")
+@click.option(
+    "-o", "--output", required=True, type=click.Path(dir_okay=False), help="Output zip (docs/DESIGN.md section 4)."
+)
 @region_options
 # The contract's options are free text judged by mate_engine.options (not click.Choice or IntRange), so a wrong
 # value gets the one-line exit 2 with the contract's own words rather than click's usage block.

@@ -1,4 +1,4 @@
-"""`mate rectify` (DESIGN section 2): the coarse rectified texture of a region, as an RGBA PNG (alpha = mask)."""
+"""`mate rectify` (docs/DESIGN.md section 2): a region's coarse rectified texture, as an RGBA PNG (alpha = mask)."""
 
 from __future__ import annotations
 

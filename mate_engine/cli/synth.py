@@ -1,4 +1,4 @@
-"""`mate synth` (DESIGN section 2): render a synthetic training set of photos and their ground-truth maps."""
+"""`mate synth` (docs/DESIGN.md section 2): render a synthetic training set of photos and their ground-truth maps."""
 
 from __future__ import annotations
 

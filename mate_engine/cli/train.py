@@ -1,4 +1,4 @@
-"""`mate train` (DESIGN section 2): train the codec, the depth network or the diffusion model from a preset."""
+"""`mate train` (docs/DESIGN.md section 2): train the codec, the depth network or the diffusion model from a preset."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Two photo-to-maps methods that need no model, the floor every learned model must clear (DESIGN section 5).
+"""Two photo-to-maps methods that need no model, the floor every learned model must clear (docs/DESIGN.md section 5).
 
 - `identity_maps`: the rectified crop as albedo, a flat normal, constant roughness and flat height.
 - `classical_maps`: a hand-made method: de-lighting by dividing out large-scale luminance, height from luminance

@@ -1,4 +1,4 @@
-"""Per-map measures between a predicted and a ground-truth material (DESIGN section 5, Evaluation).
+"""Per-map measures between a predicted and a ground-truth material (docs/DESIGN.md section 5, Evaluation).
 
 Every function takes two maps of one size in the conventions of `mate_engine.maps` and returns a float. The maps are
 first put on a common [0, 1] scale by `map_channels` (normals as `n * 0.5 + 0.5`, height stretched to its full

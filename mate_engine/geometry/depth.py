@@ -1,6 +1,6 @@
 """Depth: reading an uploaded depth file, turning any of the three depth modes into camera Z, and depth providers.
 
-Modes (DESIGN section 2):
+Modes (docs/DESIGN.md section 2):
 - `relative`: any affine-normalised depth, larger = farther. True Z = a * D + b is known only up to the affine pair,
   so Z is taken as D' + shift, with D' the map normalised to [0, 1] over the region (the paper's d_shift).
 - `metric`: true depth up to one global scale (positive), used as Z directly.

@@ -1,4 +1,4 @@
-"""The built-in depth network: a small U-Net from an RGB photo to relative depth (DESIGN section 5, Geometry).
+"""The built-in depth network: a small U-Net from an RGB photo to relative depth (docs/DESIGN.md section 5, Geometry).
 
 Trained by `mate train --target depth` on synthetic renders with a scale-and-shift-invariant loss, so its raw output
 is depth up to an unknown affine map; `DepthNet.estimate` normalises it to [0, 1], larger = farther (the

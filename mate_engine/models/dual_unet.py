@@ -98,7 +98,7 @@ class DualUNetConfig:
 
 
 def preset_config(name: PresetName, **overrides: Any) -> DualUNetConfig:
-    """The named layouts (DESIGN section 5 and 8); `overrides` replace single fields (for example latent_channels)."""
+    """The named layouts (docs/DESIGN.md section 5); `overrides` replace single fields (for example latent_channels)."""
     presets: dict[str, dict[str, Any]] = {
         # Trains on a 2-core CPU in about an hour at 32x32 latents.
         "tiny": {"block_out_channels": (32, 64, 64), "layers_per_block": 1, "attention_heads": 2, "norm_num_groups": 8},

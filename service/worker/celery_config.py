@@ -1,4 +1,4 @@
-"""The Celery configuration, built from settings with what long GPU jobs need (DESIGN section 6).
+"""The Celery configuration, built from settings with what long GPU jobs need (docs/DESIGN.md section 6).
 
 - acks_late + reject_on_worker_lost: a job whose worker dies goes back to the queue instead of vanishing;
   the redelivery counter in the job record (Jobs.begin) stops a poisonous job from looping forever.

@@ -1,4 +1,4 @@
-"""`mate extract` (DESIGN section 2): a zip on success, exit 2 and one line on bad input, nothing half-written."""
+"""`mate extract` (docs/DESIGN.md section 2): a zip on success, exit 2 and one line on bad input, no partial output."""
 
 from __future__ import annotations
 

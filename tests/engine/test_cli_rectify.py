@@ -1,4 +1,4 @@
-"""`mate rectify` (DESIGN section 2): writes an RGBA PNG (alpha = mask); each bad input exits 2 with one line and
+"""`mate rectify` (docs/DESIGN.md section 2): writes an RGBA PNG (alpha = mask); a bad input exits 2 with one line and
 leaves nothing behind."""
 
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""The zip contract (DESIGN section 4) and the map conventions."""
+"""The zip contract (docs/DESIGN.md section 4) and the map conventions."""
 
 import json
 import zipfile

@@ -1,4 +1,4 @@
-"""/v1/extractions: submit, look at, stream, download and cancel jobs (DESIGN section 3)."""
+"""/v1/extractions: submit, look at, stream, download and cancel jobs (docs/DESIGN.md section 3)."""
 
 from __future__ import annotations
 
@@ -199,7 +199,7 @@ def _artifact(record: JobRecord, path: Path) -> Path:
     "/{job_id}/result",
     response_class=FileResponse,
     summary="The result zip",
-    description="albedo, normal, roughness, height, rectified PNGs, material.json and material.gltf (DESIGN "
+    description="albedo, normal, roughness, height, rectified PNGs, material.json and material.gltf (docs/DESIGN.md "
     "section 4).",
     responses={200: {"content": {"application/zip": {}}, "description": "The zip."}, **responses(401, 404, 409, 410)},
 )

@@ -3,7 +3,7 @@ parsing (service.api.validation, service.api.uploads) and the engine's (mate_eng
 mate_engine.geometry.inputs.load_inputs).
 
 Properties: nothing raises but the refusal it documents (ApiProblem with a 4xx status, InputError with a field);
-what is accepted is inside its limits; and what the gateway accepts the engine loads too (DESIGN section 6: bad
+what is accepted is inside its limits; and what the gateway accepts the engine loads too (docs/DESIGN.md section 6: bad
 input never reaches a worker). Derandomized, so every run draws the same examples.
 """
 

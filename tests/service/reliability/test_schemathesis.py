@@ -83,7 +83,7 @@ def test_schemathesis_all_checks_all_phases(fuzzed_url: str, tmp_path: Path) -> 
     argv = [str(ROOT / ".venv" / "bin" / "schemathesis"), "--config-file", str(HERE / "schemathesis.toml"), "run",
             f"{fuzzed_url}/openapi.json", "--checks", "all", "--header", f"Authorization: {AUTH_A['Authorization']}",
             # use_after_free wants 404 after a DELETE; here DELETE cancels the job and removes its files, and the
-            # record stays readable (status canceled, or the result 410), as DESIGN section 3 says.
+            # record stays readable (status canceled, or the result 410), as docs/DESIGN.md section 3 says.
             "--exclude-checks", "use_after_free",
             "--phases", "examples,coverage,fuzzing,stateful", "--max-examples", str(MAX_EXAMPLES), "--seed", "1",
             "--workers", "2", "--request-timeout", "30", "--no-color",
