@@ -241,7 +241,14 @@ def save_diffusion_checkpoint(
     extra: dict[str, Any] | None = None,
 ) -> CheckpointInfo:
     """`codec` is the codec reference ({"kind", "path"}; a relative path is taken from `folder`).
-    `reference_size` is the edge, in pixels, the condition image is resized to at inference (the training size)."""
+    `reference_size` is the edge, in pixels, the condition image is resized to at inference (the training size).
+    The noise schedule is written once more as scheduler_config.json, the diffusers scheduler config every sampler
+    of the model is built from (`NoiseScheduleConfig.diffusers_config`), so other diffusers tools can read it."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with atomic_path(folder / "scheduler_config.json") as tmp:
+        scheduler = {"_class_name": "DDPMScheduler", **model.config.schedule.diffusers_config()}
+        tmp.write_text(json.dumps(scheduler, indent=2) + "\n")
     return write_checkpoint(
         folder,
         kind="diffusion",

@@ -243,10 +243,10 @@ class ExtractionPipeline:
             image, mask = self.condition_tensors(rectified, options.reference_size or self.reference_size)
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
-            concat_latent = None
+            concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
                 out_image, out_mask = self.condition_tensors(rectified, options.size)
-                concat_latent, _ = encode_condition(self.codec, out_image, out_mask)
+                concat_latent, concat_mask = encode_condition(self.codec, out_image, out_mask)
         with clock.stage("sampling", options.steps):
             latents = sample(
                 self.model,
@@ -258,6 +258,7 @@ class ExtractionPipeline:
                 on_step=lambda i, n: clock.report("sampling", i, n),
                 should_cancel=should_cancel,
                 concat_latent=concat_latent,
+                concat_mask=concat_mask,
             )
         with clock.stage("decoding"):
             tensors = self.decode(latents, options)

@@ -11,6 +11,11 @@ range, as the result zip stores it), so the numbers of different maps are compar
 - `spectrum_distance`: translation-invariant: the mean absolute difference of the radially averaged log10 power
   spectra (Hann-windowed, frequency in units of the Nyquist frequency, so it does not depend on the map's size).
 - `normal_angular_error`: mean angle in degrees between predicted and true unit normals, pixel by pixel.
+- `structure_ncc`: the zero-lag normalised cross-correlation of the two maps after a Gaussian blur (sigma
+  NCC_SIGMA pixels at the truth's size), per channel, averaged; for normals the X and Y channels only (Z carries
+  little structure). 1: the same structure in the same place; a constant map, or a texture of the right colours and
+  grain in the wrong place, scores about 0. Unlike SSIM it does not reward a flat map for matching a flat truth,
+  and unlike the statistics and spectrum distances it cannot be won without the right things in the right place.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ SPECTRUM_BINS = 32
 # Below the power of 8-bit quantisation noise (~2e-7 after the window), so any stored texture sits above it while a
 # perfectly constant map is not scored as infinitely far.
 SPECTRUM_FLOOR = 1e-8
+NCC_SIGMA = 2.0  # pixels: the blur forgives sub-pixel and one-pixel misregistration, not misplaced structure
+NORMAL_NCC_CHANNELS = (0, 1)  # X and Y of the normal
 
 
 def map_channels(maps: MaterialMaps, name: str) -> np.ndarray:
@@ -119,6 +126,20 @@ def normal_angular_error(pred: np.ndarray, true: np.ndarray) -> float:
     return float(np.degrees(np.arccos(cos)).mean())
 
 
+def structure_ncc(pred: np.ndarray, true: np.ndarray, channels: tuple[int, ...] | None = None) -> float:
+    """Blurred zero-lag NCC of two HxWxC maps, averaged over `channels` (None: all). A channel with no variance
+    in either map scores 0 (nothing in it can correlate)."""
+    _check_pair(pred, true)
+    values = []
+    for c in channels if channels is not None else range(pred.shape[2]):
+        x = gaussian_filter(pred[..., c].astype(np.float64), NCC_SIGMA)
+        y = gaussian_filter(true[..., c].astype(np.float64), NCC_SIGMA)
+        x, y = x - x.mean(), y - y.mean()
+        denominator = float(np.sqrt((x * x).sum() * (y * y).sum()))
+        values.append(float((x * y).sum()) / denominator if denominator > 1e-12 else 0.0)
+    return float(np.mean(values))
+
+
 def resize_maps(maps: MaterialMaps, size: tuple[int, int]) -> MaterialMaps:
     """Resample every map to (height, width) = `size` (area filter when shrinking, bilinear when growing);
     normals are renormalised."""
@@ -143,13 +164,19 @@ def resize_maps(maps: MaterialMaps, size: tuple[int, int]) -> MaterialMaps:
 
 
 def compare_maps(pred: MaterialMaps, true: MaterialMaps) -> dict[str, dict[str, float]]:
-    """Every measure for every map: {map: {"ssim", "stats", "spectrum"(, "angular_deg" for normal)}}.
+    """Every measure for every map: {map: {"ncc", "ssim", "stats", "spectrum"(, "angular_deg" for normal)}}.
     `pred` is resampled to the size of `true` first."""
     pred = resize_maps(pred, true.albedo.shape[:2])
     out: dict[str, dict[str, float]] = {}
     for name in ("albedo", "normal", "roughness", "height"):
         p, t = map_channels(pred, name), map_channels(true, name)
-        row = {"ssim": ssim(p, t), "stats": stats_distance(p, t), "spectrum": spectrum_distance(p, t)}
+        channels = NORMAL_NCC_CHANNELS if name == "normal" else None
+        row = {
+            "ncc": structure_ncc(p, t, channels),
+            "ssim": ssim(p, t),
+            "stats": stats_distance(p, t),
+            "spectrum": spectrum_distance(p, t),
+        }
         if name == "normal":
             row["angular_deg"] = normal_angular_error(pred.normal, true.normal)
         out[name] = row

@@ -50,6 +50,18 @@ class NoiseScheduleConfig:
     beta_schedule: str = "scaled_linear"  # a diffusers beta_schedule name
     prediction_type: str = "epsilon"  # what the main U-Net predicts: "epsilon" (the paper) or "v_prediction"
 
+    def diffusers_config(self) -> dict[str, Any]:
+        """The schedule as diffusers scheduler arguments: the one description every scheduler (training noise,
+        samplers, the preconditioning's abar table) is built from, and what a checkpoint saves as
+        scheduler_config.json."""
+        return {
+            "num_train_timesteps": self.num_train_timesteps,
+            "beta_start": self.beta_start,
+            "beta_end": self.beta_end,
+            "beta_schedule": self.beta_schedule,
+            "prediction_type": self.prediction_type,
+        }
+
 
 @dataclass
 class DualUNetConfig:
@@ -67,10 +79,18 @@ class DualUNetConfig:
     mask_attention: bool = True  # bias injected attention by log(mask) so masked-out reference tokens are ignored
     skip_connection: bool = False  # output eps = c_skip(t) x_t + c_out(t) F, F the main U-Net (see `precondition`)
     data_std: float = 0.5  # sigma_data of that preconditioning: the spread of the clean latents
+    # Predict-and-refine: the widths of a deterministic U-Net that maps the aligned condition straight to the maps'
+    # latents; the diffusion model then samples only the residual (maps - prediction) and reads the prediction
+    # beside the condition. Empty: no predictor (the diffusion model samples the maps themselves). Needs
+    # concat_reference (the predictor reads the condition at the output's grid).
+    predictor_channels: tuple[int, ...] = ()
     schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
 
     def __post_init__(self) -> None:
         self.block_out_channels = tuple(int(c) for c in self.block_out_channels)
+        self.predictor_channels = tuple(int(c) for c in self.predictor_channels)
+        if self.predictor_channels and not self.concat_reference:
+            raise ValueError("a predictor needs concat_reference (it reads the condition at the output's grid)")
         if isinstance(self.schedule, dict):
             self.schedule = NoiseScheduleConfig(**self.schedule)
         if self.reference_mode not in ("cached", "per_step"):
@@ -85,9 +105,24 @@ class DualUNetConfig:
         return self.num_maps * self.latent_channels
 
     @property
+    def has_predictor(self) -> bool:
+        return bool(self.predictor_channels)
+
+    @property
+    def concat_channels(self) -> int:
+        """Channels the main U-Net reads beside its noisy input: the condition, and the prediction when there is
+        a predictor."""
+        if not self.concat_reference:
+            return 0
+        return self.latent_channels + (self.map_channels if self.has_predictor else 0)
+
+    @property
     def downsample_factor(self) -> int:
-        """Latent sizes must be multiples of this (the U-Net halves the size len(blocks) - 1 times)."""
-        return 2 ** (len(self.block_out_channels) - 1)
+        """Latent sizes must be multiples of this (both U-Nets halve the size len(blocks) - 1 times)."""
+        factors = [2 ** (len(self.block_out_channels) - 1)]
+        if self.has_predictor:
+            factors.append(2 ** (len(self.predictor_channels) - 1))
+        return max(factors)
 
     def to_dict(self) -> dict[str, Any]:
         return config_to_dict(self)
@@ -168,6 +203,15 @@ class ReferenceFeatures:
             bias=bias,
             latent=torch.cat([it.latent for it in items]),
         )
+
+
+@dataclass
+class TrainingOutputs:
+    """What one training pass of DualUNet gives the objective (shapes Bx(num_maps*C)xhxw)."""
+
+    output: torch.Tensor  # the main U-Net's output (noise or velocity, by the schedule's prediction_type)
+    residual: torch.Tensor  # what was noised: the maps, or the maps minus the (detached) prediction
+    prediction: torch.Tensor | None  # the predictor's maps, with gradient; None without a predictor
 
 
 def mask_bias(mask: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
@@ -324,6 +368,26 @@ def _unet(config: DualUNetConfig, in_channels: int, out_channels: int) -> Any:
     )
 
 
+def _predictor(config: DualUNetConfig) -> Any:
+    """The predictor: condition latent + its mask (C + 1 channels) -> the maps' latents (num_maps * C), a plain
+    convolutional U-Net (no attention: it only has to translate what is in place). Its timestep input is unused
+    (always 0)."""
+    from diffusers import UNet2DModel
+
+    levels = len(config.predictor_channels)
+    return UNet2DModel(
+        sample_size=32,
+        in_channels=config.latent_channels + 1,
+        out_channels=config.map_channels,
+        down_block_types=("DownBlock2D",) * levels,
+        up_block_types=("UpBlock2D",) * levels,
+        block_out_channels=config.predictor_channels,
+        layers_per_block=config.layers_per_block,
+        norm_num_groups=config.norm_num_groups,
+        add_attention=False,
+    )
+
+
 def _transformer_blocks(unet: nn.Module) -> Iterator[tuple[str, BasicTransformerBlock]]:
     for name, module in unet.named_modules():
         if isinstance(module, BasicTransformerBlock):
@@ -334,13 +398,7 @@ def _alphas_cumprod(schedule: NoiseScheduleConfig) -> torch.Tensor:
     """abar_t of the training noise process, T float32 (diffusers computes the betas, as the samplers do)."""
     from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
 
-    scheduler = DDPMScheduler(
-        num_train_timesteps=schedule.num_train_timesteps,
-        beta_start=schedule.beta_start,
-        beta_end=schedule.beta_end,
-        beta_schedule=schedule.beta_schedule,
-    )
-    return scheduler.alphas_cumprod.to(torch.float32)
+    return DDPMScheduler(**schedule.diffusers_config()).alphas_cumprod.to(torch.float32)
 
 
 def _lookup(table: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -362,8 +420,9 @@ class DualUNet(nn.Module):
         super().__init__()
         self.config = config
         self._bank = _FeatureBank()
-        main_in = config.map_channels + (config.latent_channels if config.concat_reference else 0)
-        self.main: Any = _unet(config, main_in, config.map_channels)  # a UNet2DConditionModel
+        self.main: Any = _unet(config, config.map_channels + config.concat_channels, config.map_channels)
+        # The deterministic branch of predict-and-refine (a diffusers UNet2DModel), or None.
+        self.predictor: Any = _predictor(config) if config.has_predictor else None
         self.reference: Any = _unet(config, config.latent_channels, config.latent_channels)
         # Transformer blocks by module path, in execution order: down, mid, up (diffusers registers mid last).
         order = {"down_blocks": 0, "mid_block": 1, "up_blocks": 2}
@@ -460,8 +519,41 @@ class DualUNet(nn.Module):
         return self.encode_reference(torch.zeros_like(like), None)
 
     def concat_condition(self, features: ReferenceFeatures, size: tuple[int, int]) -> torch.Tensor:
-        """The condition latent resized to the output's latent grid, BxCxhxw (for concat_reference)."""
+        """The condition latent resized to the output's latent grid, BxCxhxw (for concat_reference without an
+        exact condition at the output's size; never with a predictor, which needs the exact one)."""
+        if self.config.has_predictor:
+            raise ValueError("a model with a predictor needs the condition encoded at the output's size")
         return F.interpolate(features.latent, size=size, mode="bilinear", align_corners=False)
+
+    # -- the deterministic branch (predict-and-refine) ----------------------------------------------------------
+
+    def predict(
+        self,
+        condition: torch.Tensor,  # BxCxhxw: the condition encoded at the output's grid
+        condition_mask: torch.Tensor,  # Bx1xhxw in [0, 1]: its mask pooled to that grid
+    ) -> torch.Tensor:
+        """The predictor's maps latents, Bx(num_maps*C)xhxw: the deterministic estimate the diffusion refines."""
+        if self.predictor is None:
+            raise RuntimeError("this model has no predictor (config.predictor_channels is empty)")
+        x = torch.cat([condition, condition_mask.to(condition.dtype)], dim=1)
+        t = torch.zeros(condition.shape[0], device=condition.device)
+        out: torch.Tensor = self.predictor(x, t).sample
+        return out
+
+    def aligned_condition(
+        self,
+        condition: torch.Tensor,  # BxCxhxw: the condition encoded at the output's grid
+        condition_mask: torch.Tensor,  # Bx1xhxw
+        prediction: torch.Tensor | None = None,  # Bx(4C)xhxw when already computed
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What the main U-Net reads beside its noisy input, Bx(concat_channels)xhxw, and the prediction
+        (Bx(4C)xhxw, None without a predictor). The prediction enters detached: the predictor learns from its
+        own loss only, so the diffusion loss cannot pull it toward being easy to refine."""
+        if not self.config.has_predictor:
+            return condition, None
+        if prediction is None:
+            prediction = self.predict(condition, condition_mask)
+        return torch.cat([condition, prediction.detach().to(condition.dtype)], dim=1), prediction
 
     # -- the main branch ---------------------------------------------------------------------------------------
 
@@ -470,7 +562,7 @@ class DualUNet(nn.Module):
         noisy: torch.Tensor,  # Bx(num_maps*C)xhxw
         timesteps: torch.Tensor | int,  # B or scalar
         features: ReferenceFeatures,  # batch B or 1
-        concat: torch.Tensor | None = None,  # BxCxhxw aligned with `noisy` (concat_reference); None: resize here
+        concat: torch.Tensor | None = None,  # Bx(concat_channels)xhxw aligned with `noisy`; None: resize here
     ) -> torch.Tensor:
         """One main U-Net pass with the reference's features injected. Returns the prediction, Bx(num_maps*C)xhxw."""
         if noisy.ndim != 4 or noisy.shape[1] != self.config.map_channels:
@@ -487,6 +579,16 @@ class DualUNet(nn.Module):
         finally:
             self._bank.injecting = None
         return self.precondition(noisy, t, out) if self.config.skip_connection else out
+
+    def add_noise(self, clean: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """x_t = sqrt(abar_t) x_0 + sqrt(1 - abar_t) noise under the model's own schedule. Shapes BxCxhxw, t B."""
+        abar = _lookup(self._alphas_cumprod.to(clean.device), t).view(-1, 1, 1, 1)
+        return (abar.sqrt() * clean.float() + (1 - abar).sqrt() * noise.float()).to(clean.dtype)
+
+    def velocity(self, clean: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """v = sqrt(abar_t) noise - sqrt(1 - abar_t) x_0 (the v_prediction target). Shapes BxCxhxw, t B."""
+        abar = _lookup(self._alphas_cumprod.to(clean.device), t).view(-1, 1, 1, 1)
+        return (abar.sqrt() * noise.float() - (1 - abar).sqrt() * clean.float()).to(clean.dtype)
 
     def precondition(self, noisy: torch.Tensor, t: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
         """eps = c_skip x_t + c_out F: Karras et al. 2022's preconditioning (EDM, sec. 5) written for a noise output.
@@ -505,16 +607,26 @@ class DualUNet(nn.Module):
 
     def forward(
         self,
-        noisy: torch.Tensor,  # Bx(num_maps*C)xhxw
+        clean: torch.Tensor,  # Bx(num_maps*C)xhxw: the maps' latents x_0
+        noise: torch.Tensor,  # like clean
         timesteps: torch.Tensor,  # B
         reference: torch.Tensor,  # BxCxh'xw'
         ref_mask: torch.Tensor | None = None,  # Bx1xh'xw'
-    ) -> torch.Tensor:
-        """The training path: reference (at the fixed timestep, or at `timesteps` in per_step mode), then the main
-        U-Net. Returns the noise prediction Bx(num_maps*C)xhxw."""
+        condition: torch.Tensor | None = None,  # BxCxhxw: the condition at the maps' grid (concat_reference)
+        condition_mask: torch.Tensor | None = None,  # Bx1xhxw
+    ) -> TrainingOutputs:
+        """The training path, every trained part in one call (so a DDP wrapper sees them all): the prediction
+        (with a predictor), the residual `clean - prediction` noised at `timesteps` under the model's schedule,
+        the reference (at the fixed timestep, or at `timesteps` in per_step mode), then the main U-Net."""
+        concat, prediction = None, None
+        if self.config.concat_reference and condition is not None:
+            mask = condition_mask if condition_mask is not None else torch.ones_like(condition[:, :1])
+            concat, prediction = self.aligned_condition(condition, mask)
+        residual = clean if prediction is None else clean - prediction.detach()
         ref_t = timesteps if self.config.reference_mode == "per_step" else None
         features = self.encode_reference(reference, ref_mask, ref_t)
-        return self.denoise(noisy, timesteps, features)
+        output = self.denoise(self.add_noise(residual, noise, timesteps), timesteps, features, concat)
+        return TrainingOutputs(output=output, residual=residual, prediction=prediction)
 
     def parameter_counts(self) -> dict[str, int]:
         return {

@@ -51,11 +51,7 @@ def make_scheduler(name: str, schedule: NoiseScheduleConfig) -> Any:
         raise ValueError(f"unknown scheduler {name!r}; choose one of {', '.join(SCHEDULERS)}")
     cls = SCHEDULERS[name]
     options: dict[str, Any] = {
-        "num_train_timesteps": schedule.num_train_timesteps,
-        "beta_start": schedule.beta_start,
-        "beta_end": schedule.beta_end,
-        "beta_schedule": schedule.beta_schedule,
-        "prediction_type": schedule.prediction_type,
+        **schedule.diffusers_config(),
         "timestep_spacing": "trailing",
         "clip_sample": False,
         "set_alpha_to_one": False,
@@ -123,11 +119,14 @@ def sample(
     on_step: StepCallback | None = None,
     should_cancel: CancelCheck | None = None,
     concat_latent: torch.Tensor | None = None,  # 1xCxhxw: the condition encoded at the output's size, or None
+    concat_mask: torch.Tensor | None = None,  # 1x1xhxw: its mask pooled to that grid (None: all ones)
 ) -> torch.Tensor:
     """Sample the maps' latents, 1x(4C)xhxw, conditioned on the reference. Seeded by `generator` alone.
 
     With `concat_reference`, the main U-Net also reads the condition aligned with its input: `concat_latent` when
-    given (exact), else the reference latent resized to the output's grid."""
+    given (exact), else the reference latent resized to the output's grid. With a predictor (predict-and-refine),
+    its maps are computed once from `concat_latent` (required), the loop samples the residual, and the result is
+    prediction + residual."""
     h, w = latent_size
     factor = model.config.downsample_factor
     if h % factor or w % factor:
@@ -147,17 +146,26 @@ def sample(
             return cond
         return ReferenceFeatures.cat([cond, model.encode_reference(torch.zeros_like(reference), None, t)])
 
-    aligned = None
-    if concat_latent is not None and model.config.concat_reference:
-        if tuple(concat_latent.shape[-2:]) != (h, w):
-            raise ValueError(f"concat_latent is {tuple(concat_latent.shape[-2:])}, the output latent {latent_size}")
-        aligned = concat_latent.to(device=device, dtype=dtype)
-        aligned = torch.cat([aligned, torch.zeros_like(aligned)]) if guided else aligned  # (un)conditional rows
-
     per_step = model.config.reference_mode == "per_step"
     cached = None if per_step else reference_features(None)
     one_window = settings.window is None or (h <= settings.window and w <= settings.window)
     circular = settings.tileable and settings.circular_unet and one_window
+
+    aligned, prediction = None, None
+    if model.config.has_predictor and concat_latent is None:
+        raise ValueError("a model with a predictor needs concat_latent (the condition at the output's size)")
+    if concat_latent is not None and model.config.concat_reference:
+        if tuple(concat_latent.shape[-2:]) != (h, w):
+            raise ValueError(f"concat_latent is {tuple(concat_latent.shape[-2:])}, the output latent {latent_size}")
+        condition = concat_latent.to(device=device, dtype=dtype)
+        mask = torch.ones_like(condition[:, :1]) if concat_mask is None else concat_mask.to(device, dtype)
+        if model.config.has_predictor:
+            prediction = predict_maps(model, condition, mask, settings, circular)
+        aligned, _ = model.aligned_condition(condition, mask, prediction)
+        if guided:  # the unconditional row loses the condition, not the prediction it is refined from
+            blank = aligned.clone()
+            blank[:, : condition.shape[1]] = 0
+            aligned = torch.cat([aligned, blank])
 
     noise = torch.randn((1, model.config.map_channels, h, w), generator=generator, device=generator.device)
     latents = noise.to(device=device, dtype=torch.float32) * scheduler.init_noise_sigma
@@ -177,4 +185,23 @@ def sample(
             latents = scheduler.step(eps, t, latents, **step_kwargs).prev_sample
             if on_step is not None:
                 on_step(i + 1, len(timesteps))
-    return latents
+    return latents if prediction is None else prediction.float() + latents
+
+
+def predict_maps(
+    model: DualUNet,
+    condition: torch.Tensor,  # 1xCxhxw at the output's grid
+    mask: torch.Tensor,  # 1x1xhxw
+    settings: SamplerSettings,
+    circular: bool,
+) -> torch.Tensor:
+    """The predictor's maps, 1x(4C)xhxw: seamless (circular padding) when tileable in one window, else over the
+    sampler's windows so memory stays bounded by the window."""
+    c = condition.shape[1]
+    both = torch.cat([condition, mask], dim=1)
+
+    def one_window(xw: torch.Tensor, sy: tuple[int, int], sx: tuple[int, int]) -> torch.Tensor:
+        return model.predict(xw[:, :c], xw[:, c:])
+
+    with circular_padding(model.predictor, circular):
+        return blend_windows(one_window, both, settings.window, settings.overlap, model.config.downsample_factor)

@@ -42,7 +42,8 @@ class TensorBank:
 
     def take(self, index: torch.Tensor, device: str = "cpu") -> dict[str, torch.Tensor]:
         """The samples at `index` (B int64), on `device`."""
-        return {k: v[index].to(device) for k, v in self.tensors.items()}
+        # Half-precision banks (large pre-encoded latents) come out in float32, what the models compute in.
+        return {k: _as_float32(v[index].to(device)) for k, v in self.tensors.items()}
 
     def draw(self, batch_size: int, generator: torch.Generator, device: str = "cpu") -> dict[str, torch.Tensor]:
         """A batch of `batch_size` samples drawn uniformly (with replacement) by `generator`."""
@@ -60,6 +61,10 @@ class TensorBank:
 
     def to(self, device: str) -> TensorBank:
         return TensorBank({k: v.to(device) for k, v in self.tensors.items()})
+
+
+def _as_float32(x: torch.Tensor) -> torch.Tensor:
+    return x.float() if x.dtype == torch.float16 else x
 
 
 def resize_sample(sample: dict[str, Any], resolution: int, keys: Iterable[str]) -> dict[str, torch.Tensor]:

@@ -1,8 +1,11 @@
-"""`mate train --target diffusion`: epsilon loss on the dual-branch model, with condition dropout for guidance.
+"""`mate train --target diffusion`: the noise loss of the dual-branch model (and the predictor's L1 loss in
+predict-and-refine), with condition dropout for guidance.
 
-The frozen codec (trained first by `--target codec`) encodes the data once, before the first step: the four maps'
-latents (Bx4Cxhxw) and the condition `z_c = E(I_rect * m)` with its mask pooled to the latent grid. Each step then
-only noises latents and runs the two U-Nets, which on a CPU is several times cheaper than encoding as we go.
+The frozen codec encodes the data once, before the first step: the four maps' latents (Bx4Cxhxw), the condition
+`z_c = E(I_rect * m)` at the maps' grid with its mask pooled to it (what the main U-Net and the predictor read, cropped
+with the maps), and the whole condition at the reference's edge (what the reference U-Net reads, never cropped, as at
+inference). Each step then only noises latents and runs the U-Nets, which on a CPU is several times cheaper than
+encoding as we go.
 """
 
 from __future__ import annotations
@@ -12,8 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from diffusers.schedulers.scheduling_ddim import DDIMScheduler
-from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
+import torch.nn.functional as F
 from torch import nn
 
 from mate_engine.models.codec import Codec, MapTensors, decode_maps, encode_condition, encode_maps
@@ -26,31 +28,22 @@ from mate_engine.training.sheets import grid, to_rgb_uint8, training_card
 
 # What the diffusion data holds before encoding: the maps and the coarse rectified photo with its mask.
 DIFFUSION_KEYS = ("albedo", "normal", "roughness", "height", "rectified", "rectified_mask")
+CROPPED_KEYS = ("latents", "cond", "cond_mask")  # aligned with the maps; the reference's keys stay whole
 SHEET_STEPS = 12
-
-
-def schedule_kwargs(config: DualUNetConfig) -> dict[str, Any]:
-    s = config.schedule
-    return {
-        "num_train_timesteps": s.num_train_timesteps,
-        "beta_start": s.beta_start,
-        "beta_end": s.beta_end,
-        "beta_schedule": s.beta_schedule,
-        "prediction_type": s.prediction_type,
-    }
+BANK_DTYPE = torch.float16  # latents in [-1, 1] from 8-bit data: half precision loses nothing that was there
 
 
 @torch.no_grad()
-def encode_bank(codec: Codec, bank: TensorBank, batch_size: int = 16) -> TensorBank:
-    """Maps and condition of every sample through the frozen codec: {"latents": Nx4Cxhxw, "cond": NxCxh'xw',
-    "cond_mask": Nx1xh'xw'}."""
+def encode_bank(codec: Codec, bank: TensorBank, reference_edge: int, batch_size: int = 16) -> TensorBank:
+    """Maps and condition of every sample through the frozen codec: {"latents": Nx4Cxhxw, "cond": NxCxhxw,
+    "cond_mask": Nx1xhxw, "ref": NxCxh'xw', "ref_mask": Nx1xh'xw'}, h' = reference_edge / codec factor."""
     from tqdm import tqdm
 
     codec.eval()
     first = next(codec.parameters(), None)  # a weightless codec (space_to_depth) runs where the data is
     device = first.device if first is not None else torch.device("cpu")
     t = bank.tensors
-    out: dict[str, list[torch.Tensor]] = {"latents": [], "cond": [], "cond_mask": []}
+    out: dict[str, list[torch.Tensor]] = {k: [] for k in (*CROPPED_KEYS, "ref", "ref_mask")}
     for i in tqdm(range(0, len(bank), batch_size), desc="encode latents", leave=False):
         sl = slice(i, i + batch_size)
         maps = MapTensors(
@@ -60,33 +53,47 @@ def encode_bank(codec: Codec, bank: TensorBank, batch_size: int = 16) -> TensorB
             height=t["height"][sl].to(device),
         )
         out["latents"].append(encode_maps(codec, maps).cpu())
-        z_c, m = encode_condition(codec, t["rectified"][sl].to(device), t["rectified_mask"][sl].to(device))
+        image, mask = t["rectified"][sl].to(device), t["rectified_mask"][sl].to(device)
+        z_c, m = encode_condition(codec, image, mask)
         out["cond"].append(z_c.cpu())
         out["cond_mask"].append(m.cpu())
-    return TensorBank({k: torch.cat(v) for k, v in out.items()})
+        if reference_edge != image.shape[-1]:
+            image = F.interpolate(image, size=(reference_edge,) * 2, mode="area")
+            mask = F.interpolate(mask, size=(reference_edge,) * 2, mode="area")
+        z_r, m_r = encode_condition(codec, image, mask)
+        out["ref"].append(z_r.cpu())
+        out["ref_mask"].append(m_r.cpu())
+    return TensorBank({k: torch.cat(v).to(BANK_DTYPE) for k, v in out.items()})
 
 
-def random_crop(batch: Batch, size: int, generator: torch.Generator) -> Batch:
-    """The same random size x size window of every tensor of one sample (maps, condition, mask stay aligned), a
-    window per sample; size 0 or at least the latent's edge: the batch as it is. Tensors BxCxhxw."""
-    h, w = batch["latents"].shape[-2:]
-    if size <= 0 or (size >= h and size >= w):
-        return batch
-    size_y, size_x = min(size, h), min(size, w)
-    b = batch["latents"].shape[0]
-    ys = torch.randint(h - size_y + 1, (b,), generator=generator).tolist()
-    xs = torch.randint(w - size_x + 1, (b,), generator=generator).tolist()
-    return {
-        key: torch.stack(
-            [x[i, :, y0 : y0 + size_y, x0 : x0 + size_x] for i, (y0, x0) in enumerate(zip(ys, xs, strict=True))]
-        )
-        for key, x in batch.items()
-    }
+def draw_crops(
+    bank: TensorBank, batch_size: int, size: int, generator: torch.Generator, device: str
+) -> Batch:
+    """A batch of `batch_size` samples drawn uniformly (with replacement), each cut to one random size x size
+    window shared by its CROPPED_KEYS tensors (maps, condition, mask stay aligned); the reference's keys whole.
+    size 0 or at least the latent's edge: whole frames. Cut before the copy to float32, so a step touches only its
+    windows of a large half-precision bank. Tensors BxCxhxw float32 on `device`."""
+    t = bank.tensors
+    n, _, h, w = t["latents"].shape
+    index = torch.randint(n, (batch_size,), generator=generator)
+    size_y, size_x = (h, w) if size <= 0 else (min(size, h), min(size, w))
+    ys = torch.randint(h - size_y + 1, (batch_size,), generator=generator).tolist()
+    xs = torch.randint(w - size_x + 1, (batch_size,), generator=generator).tolist()
+    out: Batch = {}
+    for key, x in t.items():
+        if key in CROPPED_KEYS:
+            windows = [x[i, :, y : y + size_y, x0 : x0 + size_x] for i, y, x0 in zip(index.tolist(), ys, xs)]
+            out[key] = torch.stack(windows).to(device).float()
+        else:
+            out[key] = x[index].to(device).float()
+    return out
 
 
 class DiffusionObjective(Objective):
-    """Noise the maps' latents at a random timestep; the main U-Net, reading the reference's features, predicts
-    the noise. A `cond_dropout` fraction of samples sees a zeroed reference (the unconditional branch)."""
+    """With a predictor, it maps the aligned condition to the maps (L1) and the diffusion part learns the residual;
+    without, the maps themselves. The residual is noised at a random timestep and the main U-Net, reading the
+    reference's features and the aligned condition, predicts the noise (or velocity). A `cond_dropout` fraction of
+    samples sees a zeroed reference (the unconditional branch)."""
 
     def __init__(
         self,
@@ -102,7 +109,6 @@ class DiffusionObjective(Objective):
         self.preset = preset
         self.model = DualUNet(config)
         self.codec = codec.eval().requires_grad_(False)
-        self.noise = DDPMScheduler(**schedule_kwargs(config))
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)
         self.preview_latents = latents.take(preview)
@@ -111,56 +117,56 @@ class DiffusionObjective(Objective):
         self.codec.to(device)
 
     def batch(self, step: int, generator: torch.Generator, device: str) -> Batch:
-        batch = self.latents.draw(self.preset.batch_size, generator, device)
-        return random_crop(batch, self.preset.latent_crop, generator)
+        return draw_crops(self.latents, self.preset.batch_size, self.preset.latent_crop, generator, device)
 
     def loss(self, model: nn.Module, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
-        x0, cond, cond_mask = batch["latents"], batch["cond"], batch["cond_mask"]
+        x0 = batch["latents"]
         b = x0.shape[0]
         device = x0.device
-        t = torch.randint(self.noise.config.num_train_timesteps, (b,), generator=generator).to(device)
+        config: DualUNetConfig = self.model.config
+        t = torch.randint(config.schedule.num_train_timesteps, (b,), generator=generator).to(device)
         noise = torch.randn(x0.shape, generator=generator).to(device)
-        noisy = self.noise.add_noise(x0, noise, t)
         drop = (torch.rand(b, generator=generator) < self.preset.cond_dropout).to(device).view(-1, 1, 1, 1)
-        reference = torch.where(drop, torch.zeros_like(cond), cond)
-        ref_mask = torch.where(drop, torch.ones_like(cond_mask), cond_mask)
-        pred = model(noisy, t, reference, ref_mask)
-        v_prediction = self.noise.config.prediction_type == "v_prediction"
-        target = self.noise.get_velocity(x0, noise, t) if v_prediction else noise
-        loss = epsilon_loss(pred, target)
-        return loss, {"dropped": float(drop.float().mean())}
-
-    @torch.no_grad()
-    def sample(
-        self, model: DualUNet, cond: torch.Tensor, cond_mask: torch.Tensor, steps: int, seed: int
-    ) -> torch.Tensor:
-        """A plain DDIM loop (no guidance) for the sample sheet: Bx(4C)xhxw latents at the condition's grid."""
-        scheduler = DDIMScheduler(**schedule_kwargs(model.config))
-        scheduler.set_timesteps(steps)
-        g = torch.Generator().manual_seed(seed)
-        b, _, h, w = cond.shape
-        x = torch.randn((b, model.config.map_channels, h, w), generator=g).to(cond.device)
-        features = model.encode_reference(cond, cond_mask)
-        for t in scheduler.timesteps:
-            eps = model.denoise(x, t.to(cond.device), features)
-            x = scheduler.step(eps, t, x).prev_sample
-        return x
+        reference = torch.where(drop, torch.zeros_like(batch["ref"]), batch["ref"])
+        ref_mask = torch.where(drop, torch.ones_like(batch["ref_mask"]), batch["ref_mask"])
+        out = model(x0, noise, t, reference, ref_mask, batch["cond"], batch["cond_mask"])
+        v_prediction = config.schedule.prediction_type == "v_prediction"
+        target = self.model.velocity(out.residual, noise, t) if v_prediction else noise
+        noise_loss = epsilon_loss(out.output, target)
+        metrics = {"dropped": float(drop.float().mean()), "noise_loss": noise_loss.item()}
+        if out.prediction is None:
+            return noise_loss, metrics
+        predictor_loss = (out.prediction.float() - x0.float()).abs().mean()
+        metrics["predictor_l1"] = predictor_loss.item()
+        return noise_loss + self.preset.predictor_weight * predictor_loss, metrics
 
     def sample_sheet(self, model: nn.Module, device: str) -> np.ndarray | None:
-        """Per preview sample two rows: the condition and the true maps; the condition again and the sampled maps."""
+        """Per preview sample: the condition and the true maps; the condition and the maps the inference sampler
+        gives (sampling.sampler.sample, the loop inference runs); with a predictor, its maps alone too."""
+        from mate_engine.sampling.sampler import SamplerSettings, sample
+
         assert isinstance(model, DualUNet)
-        lat = {k: v.to(device) for k, v in self.preview_latents.items()}
-        sampled = self.sample(model, lat["cond"], lat["cond_mask"], SHEET_STEPS, seed=0)
-        maps = decode_maps(self.codec, sampled)
-        px = self.preview_pixels
+        lat = {k: v.to(device).float() for k, v in self.preview_latents.items()}
+        settings = SamplerSettings(steps=SHEET_STEPS, tileable=False, window=None)
         rows = []
-        for i in range(sampled.shape[0]):
+        px = self.preview_pixels
+        for i in range(lat["latents"].shape[0]):
+            one = {k: v[i : i + 1] for k, v in lat.items()}
+            sampled = sample(
+                model, one["ref"], one["ref_mask"], tuple(one["latents"].shape[-2:]), settings,
+                torch.Generator().manual_seed(i), concat_latent=one["cond"], concat_mask=one["cond_mask"],
+            )  # fmt: skip
             cond = to_rgb_uint8(px["rectified"][i] * px["rectified_mask"][i])
             true = [px["albedo"][i], px["normal"][i] * 0.5 + 0.5, px["roughness"][i], px["height"][i]]
-            pred = [maps.albedo[i], maps.normal[i] * 0.5 + 0.5, maps.roughness[i], maps.height[i]]
             rows.append([cond, *[to_rgb_uint8(x) for x in true]])
-            rows.append([cond, *[to_rgb_uint8(x) for x in pred]])
+            rows.append([cond, *self._decoded(sampled)])
+            if model.config.has_predictor:
+                rows.append([cond, *self._decoded(model.predict(one["cond"], one["cond_mask"]))])
         return grid(rows)
+
+    def _decoded(self, latents: torch.Tensor) -> list[np.ndarray]:
+        maps = decode_maps(self.codec, latents.float())
+        return [to_rgb_uint8(x[0]) for x in (maps.albedo, maps.normal * 0.5 + 0.5, maps.roughness, maps.height)]
 
     def export(self, model: nn.Module, directory: Path, info: dict[str, Any]) -> None:
         from mate_engine import checkpoint
@@ -172,7 +178,7 @@ class DiffusionObjective(Objective):
             codec=self.codec_reference,
             name=f"mate-diffusion-{self.preset.name}",
             version=f"step{info.get('steps', 0)}",
-            reference_size=self.preset.resolution,
+            reference_size=self.preset.reference_edge,
             card=training_card(info),
             extra={"training": info},
         )

@@ -11,7 +11,8 @@ never stopped (the optimiser, EMA and global RNG states are saved too). With a c
 Run folder layout::
 
     RUN_DIR/state/        model.safetensors, ema.safetensors, optimizer.pt, rng.pt, trainer.json (the resume point)
-    RUN_DIR/checkpoint/   the exported, loadable model (EMA weights), written at the end of each invocation
+    RUN_DIR/checkpoint/   the exported, loadable model (EMA weights), written at each saved state and at the end
+                          (so a long run's latest model can be evaluated while it trains)
     RUN_DIR/metrics.jsonl one JSON object per logged step
     RUN_DIR/samples/      sample sheets (PNG)
     RUN_DIR/summary.json  steps, wall time, device, final loss
@@ -242,6 +243,7 @@ def train(
                 _write_sample(objective, ema, model, run, done, device)
             if ctx.is_main and done % config.save_every == 0 and done < config.steps:
                 save_state(run, done, model, ema, optimizer)
+                _export(objective, ema, model, run, {"steps": done, **(info or {})})
         step = config.steps
     except KeyboardInterrupt:
         if ctx.is_main:
@@ -265,10 +267,7 @@ def train(
         if start < config.steps:
             save_state(run, config.steps, model, ema, optimizer)
         _write_sample(objective, ema, model, run, config.steps, device)
-        averaged = ema.averaged_copy(unwrap_model(model))
-        tmp = _atomic_dir(run / "checkpoint")
-        objective.export(averaged, tmp, summary)
-        _swap_in(tmp, run / "checkpoint")
+        _export(objective, ema, model, run, summary)
         previous = _read_json(run / "summary.json")
         summary["total_wall_seconds"] = round(previous.get("total_wall_seconds", 0.0) + summary["wall_seconds"], 1)
         (run / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -281,6 +280,15 @@ def _read_json(path: Path) -> dict[str, Any]:
         return data if isinstance(data, dict) else {}
     except (OSError, ValueError):
         return {}
+
+
+def _export(
+    objective: Objective, ema: ExponentialMovingAverage, model: nn.Module, run: Path, info: dict[str, Any]
+) -> None:
+    """The EMA weights as a loadable checkpoint in RUN/checkpoint, swapped in whole."""
+    tmp = _atomic_dir(run / "checkpoint")
+    objective.export(ema.averaged_copy(unwrap_model(model)), tmp, info)
+    _swap_in(tmp, run / "checkpoint")
 
 
 def _write_sample(

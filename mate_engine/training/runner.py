@@ -23,10 +23,14 @@ from mate_engine.training.data import TensorBank, load_bank, open_samples, resiz
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
 from mate_engine.training.loop import LoopConfig, Objective, has_state, train
 from mate_engine.training.presets import TrainPreset, get_preset
+from mate_engine.training.residual_warp import ResidualWarp
 
 MAP_KEYS = ("albedo", "normal", "roughness", "height")
-# A rectifier: (image HxWx3 uint8, mask HxW bool, depth HxW float32, K 3x3) -> (rectified HxWx3 [0, 1], mask HxW).
-Rectifier = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+# A rectifier: (image HxWx3 uint8, mask HxW bool, depth HxW float32, K 3x3, the sample's generator)
+# -> (rectified HxWx3 [0, 1], mask HxW).
+Rectifier = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray]
+]
 
 
 def loop_config(preset: TrainPreset, seed: int) -> LoopConfig:
@@ -72,12 +76,10 @@ def cached_bank(run_dir: Path, name: str, key: str, build: Callable[[], TensorBa
 # Rectifying the synthetic photos for the diffusion condition
 
 
-def geometry_rectifier(
+def metric_rectification(
     image: np.ndarray, mask: np.ndarray, depth: np.ndarray, k: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The product's own coarse rectification on the render's true depth, read as relative depth with the automatic
-    shift: what a good depth estimator would hand the pipeline (the exact metric depth would be better than what
-    inference ever sees, so the model would not learn to remove the residual distortion)."""
+    """The product's own rectification on the render's exact metric depth: the condition in its target's frame."""
     from mate_engine.geometry.inputs import RectifyRequest
     from mate_engine.geometry.rectify import rectify_request
 
@@ -87,17 +89,41 @@ def geometry_rectifier(
     if valid.sum() < 16:
         return image.astype(np.float32) / 255.0, mask
     d = np.where(valid, depth, float(np.median(depth[valid]))).astype(np.float32)
-    request = RectifyRequest(image=image, mask=valid, depth=d, depth_mode="relative", mode="depth", fov_deg=fov)
+    request = RectifyRequest(image=image, mask=valid, depth=d, depth_mode="metric", mode="depth", fov_deg=fov)
     rect = rectify_request(request)
     return rect.image, rect.mask
 
 
-def rectified_condition(sample: dict[str, Any], rectify: Rectifier, resolution: int) -> dict[str, torch.Tensor]:
+def aligned_rectifier(warp: ResidualWarp) -> Rectifier:
+    """Rectify by the exact metric depth, then distort by a bounded residual drawn from the sample's generator.
+
+    Why not the depth read as relative depth with the automatic shift (what an estimate gives): on rendered
+    samples that leaves half the conditions nearly unrelated to their targets (the median blurred NCC of the grey
+    condition with the grey albedo is about 0.2, against 0.55 with the metric depth), and a model trained on them
+    learns that the photo's layout carries little information. The residual warp teaches tolerance instead."""
+
+    def rectify(
+        image: np.ndarray, mask: np.ndarray, depth: np.ndarray, k: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        rect, rect_mask = metric_rectification(image, mask, depth, k)
+        return warp.apply(rect, rect_mask, rng)
+
+    return rectify
+
+
+def sample_generator(seed: int, index: int) -> np.random.Generator:
+    """The generator of sample `index`'s residual warp: the same draw whichever chunk or run prepares it."""
+    return np.random.default_rng([seed, index])
+
+
+def rectified_condition(
+    sample: dict[str, Any], rectify: Rectifier, resolution: int, rng: np.random.Generator
+) -> dict[str, torch.Tensor]:
     """{"rectified": 3xRxR, "rectified_mask": 1xRxR} of one synth sample: rectified by its depth, letterboxed."""
     image = np.round(torch.as_tensor(sample["image"]).permute(1, 2, 0).numpy() * 255).astype(np.uint8)
     mask = torch.as_tensor(sample["mask"]).reshape(image.shape[:2]).numpy() > 0.5
     depth = torch.as_tensor(sample["depth"]).reshape(image.shape[:2]).numpy().astype(np.float32)
-    rect, rect_mask = letterbox_square(*rectify(image, mask, depth, np.asarray(sample["K"], np.float64)))
+    rect, rect_mask = letterbox_square(*rectify(image, mask, depth, np.asarray(sample["K"], np.float64), rng))
     pair = resize_sample(
         {"rectified": torch.from_numpy(np.ascontiguousarray(rect.transpose(2, 0, 1))).float(),
          "mask": torch.from_numpy(rect_mask.astype(np.float32))[None]},
@@ -107,17 +133,22 @@ def rectified_condition(sample: dict[str, Any], rectify: Rectifier, resolution: 
     return {"rectified": pair["rectified"], "rectified_mask": pair["mask"]}
 
 
-def diffusion_pixels(samples: Any, indices: list[int], resolution: int, rectify: Rectifier) -> TensorBank:
+def diffusion_pixels(
+    samples: Any, indices: list[int], resolution: int, rectify: Rectifier, seed: int = 0
+) -> TensorBank:
     """The maps (resized to RxR) and the letterboxed rectified photo (RxR) of the samples at `indices`."""
     rows: dict[str, list[torch.Tensor]] = {k: [] for k in (*MAP_KEYS, "rectified", "rectified_mask")}
     for i in indices:
         s = samples[i]
-        for k, v in {**resize_sample(s, resolution, MAP_KEYS), **rectified_condition(s, rectify, resolution)}.items():
+        condition = rectified_condition(s, rectify, resolution, sample_generator(seed, i))
+        for k, v in {**resize_sample(s, resolution, MAP_KEYS), **condition}.items():
             rows[k].append(v)
     return TensorBank({k: torch.stack(v) for k, v in rows.items()})
 
 
-def diffusion_latents(samples: Any, count: int, resolution: int, rectify: Rectifier, codec: Any) -> TensorBank:
+def diffusion_latents(
+    samples: Any, count: int, preset: TrainPreset, rectify: Rectifier, codec: Any, seed: int
+) -> TensorBank:
     """Rectify and encode every sample in chunks (the pixels of a whole data set need not fit in memory)."""
     from tqdm import tqdm
 
@@ -126,8 +157,9 @@ def diffusion_latents(samples: Any, count: int, resolution: int, rectify: Rectif
     parts: list[TensorBank] = []
     chunk = 64
     for start in tqdm(range(0, count, chunk), desc="rectify + encode", file=sys.stderr):
-        pixels = diffusion_pixels(samples, list(range(start, min(start + chunk, count))), resolution, rectify)
-        parts.append(encode_bank(codec, pixels))
+        indices = list(range(start, min(start + chunk, count)))
+        pixels = diffusion_pixels(samples, indices, preset.resolution, rectify, seed)
+        parts.append(encode_bank(codec, pixels, preset.reference_edge))
     return TensorBank({k: torch.cat([p.tensors[k] for p in parts]) for k in parts[0].tensors})
 
 
@@ -201,11 +233,13 @@ def diffusion_objective(
         concat_reference=preset.concat_reference,
     )
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
-    key = _cache_key(data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed, codec=codec_id)
-    latents = cached_bank(
-        run, "latents", key, lambda: diffusion_latents(samples, n, preset.resolution, geometry_rectifier, codec)
-    )
-    pixels = diffusion_pixels(samples, list(range(min(3, n))), preset.resolution, geometry_rectifier)
+    rectify = aligned_rectifier(preset.residual_warp)
+    key = _cache_key(
+        data=data_identity(data), res=preset.resolution, ref=preset.reference_edge, m=materials, h=hdri,
+        s=seed, codec=codec_id, warp=preset.residual_warp,
+    )  # fmt: skip
+    latents = cached_bank(run, "latents", key, lambda: diffusion_latents(samples, n, preset, rectify, codec, seed))
+    pixels = diffusion_pixels(samples, list(range(min(3, n))), preset.resolution, rectify, seed)
     return DiffusionObjective(latents, preset, config, codec, pixels, reference)
 
 
