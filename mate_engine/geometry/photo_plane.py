@@ -24,14 +24,17 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
 
 from mate_engine.geometry.camera import Intrinsics
 
 WORK_EDGE = 512  # the line detector runs on a copy whose longest edge is this (long edges need no more)
 MIN_SEGMENT = 12.0  # work pixels
-VP_ANGLE_TOL = math.radians(1.5)  # a segment supports a vanishing point when it points at it within this angle
+VP_ANGLE_TOL = math.radians(3.0)  # a segment supports a vanishing point when it points at it within this angle
 RANSAC_TRIALS = 400
 MIN_FAMILY = 12  # segments per family before a vanishing point counts
+MIN_LINES = 4  # distinct straight lines per family (collinear segments merged)
+MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
 ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (loose: the FOV is a guess)
 BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
@@ -42,12 +45,6 @@ SEED = 0
 
 # ---------------------------------------------------------------------------------------------------------------
 # Vanishing points of the region's straight edges
-
-
-MIN_SEGMENT = 12.0  # work pixels
-VP_ANGLE_TOL = math.radians(1.5)  # a segment supports a vanishing point when it points at it within this angle
-RANSAC_TRIALS = 400
-MIN_FAMILY = 6  # segments per family
 
 
 @dataclass(frozen=True)
@@ -64,6 +61,9 @@ class Segments:
         b = np.c_[self.q, np.ones(len(self.q))]
         line = np.cross(a, b)
         return line / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+
+    def subset(self, keep: np.ndarray) -> Segments:
+        return Segments(self.p[keep], self.q[keep])
 
     @property
     def length(self) -> np.ndarray:
@@ -101,13 +101,74 @@ def vp_support(segments: Segments, vp: np.ndarray) -> np.ndarray:
     return np.abs(np.arctan2(np.abs(cross), np.abs(dot)))
 
 
-def refine_vp(lines: np.ndarray, weights: np.ndarray, scale: float) -> np.ndarray:
-    """3: the homogeneous point nearest (weighted least squares) to all `lines` (Mx3 in pixels): the smallest
-    singular vector, in coordinates divided by `scale` (else the offset term dominates the fit)."""
+def refine_vp(segments: Segments, start: np.ndarray, scale: float) -> np.ndarray:
+    """3: the vanishing point that best explains `segments` (a family), from `start`: least squares of each
+    segment's end-point distance to the line through its midpoint and the point (the usual geometric error; long
+    segments weigh more by construction). Homogeneous, on the sphere in coordinates divided by `scale`."""
+    mid = (segments.p + segments.q) / 2
+    mid_h = np.c_[mid / scale, np.ones(len(mid))]
+    end = segments.p / scale
+    v0 = start * np.array([1.0 / scale, 1.0 / scale, 1.0])
+    v0 /= np.linalg.norm(v0)
+    basis = np.linalg.svd(v0[None, :])[2][1:]  # 2x3: the tangent plane of the sphere at v0
+
+    def point(ab: np.ndarray) -> np.ndarray:
+        v = v0 + ab @ basis
+        return v / np.linalg.norm(v)
+
+    def residuals(ab: np.ndarray) -> np.ndarray:
+        lines = np.cross(mid_h, point(ab))
+        return (lines[:, 0] * end[:, 0] + lines[:, 1] * end[:, 1] + lines[:, 2]) / np.maximum(
+            np.linalg.norm(lines[:, :2], axis=1), 1e-12
+        )
+
+    # robust: a wrong segment among the inliers must not drag the point (soft L1 beyond ~1 work pixel)
+    fit = least_squares(residuals, np.zeros(2), loss="soft_l1", f_scale=1.0 / WORK_EDGE, xtol=1e-10)
+    v = point(fit.x) * np.array([scale, scale, 1.0])
+    return v / np.linalg.norm(v)
+
+
+def initial_vp(lines: np.ndarray, weights: np.ndarray, scale: float) -> np.ndarray:
+    """3: the homogeneous point nearest (weighted algebraic least squares) to `lines` (Mx3 in pixels), in
+    coordinates divided by `scale` (else the offset term dominates); the start of `refine_vp`."""
     conditioned = lines * np.array([1.0, 1.0, 1.0 / scale])
     _, _, vt = np.linalg.svd(conditioned * weights[:, None])
     vp = vt[-1] * np.array([1.0, 1.0, 1.0 / scale])
     return vp / np.linalg.norm(vp)
+
+
+def merge_collinear(segments: Segments, tol: float) -> Segments:
+    """Join the segments that lie on one straight line (within `tol` pixels at both ends) into one segment spanning
+    them: a grout line broken at every tile is one long, precise line, not many short, noisy ones. Longest first;
+    each group's line is the total-least-squares fit to its ends, weighted by length."""
+    n = len(segments.p)
+    used = np.zeros(n, bool)
+    length = segments.length
+    out_p, out_q = [], []
+    for k in np.argsort(-length):
+        if used[k]:
+            continue
+        origin = (segments.p[k] + segments.q[k]) / 2
+        direction = (segments.q[k] - segments.p[k]) / max(length[k], 1e-12)
+        group = np.zeros(n, bool)
+        group[k] = True
+        for _ in range(3):
+            normal = np.array([-direction[1], direction[0]])
+            near = (np.abs((segments.p - origin) @ normal) < tol) & (np.abs((segments.q - origin) @ normal) < tol)
+            group = (near & ~used) | group
+            pts = np.concatenate([segments.p[group], segments.q[group]])
+            wts = np.concatenate([length[group], length[group]])
+            origin = (pts * wts[:, None]).sum(axis=0) / wts.sum()
+            centred = (pts - origin) * np.sqrt(wts)[:, None]
+            direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+        used |= group
+        ends = np.concatenate([segments.p[group], segments.q[group]])
+        t = (ends - origin) @ direction
+        out_p.append(origin + t.min() * direction)
+        out_q.append(origin + t.max() * direction)
+    if not out_p:
+        return Segments(np.zeros((0, 2)), np.zeros((0, 2)))
+    return Segments(np.array(out_p), np.array(out_q))
 
 
 def _gather(segments: Segments, left: np.ndarray, vp: np.ndarray) -> np.ndarray:
@@ -158,7 +219,8 @@ def find_vps(
         if in1.sum() < MIN_FAMILY or in2.sum() < MIN_FAMILY:
             return None
         scale = float(max(intrinsics.width, intrinsics.height))
-        vp1, vp2 = refine_vp(lines[in1], length[in1], scale), refine_vp(lines[in2], length[in2], scale)
+        vp1 = refine_vp(segments.subset(in1), initial_vp(lines[in1], length[in1], scale), scale)
+        vp2 = refine_vp(segments.subset(in2), initial_vp(lines[in2], length[in2], scale), scale)
     return vp1, vp2, in1, in2
 
 
@@ -202,12 +264,16 @@ def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
     return q[:, :2] / q[:, 2:3]
 
 
-def region_grid(mask: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Mx2 pixels of a lattice that is regular on the plane `normal`, about PREDICT_GRID steps across the region,
-    inside the mask: what the benchmark's dot grid would be if `normal` were the truth."""
+def region_pixels(mask: np.ndarray, count: int = 4096) -> np.ndarray:
+    """Mx2 (x, y) float pixels: an even subsample of the region's pixels."""
     ys, xs = np.nonzero(mask)
-    pick = np.linspace(0, len(xs) - 1, min(len(xs), 4096)).astype(int)
-    pix = np.stack([xs[pick], ys[pick]], axis=1).astype(np.float64)
+    pick = np.linspace(0, len(xs) - 1, min(len(xs), count)).astype(int)
+    return np.stack([xs[pick], ys[pick]], axis=1).astype(np.float64)
+
+
+def region_grid(mask: np.ndarray, pix: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Mx2 pixels of a lattice that is regular on the plane `normal`, about PREDICT_GRID steps across the region
+    (`pix`, from `region_pixels`), inside the mask: what the benchmark's dot grid would be if `normal` were true."""
     h = plane_homography(normal, intrinsics)
     plane = apply_homography(h, pix)
     lo, hi = plane.min(axis=0), plane.max(axis=0)
@@ -278,9 +344,9 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
 
 
-def line_outside_region(normal: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> bool:
-    """Every region pixel sees the plane in front of the camera (the vanishing line does not cross the region)."""
-    ys, xs = np.nonzero(mask)
+def line_outside_region(normal: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> bool:
+    """Every region pixel (`pix`, Mx2) sees the plane in front of the camera (the vanishing line misses the region)."""
+    xs, ys = pix[:, 0], pix[:, 1]
     r = np.stack([(xs - intrinsics.cx) / intrinsics.fx, (ys - intrinsics.cy) / intrinsics.fy, np.ones(len(xs))], axis=1)
     depth = r @ normal
     return bool(depth.min() > 0.05 * depth.max())  # 20:1 depth ratio at most: farther is a grazing view
@@ -297,6 +363,15 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         return PlaneEstimate(False, f"too few straight edges for two vanishing points ({len(segments.p)} segments)")
     vp1, vp2, in1, in2 = found
     counts = (int(in1.sum()), int(in2.sum()))
+    h, w = mask.shape
+    tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))  # work pixels -> full-image pixels
+    lines1, lines2 = merge_collinear(segments.subset(in1), tol), merge_collinear(segments.subset(in2), tol)
+    if min(len(lines1.p), len(lines2.p)) < MIN_LINES:
+        return PlaneEstimate(
+            False, f"too few distinct straight lines ({len(lines1.p)} and {len(lines2.p)})", segments=counts
+        )
+    scale = float(max(w, h))
+    vp1, vp2 = refine_vp(lines1, vp1, scale), refine_vp(lines2, vp2, scale)
     normal = normal_from_vps(vp1, vp2, intrinsics)
     if normal is None:
         return PlaneEstimate(False, "the two edge families meet at one point", segments=counts)
@@ -308,22 +383,20 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         return replace(
             base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
         )
-    if not line_outside_region(normal, mask, intrinsics):
+    pix = region_pixels(mask)
+    if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")
-    lines, length = segments.lines, segments.length
-    scale = float(max(intrinsics.width, intrinsics.height))
-    idx1, idx2 = np.flatnonzero(in1), np.flatnonzero(in2)
     boot = []
-    for _ in range(BOOTSTRAP):
-        s1, s2 = rng.choice(idx1, len(idx1)), rng.choice(idx2, len(idx2))
-        n = normal_from_vps(
-            refine_vp(lines[s1], length[s1], scale), refine_vp(lines[s2], length[s2], scale), intrinsics
-        )
+    for _ in range(BOOTSTRAP):  # resample the lines: they are the independent measurements
+        s1, s2 = rng.choice(len(lines1.p), len(lines1.p)), rng.choice(len(lines2.p), len(lines2.p))
+        b1 = refine_vp(lines1.subset(s1), vp1, scale)
+        b2 = refine_vp(lines2.subset(s2), vp2, scale)
+        n = normal_from_vps(b1, b2, intrinsics)
         if n is not None:
             boot.append(n)
-    grid = region_grid(mask, normal, intrinsics)
+    grid = region_grid(mask, pix, normal, intrinsics)
     none = predicted_residual(grid, normal, None, intrinsics)
-    spread = [predicted_residual(region_grid(mask, n, intrinsics), n, normal, intrinsics) for n in boot]
+    spread = [predicted_residual(region_grid(mask, pix, n, intrinsics), n, normal, intrinsics) for n in boot]
     spread_deg = [_angle_deg(n, normal) for n in boot]
     rect = float(np.quantile(spread, 0.9)) if spread else math.inf
     unc = float(np.quantile(spread_deg, 0.9)) if spread_deg else math.inf

@@ -201,3 +201,42 @@ def lattice_residual(image: np.ndarray, mask: np.ndarray | None = None) -> Latti
     residual = residual_px @ np.linalg.inv(coef[:2])  # pixel offsets -> lattice units
     dist = np.linalg.norm(residual, axis=1)
     return LatticeFit(rms=float(np.sqrt(np.mean(dist**2))), max=float(dist.max()), count=len(idx))
+
+
+def image_texture(rgb: np.ndarray, period: float) -> Texture:
+    """A texture from an image (hxwx3 float in [0, 1]) repeated every `period` plane units, bilinear."""
+    h, w = rgb.shape[:2]
+
+    def texture(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        x = (alpha / period % 1.0) * w - 0.5
+        y = (beta / period % 1.0) * h - 0.5
+        x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+
+        def at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:
+            return rgb[yy % h, xx % w]
+
+        top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
+        bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
+        return top * (1 - fy) + bottom * fy
+
+    return texture
+
+
+def framed_rectangle(scene: PlaneScene, aspect: float = 0.75, margin: float = 0.05) -> tuple[float, np.ndarray]:
+    """The largest plane rectangle |alpha| <= s, |beta| <= aspect * s whose image lies inside the photo with
+    `margin` (a share of each side) to spare: (s, its 4x2 pixel corners TL, TR, BR, BL). A material patch as a user
+    would frame it, whatever the tilt (the whole plane reaches the horizon at steep tilts)."""
+    w, h = scene.intrinsics.width, scene.intrinsics.height
+    lo, hi = 1e-3, 1e3
+    for _ in range(50):
+        s = math.sqrt(lo * hi)
+        q = scene.quad(s, aspect * s)
+        ok = bool(
+            np.all(q[:, 0] > margin * w)
+            and np.all(q[:, 0] < (1 - margin) * w)
+            and np.all(q[:, 1] > margin * h)
+            and np.all(q[:, 1] < (1 - margin) * h)
+        )
+        lo, hi = (s, hi) if ok else (lo, s)
+    return lo, scene.quad(lo, aspect * lo)

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from mate_engine.cli import engine
-from mate_engine.geometry.plane_scene import dot_texture, lattice_residual, render_plane
+from mate_engine.geometry.plane_scene import dot_texture, framed_rectangle, lattice_residual, render_plane, tile_texture
 
 
 @pytest.fixture(scope="module")
@@ -76,12 +76,36 @@ def test_no_depth_falls_back_to_none_with_a_note(scene_files: dict[str, Path], t
     assert cv2.imread(str(out), cv2.IMREAD_UNCHANGED).shape[:2] == (100, 130)
 
 
-def test_depth_comes_from_the_builtin_network_by_default(scene_files: dict[str, Path], tmp_path: Path) -> None:
+def test_depth_comes_from_the_builtin_network_when_asked(scene_files: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "r.png"
-    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120")
+    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120", "--rectify", "depth")
     assert result.exit_code == 0, result.output
     assert "depth estimated by builtin" in result.stderr and ", depth, d_shift" in result.stderr
     assert out.is_file()
+
+
+def test_default_path_without_straight_edges_says_why_it_left_the_region(
+    scene_files: dict[str, Path], tmp_path: Path
+) -> None:
+    # a dot grid has no straight edges: the default path leaves the region as it is and says so
+    out = tmp_path / "r.png"
+    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120")
+    assert result.exit_code == 0, result.output
+    assert "note: left the region as it is (no rectification): too few straight edges" in result.stderr
+    assert ", none)" in result.stderr and out.is_file()
+
+
+def test_default_path_rectifies_tiles_by_their_plane(tmp_path: Path) -> None:
+    scene = render_plane(320, 240, tile_texture(0.25), tilt_deg=40.0, yaw_deg=15.0, fov_deg=55.0)
+    _, quad = framed_rectangle(scene)
+    mask = np.zeros((240, 320), np.uint8)
+    cv2.fillPoly(mask, [np.round(quad).astype(np.int32)], 255)
+    cv2.imwrite(str(tmp_path / "tiles.png"), scene.image[..., ::-1])
+    cv2.imwrite(str(tmp_path / "mask.png"), mask)
+    out = tmp_path / "r.png"
+    result = run(str(tmp_path / "tiles.png"), "-o", str(out), "--mask", str(tmp_path / "mask.png"), "--fov", "55")
+    assert result.exit_code == 0, result.output
+    assert "note: rectified by the photo's plane: plane from" in result.stderr and ", plane)" in result.stderr
 
 
 def test_quad_mode(scene_files: dict[str, Path], tmp_path: Path) -> None:

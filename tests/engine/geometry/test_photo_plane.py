@@ -1,0 +1,122 @@
+"""The default geometry path (a photo and a region, no depth): the plane from the photo's straight edges, or the
+region untouched with the reason. Measured like the depth paths: a dot grid rendered through the same camera must
+come out an affine copy of itself (plane_scene.lattice_residual, grid spacings)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from mate_engine.geometry.camera import Intrinsics
+from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.geometry.photo_plane import Segments, estimate_plane, merge_collinear
+from mate_engine.geometry.plane_scene import (
+    PlaneScene,
+    dot_texture,
+    framed_rectangle,
+    lattice_residual,
+    render_plane,
+    tile_texture,
+)
+from mate_engine.geometry.rectify import rectify_default, rectify_none, rectify_plane, rectify_request
+from mate_engine.models.depth_net import BuiltinDepthProvider
+
+SIZE = (400, 300)
+DOTS_ACROSS = 10
+
+
+def region_of(scene: PlaneScene) -> tuple[float, np.ndarray, np.ndarray]:
+    """A material patch framed in the photo: (its half width on the plane, 4x2 corners, HxW bool mask)."""
+    half, quad = framed_rectangle(scene)
+    mask = np.zeros(scene.image.shape[:2], np.uint8)
+    cv2.fillPoly(mask, [np.round(quad * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return half, quad, mask.astype(bool)
+
+
+def grid_like(scene: PlaneScene, tilt: float, yaw: float, half: float) -> PlaneScene:
+    """The dot grid through the same camera and plane, DOTS_ACROSS dots across the patch."""
+    fov = scene.intrinsics.fov_deg
+    return render_plane(*SIZE, dot_texture(2 * half / DOTS_ACROSS), tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov)
+
+
+@pytest.fixture(scope="module")
+def tiles_50() -> tuple[PlaneScene, PlaneScene, np.ndarray]:
+    """Tiles on a plane tilted 50 degrees (turned 15), a 55 degree lens; the dot grid twin; the patch's mask."""
+    photo = render_plane(*SIZE, tile_texture(0.25), tilt_deg=50.0, yaw_deg=15.0, fov_deg=55.0)
+    half, _, mask = region_of(photo)
+    return photo, grid_like(photo, 50.0, 15.0, half), mask
+
+
+def test_tilted_tiles_come_out_head_on(tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray]) -> None:
+    photo, grid, mask = tiles_50
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted, est.reason
+    assert est.normal is not None
+    error = np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2]))))
+    assert error < 1.5
+    rectified = rectify_plane(grid.image, mask, est.normal, grid.intrinsics)
+    untouched = rectify_none(grid.image, mask)
+    residual = lattice_residual(rectified.image, rectified.mask).rms
+    assert residual < 0.05
+    assert residual < 0.2 * lattice_residual(untouched.image, untouched.mask).rms
+    json.dumps(est.record())  # what material.json holds
+
+
+def test_request_with_the_builtin_provider_takes_the_default_path(
+    tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray],
+) -> None:
+    photo, _, mask = tiles_50
+    request = RectifyRequest(image=photo.image, mask=mask, fov_deg=55.0)
+    result = rectify_request(request, depth_provider=BuiltinDepthProvider())
+    assert result.method == "plane"
+    assert result.reason is not None and result.reason.startswith("plane from")
+    assert any(n.startswith("rectified by the photo's plane: ") for n in result.notes)
+    assert result.plane is not None and result.plane["trusted"] is True
+    assert result.mask.mean() > 0.6  # the patch fills its rectified box
+
+
+def test_a_wrong_field_of_view_leaves_the_residual_alone(tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray]) -> None:
+    # the vanishing line alone fixes the perspective; the field of view only changes the aspect of the output
+    photo, grid, mask = tiles_50
+    for fov in (40.0, 70.0):
+        intr = Intrinsics.from_fov(*SIZE, fov)
+        est = estimate_plane(photo.image, mask, intr)
+        assert est.trusted and est.normal is not None, est.reason
+        rectified = rectify_plane(grid.image, mask, est.normal, intr)
+        assert lattice_residual(rectified.image, rectified.mask).rms < 0.05
+
+
+def test_no_straight_edges_falls_back_to_none_with_the_reason() -> None:
+    photo = render_plane(*SIZE, dot_texture(0.2), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    result, est = rectify_default(photo.image, mask, photo.intrinsics)
+    assert not est.trusted and result.method == "none"
+    assert result.reason is not None and "too few straight edges" in result.reason
+    assert result.notes == [f"left the region as it is (no rectification): {result.reason}"]
+    assert result.plane == est.record() and result.plane["trusted"] is False
+
+
+def test_a_head_on_plane_is_left_as_it_is() -> None:
+    photo = render_plane(*SIZE, tile_texture(0.25), tilt_deg=0.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    result, est = rectify_default(photo.image, mask, photo.intrinsics)
+    assert result.method == "none" and est.tilt_deg is not None and est.tilt_deg < 2.0
+    assert "head-on" in est.reason
+
+
+def test_a_plain_surface_falls_back() -> None:
+    flat = np.full((240, 320, 3), 128, np.uint8)
+    result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
+    assert result.method == "none" and "straight edges" in est.reason
+
+
+def test_broken_line_is_merged_into_one() -> None:
+    # a grout line broken at every tile: four collinear pieces and one parallel line 5 px away
+    xs = np.array([0.0, 60.0, 120.0, 180.0])
+    p = np.c_[xs, 0.02 * xs + 10.0]
+    q = np.c_[xs + 50.0, 0.02 * (xs + 50.0) + 10.0]
+    other = np.array([[0.0, 15.0]]), np.array([[200.0, 19.0]])
+    merged = merge_collinear(Segments(np.r_[p, other[0]], np.r_[q, other[1]]), tol=1.5)
+    assert len(merged.p) == 2
+    assert sorted(np.round(merged.length).tolist()) == [200.0, 230.0]
