@@ -8,7 +8,9 @@ metrics.py. LPIPS and CLIP need pretrained weights that cannot be downloaded her
 "n/a (no weights)".
 
 A second table measures rectification itself: the rectified photo taken as an albedo guess, with no rectification,
-with the built-in depth network, and with the render's true depth (an upper bound), against the true albedo.
+with the built-in depth network, with the default path (the plane from the photo's straight edges, or none when it
+is not trusted: geometry.rectify.rectify_default) and with the render's true depth (an upper bound), against the
+true albedo.
 """
 
 from __future__ import annotations
@@ -27,9 +29,10 @@ import numpy as np
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
+from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
-from mate_engine.geometry.rectify import Rectified, rectify_request
+from mate_engine.geometry.rectify import Rectified, rectify_default, rectify_request
 from mate_engine.maps import MAP_NAMES, MaterialMaps
 from mate_engine.pipeline import letterbox_square
 
@@ -192,6 +195,14 @@ def _depth_accuracy(pred: np.ndarray, sample: EvalSample) -> dict[str, float]:
     return {"abs_rel": float(np.mean(np.abs(aligned - t) / t)), "delta1": float(np.mean(ratio < 1.25))}
 
 
+def _default_path_measures(sample: EvalSample) -> dict[str, float]:
+    """The default path's rectification (no depth) against the true albedo, and whether it rectified (1) or fell
+    back to none (0)."""
+    h, w = sample.mask.shape
+    rect, _ = rectify_default(sample.image, sample.mask, Intrinsics.resolve(w, h, sample.fov_deg))
+    return {**_albedo_measures(_as_albedo(rect), sample.truth.albedo), "rectified": float(rect.method == "plane")}
+
+
 def evaluate(
     samples: Sequence[EvalSample],
     engines: dict[str, Engine],
@@ -204,7 +215,12 @@ def evaluate(
     if not samples:
         raise ValueError("no samples to evaluate")
     per_engine: dict[str, list[dict[str, dict[str, float]]]] = {name: [] for name in engines}
-    rect_rows: dict[str, list[dict[str, float]]] = {"none": [], "depth network": [], "true depth": []}
+    rect_rows: dict[str, list[dict[str, float]]] = {
+        "none": [],
+        "depth network": [],
+        "default path": [],
+        "true depth": [],
+    }
     depth_rows: list[dict[str, float]] = []
     timings: dict[str, float] = {name: 0.0 for name in engines}
     records = []
@@ -224,12 +240,13 @@ def evaluate(
         rect_rows["true depth"].append(
             _albedo_measures(_as_albedo(rectify_request(sample.request(true_depth_as_relative(sample)))), truth)
         )
+        rect_rows["default path"].append(_default_path_measures(sample))
         if depth is not None:
             rect_rows["depth network"].append(_albedo_measures(_as_albedo(rect), truth))
             depth_rows.append(_depth_accuracy(depth, sample))
         records.append(record)
     rectification = {
-        k: {m: float(np.mean([r[m] for r in rows])) for m in MEASURES} for k, rows in rect_rows.items() if rows
+        k: {m: float(np.mean([r[m] for r in rows])) for m in rows[0]} for k, rows in rect_rows.items() if rows
     }
     depth_summary = {k: float(np.mean([r[k] for r in depth_rows])) for k in ("abs_rel", "delta1")} if depth_rows else {}
     info = {
@@ -291,7 +308,8 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             "|---|---|---|---|",
         ]
         for method, row in report.rectification.items():
-            lines.append(f"| {method} | {row['ssim']:.3f} | {row['stats']:.3f} | {row['spectrum']:.3f} |")
+            label = f"{method} (rectified {row['rectified']:.0%} of photos)" if "rectified" in row else method
+            lines.append(f"| {label} | {row['ssim']:.3f} | {row['stats']:.3f} | {row['spectrum']:.3f} |")
         lines.append("")
     if report.depth:
         lines += [

@@ -53,7 +53,7 @@ def test_every_measure_for_every_engine(synth_dir: Path, depth_dir: Path, tmp_pa
             assert all(np.isfinite(v) for v in table[name].values())
         assert table["normal"]["angular_deg"] >= 0
     assert report.engines["identity"]["normal"]["angular_deg"] > 0  # flat normal vs a bumpy truth
-    assert set(report.rectification) == {"none", "depth network", "true depth"}
+    assert set(report.rectification) == {"none", "depth network", "default path", "true depth"}
     assert 0 <= report.depth["delta1"] <= 1 and report.depth["abs_rel"] >= 0
     text = markdown(report)
     assert "| albedo | SSIM ↑ |" in text and "n/a (no weights)" in text and "AbsRel" in text
