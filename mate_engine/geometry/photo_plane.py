@@ -1,20 +1,27 @@
 """The plane of a photographed region from the photo alone (no depth), and whether to trust it.
 
-The cue: straight edges. Man-made surfaces (tiles, planks, weave, bricks, paving) carry two families of lines that
-are parallel on the plane; in the photo each family meets at a vanishing point, and the line through the two points
-(the vanishing line l) fixes the plane's orientation: n ~ K^T l. The homography that sends l back to infinity removes
-all of the perspective; what it leaves is an affine map (scale, aspect, shear), which the coarse rectification
-tolerates (the measure is the non-affine residual). That homography does not depend on the intrinsics at all, so a
-wrong field of view changes only the output's aspect, never its residual (measured in docs/RECTIFY.md).
+Two cues, each judged on its own evidence:
 
-Finding the points: RANSAC over hypotheses of two directions orthogonal on the plane (a pair of segments gives the
-first point, one more segment on the first point's orthogonal image line the second), scored by the length of the
-segments that point at them; each point is then refined on its own inliers without the orthogonality.
+- Straight edges. Man-made surfaces (tiles, planks, bricks, paving) carry two families of lines that are parallel on
+  the plane; in the photo each family meets at a vanishing point, and the line through the two points (the vanishing
+  line l) fixes the plane's orientation: n ~ K^T l. The homography that sends l back to infinity removes all of the
+  perspective; what it leaves is an affine map (scale, aspect, shear), which the coarse rectification tolerates (the
+  measure is the non-affine residual). That homography does not depend on the intrinsics, so a wrong field of view
+  changes only the output's aspect, not its residual (measured in docs/RECTIFY.md). The points: RANSAC over
+  hypotheses of two directions orthogonal on the plane (a pair of segments gives the first point, one more segment on
+  the first point's orthogonal image line the second), scored by the length of the segments that point at them;
+  collinear pieces are merged into lines (a grout line broken at every tile is one long, precise line); each point
+  is refined on its own lines without the orthogonality (geometric error, robust loss).
+- Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
+  moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
+  alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
+  widening its bootstrap, so this cue counts only when the elements are alike (BLOB_ALIKE).
 
-Trust (`decide`): enough segments in both families; refined directions still near orthogonal (the agreement of the
-two families with one rectangle-like texture); the vanishing line outside the region; and the bootstrap spread of
-the estimate (resampled inliers), turned into the residual it would leave, clearly below the residual of leaving
-the region as it is (under the estimate). Otherwise the region is left untouched, with the reason.
+Trust (`_judged`): the bootstrap spread of the estimate (resampled lines or blobs), turned into the residual it
+would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the region as it
+is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still near
+orthogonal, and the vanishing line outside the region. When both cues pass they must agree. Otherwise the region is
+left untouched, with the reason.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize
 
 from mate_engine.geometry.camera import Intrinsics
 
@@ -41,10 +48,30 @@ PREDICT_GRID = 12  # grid steps across the region for the predicted residual (li
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
 HEAD_ON = 0.01  # predicted residual of leaving the region as it is, below which there is nothing to remove
 SEED = 0
+BLOB_EDGE = 1024  # texture elements are found on a copy whose longest edge is at most this
+BLOB_CONTRAST = 8.0  # grey levels above (or below) the local mean that make a blob pixel
+MIN_BLOB_AREA = 12  # pixels on that copy: smaller blobs have no measurable shape
+MAX_BLOB_SHARE = 0.02  # of the region: a larger blob is background, not an element
+MIN_BLOBS = 30
+BLOB_TRIM = 0.8  # share of the blobs (nearest the median shape) the spread is measured on
+BLOB_BOOTSTRAP = 12
+BLOB_STARTS = 4  # refined starts from the coarse scan
+BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
+MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
+AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # Vanishing points of the region's straight edges
+
+
+@dataclass(frozen=True)
+class Blobs:
+    """Texture elements inside the region, in full-image pixels."""
+
+    u: np.ndarray  # N centroid x
+    v: np.ndarray  # N centroid y
+    cov: np.ndarray  # Nx2x2 second moments of their pixels (pixels^2)
 
 
 @dataclass(frozen=True)
@@ -329,10 +356,18 @@ class PlaneEstimate:
     predicted_residual: float | None = None  # of rectifying, at the bootstrap's 90th percentile
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
+    cue: str | None = None  # "lines" or "blobs": what the normal came from
+    blobs: int = 0  # texture elements used
 
     def record(self) -> dict[str, object]:
         """JSON-ready evidence (material.json)."""
-        out: dict[str, object] = {"trusted": self.trusted, "reason": self.reason, "segments": list(self.segments)}
+        out: dict[str, object] = {
+            "trusted": self.trusted,
+            "reason": self.reason,
+            "cue": self.cue,
+            "segments": list(self.segments),
+            "blobs": self.blobs,
+        }
         for key in ("tilt_deg", "uncertainty_deg", "predicted_residual", "predicted_none"):
             value = getattr(self, key)
             if value is not None:
@@ -352,10 +387,38 @@ def line_outside_region(normal: np.ndarray, pix: np.ndarray, intrinsics: Intrins
     return bool(depth.min() > 0.05 * depth.max())  # 20:1 depth ratio at most: farther is a grazing view
 
 
-def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
-    """The region's plane from its straight edges, and whether to trust it (module docstring).
+def _judged(
+    base: PlaneEstimate,
+    boot: list[np.ndarray],
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+    evidence: str,
+) -> PlaneEstimate:
+    """The bootstrap's spread turned into the predicted residuals, and the decision (module docstring)."""
+    normal = base.normal
+    assert normal is not None and base.tilt_deg is not None
+    tilt = base.tilt_deg
+    grid = region_grid(mask, pix, normal, intrinsics)
+    none = predicted_residual(grid, normal, None, intrinsics)
+    spread = [predicted_residual(region_grid(mask, pix, n, intrinsics), n, normal, intrinsics) for n in boot]
+    spread_deg = [_angle_deg(n, normal) for n in boot]
+    rect = float(np.quantile(spread, 0.9)) if spread else math.inf
+    unc = float(np.quantile(spread_deg, 0.9)) if spread_deg else math.inf
+    est = replace(base, uncertainty_deg=unc, predicted_residual=rect, predicted_none=none)
+    if none < HEAD_ON:
+        return replace(est, reason=f"the region is seen nearly head-on (tilt {tilt:.1f} degrees); nothing to remove")
+    if not rect <= TRUST_RATIO * none:
+        return replace(
+            est,
+            reason=f"the {evidence} estimate is too uncertain to help (tilt {tilt:.1f} +- {unc:.1f} degrees: "
+            f"predicted residual {rect:.3f} against {none:.3f} untouched)",
+        )
+    return replace(est, trusted=True, reason=f"plane from {evidence}: tilt {tilt:.1f} +- {unc:.1f} degrees")
 
-    image: HxWx3 uint8; mask: HxW bool."""
+
+def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The plane from the vanishing points of the region's straight edges, judged."""
     segments = region_segments(image, mask)
     rng = np.random.default_rng(SEED)
     found = find_vps(segments, intrinsics, rng)
@@ -378,12 +441,11 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     k_inv = np.linalg.inv(intrinsics.K)
     skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
-    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts)
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines")
     if skew > ORTHOGONAL_TOL_DEG:
         return replace(
             base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
         )
-    pix = region_pixels(mask)
     if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")
     boot = []
@@ -394,23 +456,166 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         n = normal_from_vps(b1, b2, intrinsics)
         if n is not None:
             boot.append(n)
-    grid = region_grid(mask, pix, normal, intrinsics)
-    none = predicted_residual(grid, normal, None, intrinsics)
-    spread = [predicted_residual(region_grid(mask, pix, n, intrinsics), n, normal, intrinsics) for n in boot]
-    spread_deg = [_angle_deg(n, normal) for n in boot]
-    rect = float(np.quantile(spread, 0.9)) if spread else math.inf
-    unc = float(np.quantile(spread_deg, 0.9)) if spread_deg else math.inf
-    est = replace(base, uncertainty_deg=unc, predicted_residual=rect, predicted_none=none)
-    if none < HEAD_ON:
-        return replace(est, reason=f"the region is seen nearly head-on (tilt {tilt:.1f} degrees); nothing to remove")
-    if not rect <= TRUST_RATIO * none:
-        return replace(
-            est,
-            reason=f"the estimate is too uncertain to help (tilt {tilt:.1f} +- {unc:.1f} degrees: predicted residual "
-            f"{rect:.3f} against {none:.3f} untouched)",
-        )
-    return replace(
-        est,
-        trusted=True,
-        reason=f"plane from {counts[0]} + {counts[1]} straight edges: tilt {tilt:.1f} +- {unc:.1f} degrees",
+    return _judged(base, boot, mask, pix, intrinsics, f"{counts[0]} + {counts[1]} straight edges")
+
+
+def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The region's plane from its straight edges and from its texture elements, and whether to trust it (module
+    docstring): a cue that passes its own test is used; when both pass they must agree; else the more telling
+    reason for leaving the region as it is.
+
+    image: HxWx3 uint8; mask: HxW bool."""
+    pix = region_pixels(mask)
+    lines = lines_estimate(image, mask, pix, intrinsics)
+    blobs = blobs_estimate(image, mask, pix, intrinsics)
+    if lines.trusted and blobs.trusted:
+        assert lines.normal is not None and blobs.normal is not None
+        apart = _angle_deg(lines.normal, blobs.normal)
+        allowed = AGREEMENT_DEG + (lines.uncertainty_deg or 0.0) + (blobs.uncertainty_deg or 0.0)
+        if apart > allowed:
+            return replace(
+                lines,
+                trusted=False,
+                reason=f"the straight edges and the texture elements disagree by {apart:.1f} degrees",
+            )
+        best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
+        return replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees")
+    for cue in (lines, blobs):
+        if cue.trusted:
+            return cue
+    # neither: the one that got further tells the user more
+    return lines if lines.normal is not None or blobs.normal is None else blobs
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Texture elements: blobs whose shapes are alike on the plane
+
+
+def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
+    """Light and dark blobs (the photo against its local mean) wholly inside the region, on a BLOB_EDGE copy:
+    centroids and second moments, in full-image pixels. image: HxWx3 uint8; mask: HxW bool."""
+    h, w = mask.shape
+    scale = min(1.0, BLOB_EDGE / max(h, w))
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    small_mask = mask
+    if scale < 1.0:
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA).astype(np.float32)
+        small_mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
+    ys, xs = np.nonzero(small_mask)
+    extent = int(max(xs.max() - xs.min(), ys.max() - ys.min(), 8))
+    window = max(3, extent // 8) | 1
+    local = cv2.blur(gray, (window, window))
+    inside = cv2.erode(small_mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0).ravel() > 0
+    yy, xx = np.mgrid[0 : size[1], 0 : size[0]]
+    xr, yr = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
+    region_area = float(small_mask.sum())
+    parts = []
+    for polarity in (1.0, -1.0):
+        binary = (((gray - local) * polarity) > BLOB_CONTRAST).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        lab = labels.ravel()
+        area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+        safe = np.maximum(area, 1.0)
+        mx, my = np.bincount(lab, xr, n) / safe, np.bincount(lab, yr, n) / safe
+        # pixel-square variance 1/12 added: a blob of one pixel still has a shape
+        cxx = np.bincount(lab, xr * xr, n) / safe - mx**2 + 1 / 12
+        cyy = np.bincount(lab, yr * yr, n) / safe - my**2 + 1 / 12
+        cxy = np.bincount(lab, xr * yr, n) / safe - mx * my
+        cut = np.bincount(lab, (~inside).astype(np.float64), n) > 0  # touches the region's edge: shape cut off
+        keep = (area >= MIN_BLOB_AREA) & (area < MAX_BLOB_SHARE * region_area) & ~cut
+        keep[0] = False
+        idx = np.flatnonzero(keep)
+        cov = np.stack([cxx[idx], cxy[idx], cxy[idx], cyy[idx]], axis=1).reshape(-1, 2, 2)
+        parts.append((mx[idx], my[idx], cov))
+    u = (np.concatenate([p[0] for p in parts]) + 0.5) / scale - 0.5
+    v = (np.concatenate([p[1] for p in parts]) + 0.5) / scale - 0.5
+    return Blobs(u=u, v=v, cov=np.concatenate([p[2] for p in parts]) / scale**2)
+
+
+def plane_jacobians(normal: np.ndarray, intrinsics: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Nx2x2: d(plane a, b) / d(u, v) at the pixels (u, v), for the plane n . P = 1 along `plane_axes`."""
+    x_axis, y_axis = plane_axes(normal)
+    r = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=1)
+    w = r @ normal
+    dr = np.array([[1.0 / intrinsics.fx, 0.0, 0.0], [0.0, 1.0 / intrinsics.fy, 0.0]])
+    jac = np.empty((len(u), 2, 2))
+    for row, axis in enumerate((x_axis, y_axis)):
+        num = r @ axis
+        for col in range(2):
+            jac[:, row, col] = (dr[col] @ axis * w - num * (dr[col] @ normal)) / w**2
+    return jac
+
+
+def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> float:
+    """How unlike the blobs' shapes are on the plane `normal`: the trimmed mean squared log-Euclidean distance of
+    their plane second moments G C G^T to the centre (inf when the plane is behind a blob)."""
+    r = np.stack(
+        [(blobs.u - intrinsics.cx) / intrinsics.fx, (blobs.v - intrinsics.cy) / intrinsics.fy, np.ones(len(blobs.u))],
+        axis=1,
     )
+    if np.any(r @ normal <= 1e-6):
+        return math.inf
+    g = plane_jacobians(normal, intrinsics, blobs.u, blobs.v)
+    on_plane = np.einsum("nij,njk,nlk->nil", g, blobs.cov, g)
+    vals, vecs = np.linalg.eigh(on_plane)
+    logm = np.einsum("nij,nj,nkj->nik", vecs, np.log(np.maximum(vals, 1e-300)), vecs)
+    logs = np.stack([logm[:, 0, 0], math.sqrt(2.0) * logm[:, 0, 1], logm[:, 1, 1]], axis=1)
+    d2 = np.sum((logs - np.median(logs, axis=0)) ** 2, axis=1)
+    keep = d2 <= np.quantile(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
+    core = logs[keep]
+    return float(np.mean(np.sum((core - core.mean(axis=0)) ** 2, axis=1)))
+
+
+def _normal_of(pq: np.ndarray) -> np.ndarray:
+    n = np.array([pq[0], pq[1], 1.0])
+    return n / np.linalg.norm(n)
+
+
+def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | None) -> np.ndarray:
+    """The normal that makes the blobs most alike: a coarse scan of tilt and direction (unless `start`), then
+    Nelder-Mead on (p, q), n ~ (p, q, 1)."""
+
+    def cost(pq: np.ndarray) -> float:
+        return blob_spread(blobs, _normal_of(pq), intrinsics)
+
+    if start is not None:
+        starts = [start[:2] / start[2]]
+    else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
+        cells = [(cost(np.zeros(2)), np.zeros(2))]
+        for tilt in np.arange(5.0, 80.1, 5.0):
+            for k in range(24):
+                az = 2 * math.pi * k / 24
+                pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
+                cells.append((cost(pq), pq))
+        cells.sort(key=lambda c: c[0])
+        starts = [pq for _, pq in cells[:BLOB_STARTS]]
+    options = {"xatol": 1e-5, "fatol": 1e-10, "maxiter": 300}
+    res = min((minimize(cost, pq, method="Nelder-Mead", options=options) for pq in starts), key=lambda r: r.fun)
+    return _normal_of(res.x)
+
+
+def blobs_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The plane that makes the region's texture elements (blobs) alike in shape and size, judged."""
+    blobs = region_blobs(image, mask)
+    if len(blobs.u) > MAX_BLOBS:
+        keep = np.linspace(0, len(blobs.u) - 1, MAX_BLOBS).astype(int)
+        blobs = Blobs(blobs.u[keep], blobs.v[keep], blobs.cov[keep])
+    count = len(blobs.u)
+    if count < MIN_BLOBS:
+        return PlaneEstimate(False, f"too few texture elements ({count} blobs)", cue="blobs")
+    normal = fit_blob_plane(blobs, intrinsics, None)
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="blobs", blobs=count)
+    alike = blob_spread(blobs, normal, intrinsics)
+    if alike > BLOB_ALIKE:  # random elements (chips, fibres): their bootstrap misses the bias, measured in RECTIFY.md
+        return replace(base, reason=f"the texture elements are not alike enough to measure the plane ({alike:.3f})")
+    if not line_outside_region(normal, pix, intrinsics):
+        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    rng = np.random.default_rng(SEED)
+    boot = []
+    for _ in range(BLOB_BOOTSTRAP):
+        pick = rng.choice(count, count)
+        sample = Blobs(blobs.u[pick], blobs.v[pick], blobs.cov[pick])
+        boot.append(fit_blob_plane(sample, intrinsics, normal))
+    return _judged(base, boot, mask, pix, intrinsics, f"{count} texture elements")

@@ -9,7 +9,14 @@ import pytest
 from click.testing import CliRunner
 
 from mate_engine.cli import engine
-from mate_engine.geometry.plane_scene import dot_texture, framed_rectangle, lattice_residual, render_plane, tile_texture
+from mate_engine.geometry.plane_scene import (
+    dot_texture,
+    framed_rectangle,
+    image_texture,
+    lattice_residual,
+    render_plane,
+    tile_texture,
+)
 
 
 @pytest.fixture(scope="module")
@@ -84,14 +91,15 @@ def test_depth_comes_from_the_builtin_network_when_asked(scene_files: dict[str, 
     assert out.is_file()
 
 
-def test_default_path_without_straight_edges_says_why_it_left_the_region(
-    scene_files: dict[str, Path], tmp_path: Path
-) -> None:
-    # a dot grid has no straight edges: the default path leaves the region as it is and says so
+def test_default_path_says_why_it_left_the_region(tmp_path: Path) -> None:
+    # speckle has no straight edges and no alike texture elements: the region is left as it is, with the reason
+    speckle = image_texture(np.random.default_rng(0).random((64, 64, 3)), 1.0)
+    scene = render_plane(320, 240, speckle, tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    cv2.imwrite(str(tmp_path / "speckle.png"), scene.image[..., ::-1])
     out = tmp_path / "r.png"
-    result = run(str(scene_files["image"]), "-o", str(out), "--box", "20,20,150,120")
+    result = run(str(tmp_path / "speckle.png"), "-o", str(out), "--box", "20,20,300,220")
     assert result.exit_code == 0, result.output
-    assert "note: left the region as it is (no rectification): too few straight edges" in result.stderr
+    assert "note: left the region as it is (no rectification): " in result.stderr
     assert ", none)" in result.stderr and out.is_file()
 
 

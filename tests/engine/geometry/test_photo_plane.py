@@ -15,6 +15,7 @@ from mate_engine.geometry.plane_scene import (
     PlaneScene,
     dot_texture,
     framed_rectangle,
+    image_texture,
     lattice_residual,
     render_plane,
     tile_texture,
@@ -87,12 +88,23 @@ def test_a_wrong_field_of_view_leaves_the_residual_alone(tiles_50: tuple[PlaneSc
         assert lattice_residual(rectified.image, rectified.mask).rms < 0.05
 
 
-def test_no_straight_edges_falls_back_to_none_with_the_reason() -> None:
+def test_a_dot_grid_is_rectified_by_its_alike_dots() -> None:
+    # no straight edges: the texture elements (circles on the plane) carry the plane
     photo = render_plane(*SIZE, dot_texture(0.2), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
     _, _, mask = region_of(photo)
     result, est = rectify_default(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "blobs" and result.method == "plane", est.reason
+    assert lattice_residual(result.image, result.mask).rms < 0.05
+
+
+def test_random_texture_falls_back_to_none_with_the_reason() -> None:
+    # speckle: no straight edges, and blobs of every shape, so no cue can be trusted
+    speckle = image_texture(np.random.default_rng(0).random((64, 64, 3)), 1.0)
+    photo = render_plane(*SIZE, speckle, tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    result, est = rectify_default(photo.image, mask, photo.intrinsics)
     assert not est.trusted and result.method == "none"
-    assert result.reason is not None and "too few straight edges" in result.reason
+    assert result.reason is not None and result.reason == est.reason
     assert result.notes == [f"left the region as it is (no rectification): {result.reason}"]
     assert result.plane == est.record() and result.plane["trusted"] is False
 
