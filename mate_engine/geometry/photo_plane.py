@@ -54,8 +54,9 @@ MIN_BLOB_AREA = 12  # pixels on that copy: smaller blobs have no measurable shap
 MAX_BLOB_SHARE = 0.02  # of the region: a larger blob is background, not an element
 MIN_BLOBS = 30
 BLOB_TRIM = 0.8  # share of the blobs (nearest the median shape) the spread is measured on
-BLOB_BOOTSTRAP = 12
-BLOB_STARTS = 4  # refined starts from the coarse scan
+BLOB_BOOTSTRAP = 8
+BLOB_AZIMUTHS = 16  # directions of the coarse scan (tilts every 10 degrees)
+BLOB_STARTS = 3  # refined starts from the coarse scan
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
@@ -547,6 +548,33 @@ def plane_jacobians(normal: np.ndarray, intrinsics: Intrinsics, u: np.ndarray, v
     return jac
 
 
+def congruence2(g: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Nx3 (a, b, d) of the symmetric G C G^T for Nx2x2 G and symmetric C, written out (einsum is slow here)."""
+    g11, g12, g21, g22 = g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], g[:, 1, 1]
+    c11, c12, c22 = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    r11, r12 = g11 * c11 + g12 * c12, g11 * c12 + g12 * c22  # first row of G C
+    r21, r22 = g21 * c11 + g22 * c12, g21 * c12 + g22 * c22
+    return np.stack([r11 * g11 + r12 * g12, r11 * g21 + r12 * g22, r21 * g21 + r22 * g22], axis=1)
+
+
+def log_spd2(m: np.ndarray) -> np.ndarray:
+    """Nx3 (a, b, d) symmetric positive 2x2 -> Nx3 (l11, sqrt2 l12, l22) of the matrix logarithm, in closed form:
+    log M = log(l2) I + (log l1 - log l2) / (l1 - l2) (M - l2 I), the eigenvalues l1 >= l2 from trace and det."""
+    a, b, d = m[:, 0], m[:, 1], m[:, 2]
+    half_trace = (a + d) / 2
+    radius = np.sqrt(((a - d) / 2) ** 2 + b**2)
+    l1 = half_trace + radius
+    l2 = np.maximum(half_trace - radius, 1e-300)
+    log1, log2 = np.log(l1), np.log(l2)
+    gap = l1 - l2
+    close = gap <= 1e-9 * l1
+    slope = np.where(close, 1.0 / l1, (log1 - log2) / np.where(close, 1.0, gap))  # the limit 1 / l when l1 = l2
+    return np.stack(
+        [log2 + slope * (a - l2), math.sqrt(2.0) * slope * b, log2 + slope * (d - l2)],
+        axis=1,
+    )
+
+
 def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> float:
     """How unlike the blobs' shapes are on the plane `normal`: the trimmed mean squared log-Euclidean distance of
     their plane second moments G C G^T to the centre (inf when the plane is behind a blob)."""
@@ -557,10 +585,7 @@ def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> flo
     if np.any(r @ normal <= 1e-6):
         return math.inf
     g = plane_jacobians(normal, intrinsics, blobs.u, blobs.v)
-    on_plane = np.einsum("nij,njk,nlk->nil", g, blobs.cov, g)
-    vals, vecs = np.linalg.eigh(on_plane)
-    logm = np.einsum("nij,nj,nkj->nik", vecs, np.log(np.maximum(vals, 1e-300)), vecs)
-    logs = np.stack([logm[:, 0, 0], math.sqrt(2.0) * logm[:, 0, 1], logm[:, 1, 1]], axis=1)
+    logs = log_spd2(congruence2(g, blobs.cov))
     d2 = np.sum((logs - np.median(logs, axis=0)) ** 2, axis=1)
     keep = d2 <= np.quantile(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
     core = logs[keep]
@@ -583,9 +608,9 @@ def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | Non
         starts = [start[:2] / start[2]]
     else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
         cells = [(cost(np.zeros(2)), np.zeros(2))]
-        for tilt in np.arange(5.0, 80.1, 5.0):
-            for k in range(24):
-                az = 2 * math.pi * k / 24
+        for tilt in np.arange(10.0, 80.1, 10.0):
+            for k in range(BLOB_AZIMUTHS):
+                az = 2 * math.pi * k / BLOB_AZIMUTHS
                 pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
                 cells.append((cost(pq), pq))
         cells.sort(key=lambda c: c[0])
