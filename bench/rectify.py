@@ -7,7 +7,14 @@ beside cv2.warpPerspective of the same photo to the rectified output's size, tim
 best of N; once with OpenCV's default threads and once with OpenCV on one thread.
 Accuracy: a dot grid on planes tilted 30, 45 and 60 degrees; the residual of the affine fit lattice -> dot centroids
 in the rectified image (grid spacings, RMS and max) for metric depth, relative depth with d_shift 0.8, relative
-depth with auto, and the quad homography. Prints a table; writes bench/results/rectify.json.
+depth with auto, and the quad homography.
+The default path (a photo and a region, no depth): material patches on planes tilted 0 to 75 degrees, three fields
+of view, six materials (analytic renders: neither network saw them). The geometry each method gives is measured on
+a dot grid rendered through the same camera, about 12 dots across the region: none; metric depth; relative depth,
+auto shift; the quad; the old default (the built-in network's depth, auto shift); and the default path (the plane
+estimated from the material photo, or none when it is not trusted), with its tilt error in degrees. Also: the
+default path with a wrong field of view, and its time on a 1 MP photo. Prints tables; writes
+bench/results/rectify.json.
 """
 
 from __future__ import annotations
@@ -25,8 +32,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from mate_engine.geometry.plane_scene import PlaneScene, dot_texture, lattice_residual, render_plane
-from mate_engine.geometry.rectify import rectify_depth, rectify_quad
+from mate_engine.geometry.camera import Intrinsics
+from mate_engine.geometry.photo_plane import estimate_plane
+from mate_engine.geometry.plane_scene import (
+    PlaneScene,
+    Texture,
+    dot_texture,
+    framed_rectangle,
+    image_texture,
+    lattice_residual,
+    render_plane,
+)
+from mate_engine.geometry.rectify import Rectified, rectify_depth, rectify_none, rectify_plane, rectify_quad
 
 RESULTS = Path(__file__).resolve().parent / "results" / "rectify.json"
 SPEED_SIZES = {"1MP": (1152, 864), "4MP": (2304, 1728)}
@@ -127,13 +144,191 @@ def accuracy(size: tuple[int, int]) -> list[dict[str, Any]]:
     return rows
 
 
+DEFAULT_TILTS = (0.0, 15.0, 30.0, 45.0, 60.0, 70.0, 75.0)
+DEFAULT_FOVS = (40.0, 55.0, 70.0)
+YAWS = (0.0, 10.0, -20.0)  # cycled over the tilts: the tilt's direction varies
+MATERIALS = ("tiles", "bricks", "planks", "weave", "terrazzo", "dots")
+MATERIAL_SEED = 9001  # not a training seed (training draws from its own data seeds)
+DEFAULT_SIZE = (640, 480)
+DOTS_ACROSS = 12
+
+
+def material_texture(name: str) -> Texture:
+    """A procedural material's albedo, 1 plane unit a tile; "dots" is the dot grid itself as the photo."""
+    if name == "dots":
+        return dot_texture(0.2)
+    from mate_engine.synth.materials import procedural_material
+    from mate_engine.synth.random import SampleRng
+
+    mat = procedural_material(SampleRng(MATERIAL_SEED, sum(map(ord, name))), 512, name)
+    return image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+
+
+def residual_of(result: Rectified) -> float | None:
+    """The dot grid's non-affine residual (RMS grid spacings); None when the grid is destroyed (< 6 whole dots)."""
+    try:
+        return lattice_residual(result.image, result.mask).rms
+    except ValueError:
+        return None
+
+
+def region_mask(quad: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    mask = np.zeros((size[1], size[0]), np.uint8)
+    cv2.fillPoly(mask, [np.round(quad * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
+
+
+def tilt_error_deg(normal: np.ndarray, scene: PlaneScene) -> float:
+    return float(np.degrees(np.arccos(min(1.0, abs(float(normal @ scene.rotation[:, 2]))))))
+
+
+def default_case(
+    texture: Texture,
+    tilt: float,
+    yaw: float,
+    fov: float,
+    size: tuple[int, int],
+    builtin: Any,
+    assumed_fov: float | None,
+) -> dict[str, Any]:
+    """One plane: every method's residual on the dot grid, and the default path's decision and tilt error."""
+    photo = render_plane(*size, texture, tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
+    half, quad = framed_rectangle(photo)
+    mask = region_mask(quad, size)
+    grid = render_plane(*size, dot_texture(2 * half / DOTS_ACROSS), tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov)
+    intr = photo.intrinsics if assumed_fov is None else Intrinsics.from_fov(*size, assumed_fov)
+    start = time.perf_counter()
+    est = estimate_plane(photo.image, mask, intr)
+    estimate_ms = (time.perf_counter() - start) * 1e3
+    if est.trusted and est.normal is not None:
+        default = rectify_plane(grid.image, mask, est.normal, intr)
+    else:
+        default = rectify_none(grid.image, mask)
+    row: dict[str, Any] = {
+        "tilt_deg": tilt,
+        "yaw_deg": yaw,
+        "fov_deg": fov,
+        "assumed_fov_deg": assumed_fov,
+        "default": residual_of(default),
+        "trusted": est.trusted,
+        "reason": est.reason,
+        "tilt_error_deg": None if est.normal is None else tilt_error_deg(est.normal, grid),
+        "estimate_ms": estimate_ms,
+    }
+    if assumed_fov is not None:
+        return row
+    rel = relative_depth(grid)
+    row["none"] = residual_of(rectify_none(grid.image, mask))
+    row["metric"] = residual_of(rectify_depth(grid.image, mask, grid.depth, "metric", grid.intrinsics)[0])
+    row["relative_auto"] = residual_of(rectify_depth(grid.image, mask, rel, "relative", grid.intrinsics, "auto")[0])
+    row["quad"] = residual_of(rectify_quad(grid.image, quad, grid.intrinsics))
+    if builtin is not None:  # the previous default: the built-in network's depth of the material photo
+        depth = builtin.estimate(photo.image)
+        row["builtin_depth"] = residual_of(rectify_depth(grid.image, mask, depth, "relative", grid.intrinsics)[0])
+    return row
+
+
+def default_path(materials: tuple[str, ...], tilts: tuple[float, ...], fovs: tuple[float, ...]) -> list[dict[str, Any]]:
+    try:
+        from mate_engine.models.depth_net import BuiltinDepthProvider
+
+        builtin: Any = BuiltinDepthProvider()
+    except (ImportError, OSError):
+        builtin = None
+    rows = []
+    for name in materials:
+        texture = material_texture(name)
+        for fov in fovs:
+            for i, tilt in enumerate(tilts):
+                row = default_case(texture, tilt, YAWS[i % len(YAWS)], fov, DEFAULT_SIZE, builtin, None)
+                rows.append({"material": name, **row})
+    return rows
+
+
+def fov_sensitivity(tilts: tuple[float, ...]) -> list[dict[str, Any]]:
+    """The default path on tiles seen with a 55 degree lens, told another field of view."""
+    texture = material_texture("tiles")
+    rows = []
+    for assumed in (30.0, 40.0, 55.0, 70.0, 90.0):
+        for i, tilt in enumerate(tilts):
+            row = default_case(texture, tilt, YAWS[i % len(YAWS)], 55.0, DEFAULT_SIZE, None, assumed)
+            rows.append({"material": "tiles", **row})
+    return rows
+
+
+def default_speed(repeats: int) -> list[dict[str, Any]]:
+    """The default path (estimate + rectification) on 1 MP photos tilted 45 degrees: tiles (the lines cue decides)
+    and dots (the texture-elements cue decides, with its bootstrap), a framed region and the whole photo."""
+    from mate_engine.geometry.rectify import rectify_default
+
+    size = SPEED_SIZES["1MP"]
+    rows = []
+    for name in ("tiles", "dots"):
+        photo = render_plane(*size, material_texture(name), tilt_deg=45.0, yaw_deg=10.0, fov_deg=55.0, supersample=1)
+        _, quad = framed_rectangle(photo)
+        for region, mask in (("framed", region_mask(quad, size)), ("whole", np.ones(size[::-1], bool))):
+            times = best_of({"default": partial(rectify_default, photo.image, mask, photo.intrinsics)}, repeats)
+            result, _ = rectify_default(photo.image, mask, photo.intrinsics)
+            rows.append({"material": name, "region": region, "ms": times["default"], "method": result.method})
+    return rows
+
+
+def fmt(value: float | None) -> str:
+    return "destroyed" if value is None else f"{value:.4f}"
+
+
+def print_default(rows: list[dict[str, Any]]) -> None:
+    names = ("none", "metric", "relative_auto", "quad", "builtin_depth", "default")
+    print(f"{'material':>9} {'fov':>4} {'tilt':>4} " + " ".join(f"{n:>13}" for n in names) + "  trusted  tilt err")
+    for r in rows:
+        cells = " ".join(f"{fmt(r.get(n)):>13}" for n in names)
+        err = "-" if r["tilt_error_deg"] is None else f"{r['tilt_error_deg']:.2f}"
+        print(f"{r['material']:>9} {r['fov_deg']:4.0f} {r['tilt_deg']:4.0f} {cells}  {r['trusted']!s:>7}  {err:>8}")
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per tilt band: cases, default <= 0.05, default worse than none, the default's worst residual."""
+    out = {}
+    for band, lo, hi in (("0-70", 0.0, 70.0), ("75", 70.5, 90.0)):
+        sel = [r for r in rows if lo <= r["tilt_deg"] <= hi]
+        ok = [r for r in sel if r["default"] is not None and r["default"] <= 0.05]
+        worse = [r for r in sel if r["none"] is not None and (r["default"] is None or r["default"] > r["none"] + 1e-4)]
+        out[band] = {
+            "cases": len(sel),
+            "default_within_0.05": len(ok),
+            "default_worse_than_none": len(worse),
+            "rectified": sum(r["trusted"] for r in sel),
+            "worst_default": max((r["default"] for r in sel if r["default"] is not None), default=None),
+        }
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats and a smaller accuracy render")
+    parser.add_argument("--default-only", action="store_true", help="only the default path's tables")
     args = parser.parse_args()
     repeats = 3 if args.quick else 9
-    speed_rows = speed(repeats, None) + speed(repeats, 1)
-    accuracy_rows = accuracy((512, 384) if args.quick else ACCURACY_SIZE)
+    default_rows = default_path(
+        MATERIALS[:3] if args.quick else MATERIALS, DEFAULT_TILTS, DEFAULT_FOVS[1:2] if args.quick else DEFAULT_FOVS
+    )
+    print_default(default_rows)
+    summary = summarise(default_rows)
+    print(json.dumps(summary, indent=1))
+    fov_rows = fov_sensitivity(DEFAULT_TILTS)
+    print("\nthe default path on tiles with a 55 degree lens, told another field of view:")
+    for assumed in sorted({r["assumed_fov_deg"] for r in fov_rows}):
+        cells = " ".join(
+            f"{r['tilt_deg']:.0f}:{fmt(r['default'])}{'' if r['trusted'] else '(none)'}"
+            for r in fov_rows
+            if r["assumed_fov_deg"] == assumed
+        )
+        print(f"assumed {assumed:4.0f}: {cells}")
+    default_timing = default_speed(repeats)
+    for t in default_timing:
+        print(f"default path, 1 MP {t['material']}, {t['region']} region: {t['ms']:.1f} ms ({t['method']})")
+    speed_rows = [] if args.default_only else speed(repeats, None) + speed(repeats, 1)
+    accuracy_rows = [] if args.default_only else accuracy((512, 384) if args.quick else ACCURACY_SIZE)
 
     header = f"{'size':>5} {'threads':>7} {'output':>10} {'warp ms':>8} {'rect ms':>8} {'ratio':>6} {'auto ms':>8}"
     print(header + f" {'ratio':>6}")
@@ -153,10 +348,13 @@ def main() -> None:
 
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     record = {
-        "command": "python bench/rectify.py" + (" --quick" if args.quick else ""),
+        "command": "python bench/rectify.py"
+        + (" --quick" if args.quick else "")
+        + (" --default-only" if args.default_only else ""),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "opencv_threads": cv2.getNumThreads()},
         "speed": speed_rows,
         "accuracy": accuracy_rows,
+        "default_path": {"rows": default_rows, "summary": summary, "fov": fov_rows, "speed_1mp": default_timing},
     }
     RESULTS.write_text(json.dumps(record, indent=2))
     print(f"wrote {RESULTS}")

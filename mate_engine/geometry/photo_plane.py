@@ -55,8 +55,8 @@ MAX_BLOB_SHARE = 0.02  # of the region: a larger blob is background, not an elem
 MIN_BLOBS = 30
 BLOB_TRIM = 0.8  # share of the blobs (nearest the median shape) the spread is measured on
 BLOB_BOOTSTRAP = 8
-BLOB_AZIMUTHS = 16  # directions of the coarse scan (tilts every 10 degrees)
-BLOB_STARTS = 3  # refined starts from the coarse scan
+BLOB_AZIMUTHS = 24  # directions of the coarse scan (tilts every 5 degrees)
+BLOB_STARTS = 4  # refined starts from the coarse scan
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
@@ -608,7 +608,7 @@ def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | Non
         starts = [start[:2] / start[2]]
     else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
         cells = [(cost(np.zeros(2)), np.zeros(2))]
-        for tilt in np.arange(10.0, 80.1, 10.0):
+        for tilt in np.arange(5.0, 80.1, 5.0):
             for k in range(BLOB_AZIMUTHS):
                 az = 2 * math.pi * k / BLOB_AZIMUTHS
                 pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
