@@ -280,9 +280,17 @@ def plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x_axis, np.cross(normal, x_axis)
 
 
-def plane_homography(normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """3x3: image pixels -> coordinates on the plane n . P = 1 along `plane_axes` (up to scale)."""
+def plane_homography(normal: np.ndarray, intrinsics: Intrinsics, along: np.ndarray | None = None) -> np.ndarray:
+    """3x3: image pixels -> coordinates on the plane n . P = 1 along `plane_axes` (up to scale), or with the first
+    axis along the direction `along` (3, camera frame; e.g. a family of the texture's lines, so that tiles come out
+    square to the frame), pointing right."""
     x_axis, y_axis = plane_axes(normal)
+    if along is not None:
+        x_dir = along - (along @ normal) * normal
+        if np.linalg.norm(x_dir) > 1e-9:
+            x_dir = x_dir / np.linalg.norm(x_dir)
+            x_axis = x_dir if x_dir @ x_axis >= 0 else -x_dir
+            y_axis = np.cross(normal, x_axis)
     return np.stack([x_axis, y_axis, normal]) @ np.linalg.inv(intrinsics.K)
 
 
@@ -358,6 +366,7 @@ class PlaneEstimate:
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
     cue: str | None = None  # "lines" or "blobs": what the normal came from
+    axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines cue)
     blobs: int = 0  # texture elements used
 
     def record(self) -> dict[str, object]:
@@ -442,7 +451,10 @@ def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
     k_inv = np.linalg.inv(intrinsics.K)
     skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
-    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines")
+    x_axis, _ = plane_axes(normal)
+    d1, d2 = k_inv @ vp1, k_inv @ vp2
+    axis = max((d1 / np.linalg.norm(d1), d2 / np.linalg.norm(d2)), key=lambda d: abs(float(d @ x_axis)))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines", axis=axis)
     if skew > ORTHOGONAL_TOL_DEG:
         return replace(
             base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"

@@ -132,11 +132,17 @@ PHOTO_PLANE_PROVIDERS = frozenset({"builtin"})
 
 
 def rectify_plane(
-    image: np.ndarray, mask: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0
+    image: np.ndarray,
+    mask: np.ndarray,
+    normal: np.ndarray,
+    intrinsics: Intrinsics,
+    sample_scale: float = 1.0,
+    axis: np.ndarray | None = None,
 ) -> Rectified:
     """Warp the region onto the plane `normal` (3, camera frame): the region's bounding box on the plane, at about
-    sample_scale^2 x its pixel area, the mask carried along. image: HxWx3 uint8; mask: HxW bool."""
-    to_plane = plane_homography(normal, intrinsics)
+    sample_scale^2 x its pixel area, the mask carried along; the output's x along `axis` when given (a direction of
+    the texture). image: HxWx3 uint8; mask: HxW bool."""
+    to_plane = plane_homography(normal, intrinsics, axis)
     ys, xs = np.nonzero(mask)
     outline, _ = region_outline(mask)
     pts = np.concatenate(outline).astype(np.float64) if outline else np.stack([xs, ys], axis=1).astype(np.float64)
@@ -164,7 +170,7 @@ def rectify_default(
     region untouched; either way the result says why (`reason`, and a note)."""
     estimate = estimate_plane(image, mask, intrinsics)
     if estimate.trusted and estimate.normal is not None:
-        result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale)
+        result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale, estimate.axis)
         result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
     else:
         result = rectify_none(image, mask, sample_scale)

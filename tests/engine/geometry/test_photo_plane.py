@@ -13,6 +13,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import Segments, estimate_plane, merge_collinear
 from mate_engine.geometry.plane_scene import (
     PlaneScene,
+    dot_centroids,
     dot_texture,
     framed_rectangle,
     image_texture,
@@ -62,6 +63,19 @@ def test_tilted_tiles_come_out_head_on(tiles_50: tuple[PlaneScene, PlaneScene, n
     assert residual < 0.05
     assert residual < 0.2 * lattice_residual(untouched.image, untouched.mask).rms
     json.dumps(est.record())  # what material.json holds
+
+
+def test_output_is_square_to_the_texture_lines(tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray]) -> None:
+    # the x axis follows the tiles' line family nearest the horizontal: the grid comes out unrotated and square
+    photo, grid, mask = tiles_50
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.normal is not None and est.axis is not None
+    rectified = rectify_plane(grid.image, mask, est.normal, grid.intrinsics, axis=est.axis)
+    centroids, idx = dot_centroids(rectified.image, rectified.mask)
+    coef, *_ = np.linalg.lstsq(np.c_[idx, np.ones(len(idx))], centroids, rcond=None)
+    step_i, step_j = coef[0], coef[1]  # pixels per lattice step along i and j
+    assert abs(np.degrees(np.arctan2(step_i[1], step_i[0]))) < 1.5
+    assert np.linalg.norm(step_i) / np.linalg.norm(step_j) == pytest.approx(1.0, abs=0.03)
 
 
 def test_request_with_the_builtin_provider_takes_the_default_path(
