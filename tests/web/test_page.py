@@ -104,6 +104,8 @@ def test_quad_extraction_shows_maps_preview_and_downloads_the_zip(
         expect(image).to_be_visible(timeout=JOB_S)
         assert image.evaluate("img => img.naturalWidth") == 64
     expect(page.get_by_alt_text("rectified input")).to_be_visible()
+    # how the region was rectified, and why, from material.json (the default path may leave it as it is)
+    expect(page.locator("#rectify-note")).to_have_text("Rectification: rectified by the four corners.")
     expect(page.locator("#job-status")).to_have_text("succeeded")
     expect(page.locator("#progress")).to_have_attribute("value", "1")
     job_id = page.locator("#job-id").inner_text()
