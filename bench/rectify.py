@@ -201,7 +201,7 @@ def default_case(
     est = estimate_plane(photo.image, mask, intr)
     estimate_ms = (time.perf_counter() - start) * 1e3
     if est.trusted and est.normal is not None:
-        default = rectify_plane(grid.image, mask, est.normal, intr)
+        default = rectify_plane(grid.image, mask, est.normal, intr, axis=est.axis)
     else:
         default = rectify_none(grid.image, mask)
     row: dict[str, Any] = {
