@@ -29,6 +29,7 @@ from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
 from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
+from mate_engine.runtime import flush_denormals
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
 from mate_engine.sampling.sampler import SamplerSettings, sample
@@ -149,6 +150,7 @@ class ExtractionPipeline:
         codec: a folder that replaces the checkpoint's codec (a diffusers AutoencoderKL such as SD v1.4's `vae`, or a
         MatE codec checkpoint). depth_model: a transformers depth model folder or "builtin", used when a request has
         no depth map (depth_provider: an object instead). half: fp16 U-Nets (default: on CUDA)."""
+        flush_denormals()
         dev = resolve_device(device)
         folder = resolve_checkpoint(checkpoint)
         dtype = torch.float16 if (dev.type == "cuda" if half is None else half) else torch.float32

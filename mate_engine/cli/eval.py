@@ -33,6 +33,11 @@ from mate_engine.cli.common import handles_input_errors
     "--depth-model", default="builtin", show_default=True,
     help="Depth provider for rectification: builtin, a transformers folder, or none.",
 )  # fmt: skip
+@click.option(
+    "--geometry", type=click.Choice(["default", "exact"]), default="default", show_default=True,
+    help="What the engines are given: the photo and its mask (default: the product's default geometry path), or "
+    "also the render's metric depth (exact: the output is in the truth's frame).",
+)  # fmt: skip
 @handles_input_errors
 def eval_command(
     data: str,
@@ -45,12 +50,16 @@ def eval_command(
     steps: int | None,
     size: int | None,
     depth_model: str,
+    geometry: str,
 ) -> None:
     """Evaluate ENGINE on the synthetic set in --data (held-out materials and HDRIs, rendered by mate synth)."""
     from mate_engine.errors import InputError
     from mate_engine.evaluation.report import default_engines, evaluate, load_eval_samples, markdown
     from mate_engine.maps import atomic_path
     from mate_engine.models.depth_net import load_depth_provider
+    from mate_engine.runtime import flush_denormals
+
+    flush_denormals()
 
     samples = load_eval_samples(data, real_only=not all_samples, limit=limit)
     if not samples:
@@ -58,7 +67,8 @@ def eval_command(
             f"{data!r} holds no samples with real materials under HDRI files (add --all-samples to use all)", "data"
         )
     provider = load_depth_provider(depth_model)
-    report = evaluate(samples, default_engines(engine, checkpoint, steps, size), provider)
+    engines = default_engines(engine, checkpoint, steps, size, samples, provider)
+    report = evaluate(samples, engines, provider, geometry="exact" if geometry == "exact" else "default")
     report.info.update({"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model})
     text = markdown(report, title=f"Evaluation on {data}")
     if md_out:

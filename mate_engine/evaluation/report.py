@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -32,12 +32,16 @@ from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
+from mate_engine.options import DepthMode
 from mate_engine.geometry.rectify import Rectified, rectify_default, rectify_request
 from mate_engine.maps import MAP_NAMES, MaterialMaps
 from mate_engine.pipeline import letterbox_square
 
 NOT_AVAILABLE = "n/a (no weights)"
 MEASURES = ("ssim", "stats", "spectrum")
+GEOMETRIES = ("default", "exact")
+REFERENCES = ("constant", "unrelated")  # engines that calibrate the measures; never the best "method"
+Geometry = Literal["default", "exact"]
 
 
 @dataclass
@@ -53,11 +57,19 @@ class EvalSample:
     material: str = ""
     hdri: str = ""
 
-    def request(self, depth: np.ndarray | None = None) -> RectifyRequest:
+    def request(self, depth: np.ndarray | None = None, depth_mode: DepthMode = "relative") -> RectifyRequest:
         mode: RectifyMode = "depth" if depth is not None else "none"
         return RectifyRequest(
-            image=self.image, mask=self.mask, depth=depth, depth_mode="relative", mode=mode, fov_deg=self.fov_deg
+            image=self.image, mask=self.mask, depth=depth, depth_mode=depth_mode, mode=mode, fov_deg=self.fov_deg
         )
+
+    def user_request(self, geometry: Geometry) -> RectifyRequest:
+        """What the engines are given. "default": the photo and its region only (the product's default geometry
+        path); "exact": with the render's metric depth, so the output is in the truth's frame and zero-lag
+        measures judge the maps alone."""
+        if geometry == "exact":
+            return self.request(true_depth_as_relative(self), depth_mode="metric")
+        return RectifyRequest(image=self.image, mask=self.mask, mode="auto", fov_deg=self.fov_deg)
 
 
 def load_eval_samples(
@@ -114,31 +126,63 @@ def true_depth_as_relative(sample: EvalSample) -> np.ndarray:
     return np.where(valid, sample.depth, fill).astype(np.float32)
 
 
-# An engine: (sample, the estimated depth, the coarse rectification) -> predicted maps.
-Engine = Callable[[EvalSample, np.ndarray | None, Rectified], MaterialMaps]
+# An engine: (sample, the request it is given, the coarse rectification of that request) -> predicted maps.
+Engine = Callable[[EvalSample, RectifyRequest, Rectified], MaterialMaps]
 
 
 def baseline_engine(method: Callable[[np.ndarray, np.ndarray | None], MaterialMaps]) -> Engine:
-    def run(sample: EvalSample, depth: np.ndarray | None, rect: Rectified) -> MaterialMaps:
+    def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
         image, mask = letterbox(rect)
         return method(image, mask)
 
     return run
 
 
-def diffusion_engine(checkpoint: str | None, steps: int | None, size: int | None, device: str = "cpu") -> Engine:
-    """The full pipeline from the photo (the same estimated depth handed in as a relative depth map)."""
+def constant_engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+    """A reference, not a method: the region's mean colour, a flat normal, constant roughness and height. What a
+    structure measure gives for no structure at all (NCC 0)."""
+    base = identity_maps(*letterbox(rect))
+    mean = base.albedo.reshape(-1, 3).mean(0)
+    return MaterialMaps(
+        albedo=np.broadcast_to(mean, base.albedo.shape).astype(np.float32).copy(),
+        normal=base.normal,
+        roughness=base.roughness,
+        height=base.height,
+    )
+
+
+def unrelated_engine(samples: Sequence[EvalSample]) -> Engine:
+    """A reference, not a method: the true maps of another sample (a real material, of the right kind of colours
+    and grain, in the wrong place). What a structure measure gives for a plausible texture that does not follow
+    the photo (NCC about 0), while statistics and spectrum distances can score it well."""
+    names = [s.name for s in samples]
+
+    def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+        other = samples[(names.index(sample.name) + max(1, len(samples) // 2)) % len(samples)]
+        return other.truth
+
+    return run
+
+
+def diffusion_engine(
+    checkpoint: str | None,
+    steps: int | None,
+    size: int | None,
+    depth_provider: DepthProvider | None = None,
+    device: str = "cpu",
+) -> Engine:
+    """The full pipeline on the request a user would give (the default geometry path uses `depth_provider`)."""
     from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
 
-    pipeline = ExtractionPipeline.load(checkpoint, device=device)
+    pipeline = ExtractionPipeline.load(checkpoint, device=device, depth_provider=depth_provider)
     options = ExtractOptions(seed=0)
     if steps is not None:
         options.steps = steps
     if size is not None:
         options.size = size
 
-    def run(sample: EvalSample, depth: np.ndarray | None, rect: Rectified) -> MaterialMaps:
-        return pipeline.run(sample.request(depth), options).maps
+    def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+        return pipeline.run(request, options).maps
 
     return run
 
@@ -208,8 +252,11 @@ def evaluate(
     engines: dict[str, Engine],
     depth_provider: DepthProvider | None,
     progress: bool = True,
+    geometry: Geometry = "default",
 ) -> EvalReport:
-    """Run every engine on every sample; mean the measures. `depth_provider` None: no rectification."""
+    """Run every engine on every sample; mean the measures. Every engine is given `sample.user_request(geometry)`
+    and, for the baselines, its rectification (with `depth_provider` on the default path; None: no rectification
+    there)."""
     from tqdm import tqdm
 
     if not samples:
@@ -226,11 +273,12 @@ def evaluate(
     records = []
     for sample in tqdm(samples, desc="eval", file=sys.stderr, disable=not progress):
         depth = depth_provider.estimate(sample.image) if depth_provider is not None else None
-        rect = rectify_request(sample.request(depth))
+        request = sample.user_request(geometry)
+        rect = rectify_request(request, depth_provider=depth_provider)
         record: dict[str, Any] = {"name": sample.name, "material": sample.material, "hdri": sample.hdri}
         for name, engine in engines.items():
             t0 = time.perf_counter()
-            maps = engine(sample, depth, rect)
+            maps = engine(sample, request, rect)
             timings[name] += time.perf_counter() - t0
             scores = compare_maps(maps, sample.truth)
             per_engine[name].append(scores)
@@ -242,7 +290,8 @@ def evaluate(
         )
         rect_rows["default path"].append(_default_path_measures(sample))
         if depth is not None:
-            rect_rows["depth network"].append(_albedo_measures(_as_albedo(rect), truth))
+            by_network = rectify_request(sample.request(depth, depth_provider.depth_mode if depth_provider else "relative"))
+            rect_rows["depth network"].append(_albedo_measures(_as_albedo(by_network), truth))
             depth_rows.append(_depth_accuracy(depth, sample))
         records.append(record)
     rectification = {
@@ -251,6 +300,7 @@ def evaluate(
     depth_summary = {k: float(np.mean([r[k] for r in depth_rows])) for k in ("abs_rel", "delta1")} if depth_rows else {}
     info = {
         "count": len(samples),
+        "geometry": geometry,
         "materials": sorted({s.material for s in samples}),
         "hdris": sorted({s.hdri for s in samples}),
         "seconds_per_sample": {k: round(v / len(samples), 3) for k, v in timings.items()},
@@ -280,11 +330,13 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
     if info:
         lines += [
             f"{info.get('count')} samples; materials: {', '.join(info.get('materials', []))}; "
-            f"HDRIs: {', '.join(info.get('hdris', []))}.",
+            f"HDRIs: {', '.join(info.get('hdris', []))}; geometry: {info.get('geometry', 'default')}. "
+            f"The best method in bold; {' and '.join(REFERENCES)} are references, not methods.",
             "",
         ]
     lines += ["| map | measure | " + " | ".join(engines) + " |", "|---|---|" + "---|" * len(engines)]
     labels = {
+        "ncc": "NCC ↑",
         "ssim": "SSIM ↑",
         "stats": "stats distance ↓",
         "spectrum": "spectrum distance ↓",
@@ -295,7 +347,8 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             if measure not in report.engines[engines[0]][name]:
                 continue
             values = {e: report.engines[e][name][measure] for e in engines}
-            best = _best(values, measure == "ssim")
+            methods = {e: v for e, v in values.items() if e not in REFERENCES}
+            best = _best(methods, measure in ("ssim", "ncc"))
             cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
@@ -320,11 +373,21 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
     return "\n".join(lines)
 
 
-def default_engines(engine: str, checkpoint: str | None, steps: int | None, size: int | None) -> dict[str, Engine]:
-    """The engine asked for, always beside both baselines."""
+def default_engines(
+    engine: str,
+    checkpoint: str | None,
+    steps: int | None,
+    size: int | None,
+    samples: Sequence[EvalSample] = (),
+    depth_provider: DepthProvider | None = None,
+) -> dict[str, Engine]:
+    """The engine asked for, always beside both baselines and, with `samples`, the two references."""
     engines: dict[str, Engine] = {}
     if engine == "diffusion":
-        engines["diffusion"] = diffusion_engine(checkpoint, steps, size)
+        engines["diffusion"] = diffusion_engine(checkpoint, steps, size, depth_provider)
     engines["classical"] = baseline_engine(classical_maps)
     engines["identity"] = baseline_engine(identity_maps)
+    if samples:
+        engines["constant"] = constant_engine
+        engines["unrelated"] = unrelated_engine(samples)
     return engines

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from mate_engine.errors import InputError
+from mate_engine.runtime import flush_denormals
 from mate_engine.pipeline import letterbox_square
 from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
@@ -278,6 +279,7 @@ def run_training(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Train `target` with preset `preset_name` on `data` into `out`; returns the run summary (rank 0)."""
+    flush_denormals()
     preset = get_preset(target, preset_name, steps=steps, **(overrides or {}))
     run = Path(out)
     if resume and not has_state(run):

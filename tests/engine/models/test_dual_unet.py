@@ -18,6 +18,14 @@ from mate_engine.models.dual_unet import (
 )
 
 
+def denoised(
+    model: DualUNet, noisy: torch.Tensor, t: torch.Tensor, ref: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The main U-Net's output for `noisy` given the reference (encoded as the model's mode says)."""
+    ref_t = t if model.config.reference_mode == "per_step" else None
+    return model.denoise(noisy, t, model.encode_reference(ref, mask, ref_t))
+
+
 def tiny_model(seed: int = 0, **overrides: object) -> DualUNet:
     torch.manual_seed(seed)
     model = DualUNet(preset_config("tiny", **overrides)).eval()
@@ -79,9 +87,9 @@ def test_changing_the_reference_changes_the_output() -> None:
     model = tiny_model()
     noisy = torch.randn(1, 16, 16, 16)
     with torch.no_grad():
-        a = model(noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
-        b = model(noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
-        a2 = model(noisy, torch.tensor([500]), torch.zeros(1, 4, 16, 16))
+        a = denoised(model, noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
+        b = denoised(model, noisy, torch.tensor([500]), torch.randn(1, 4, 16, 16))
+        a2 = denoised(model, noisy, torch.tensor([500]), torch.zeros(1, 4, 16, 16))
     assert (a - b).abs().mean() > 1e-3 * a.abs().mean()
     assert not torch.allclose(a, a2)
 
@@ -117,8 +125,8 @@ def test_mask_changes_output_and_is_ignored_when_disabled() -> None:
     for enabled in (True, False):
         model = tiny_model(mask_attention=enabled)
         with torch.no_grad():
-            a = model(noisy, torch.tensor([3]), ref, None)
-            b = model(noisy, torch.tensor([3]), ref, half)
+            a = denoised(model, noisy, torch.tensor([3]), ref, None)
+            b = denoised(model, noisy, torch.tensor([3]), ref, half)
         assert torch.allclose(a, b) != enabled
 
 
@@ -128,13 +136,16 @@ def test_cached_reference_uses_fixed_timestep_per_step_uses_the_step() -> None:
     cached = tiny_model(reference_mode="cached")
     with torch.no_grad():
         f0 = cached.encode_reference(ref)
-        assert torch.allclose(cached(noisy, torch.tensor([700]), ref), cached.denoise(noisy, 700, f0))
+        clean, noise, t = torch.randn_like(noisy), noisy, torch.tensor([700])
+        trained = cached(clean, noise, t, ref).output  # the training path noises clean by the model's schedule
+        assert torch.allclose(trained, cached.denoise(cached.add_noise(clean, noise, t), 700, f0))
         f700 = cached.encode_reference(ref, timesteps=700)
         assert not torch.allclose(f0.hidden[cached.block_paths[-1]], f700.hidden[cached.block_paths[-1]])
     per_step = tiny_model(reference_mode="per_step")
     with torch.no_grad():
         f700 = per_step.encode_reference(ref, timesteps=700)
-        assert torch.allclose(per_step(noisy, torch.tensor([700]), ref), per_step.denoise(noisy, 700, f700))
+        trained = per_step(clean, noise, t, ref).output
+        assert torch.allclose(trained, per_step.denoise(per_step.add_noise(clean, noise, t), 700, f700))
 
 
 def test_concat_reference_adds_condition_channels() -> None:
@@ -142,8 +153,8 @@ def test_concat_reference_adds_condition_channels() -> None:
     assert model.main.conv_in.in_channels == 20
     noisy = torch.randn(2, 16, 16, 16)
     with torch.no_grad():
-        a = model(noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
-        b = model(noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
+        a = denoised(model, noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
+        b = denoised(model, noisy, torch.tensor([5, 5]), torch.randn(2, 4, 8, 8))
     assert a.shape == (2, 16, 16, 16) and not torch.allclose(a, b)
 
 
@@ -166,7 +177,8 @@ def test_batch_broadcast_and_cat_of_features() -> None:
 def test_every_parameter_gets_a_gradient() -> None:
     """What the reference computes after its last capture is pruned, so DDP needs no find_unused_parameters."""
     model = tiny_model().train()
-    loss = model(torch.randn(2, 16, 16, 16), torch.tensor([10, 900]), torch.randn(2, 4, 16, 16)).square().mean()
+    clean, noise = torch.randn(2, 16, 16, 16), torch.randn(2, 16, 16, 16)
+    loss = model(clean, noise, torch.tensor([10, 900]), torch.randn(2, 4, 16, 16)).output.square().mean()
     loss.backward()
     unused = [name for name, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert unused == []
@@ -222,3 +234,21 @@ def test_skip_connection_copies_the_input_at_high_noise_and_fades_at_low_noise()
     zero = torch.zeros_like(net)
     c_out = [float(model.precondition(zero, torch.tensor([t]), net).mean()) for t in (0, 999)]
     assert c_out[0] > 0.99 and c_out[1] < 0.01
+
+
+def test_predictor_predicts_the_maps_and_the_diffusion_sees_only_the_residual() -> None:
+    model = tiny_model(concat_reference=True, predictor_channels=(16, 32)).train()
+    assert model.config.concat_channels == 4 + 16  # the condition, then the prediction
+    clean, noise = torch.randn(2, 16, 16, 16), torch.randn(2, 16, 16, 16)
+    cond, cond_mask = torch.randn(2, 4, 16, 16), torch.ones(2, 1, 16, 16)
+    out = model(clean, noise, torch.tensor([10, 900]), torch.randn(2, 4, 8, 8), None, cond, cond_mask)
+    assert out.prediction is not None and out.prediction.shape == clean.shape
+    assert torch.allclose(out.residual, clean - out.prediction.detach())
+    # The noise loss reaches the main U-Net but not the predictor: the prediction enters detached.
+    out.output.square().mean().backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.predictor.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.main.parameters())
+    (out.prediction - clean).abs().mean().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.predictor.parameters())
+    with pytest.raises(ValueError, match="concat_reference"):
+        preset_config("tiny", predictor_channels=(16, 32))

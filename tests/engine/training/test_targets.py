@@ -16,7 +16,7 @@ from mate_engine.models.dual_unet import preset_config
 from mate_engine.training.codec_objective import CodecObjective, codec_images
 from mate_engine.training.data import TensorBank
 from mate_engine.training.depth_objective import DepthObjective
-from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank, random_crop
+from mate_engine.training.diffusion_objective import DiffusionObjective, draw_crops, encode_bank
 from mate_engine.training.loop import LoopConfig, Objective, train
 from mate_engine.training.losses import scale_shift_invariant_loss
 from mate_engine.training.presets import get_preset
@@ -85,9 +85,10 @@ def diffusion_objective(planes: TensorBank, tmp_path: Path, concat: bool) -> Dif
     pixels = TensorBank(
         {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
     )
-    latents = encode_bank(codec, pixels)
+    latents = encode_bank(codec, pixels, reference_edge=16)
     assert latents.tensors["latents"].shape == (len(planes), 16, 8, 8)
-    preset = get_preset("diffusion", "tiny", resolution=32, batch_size=4)
+    assert latents.tensors["ref"].shape == (len(planes), 4, 4, 4)  # the whole frame at the reference's edge
+    preset = get_preset("diffusion", "tiny", resolution=32, reference_resolution=16, batch_size=4)
     config = preset_config(
         "tiny", latent_channels=4, concat_reference=concat, block_out_channels=(16, 32), norm_num_groups=8
     )
@@ -101,26 +102,36 @@ def test_diffusion_target(planes: TensorBank, tmp_path: Path) -> None:
     objective = diffusion_objective(planes, tmp_path, concat=False)
     train(objective, LoopConfig(steps=2, log_every=1), tmp_path / "run", progress=False)
     model, info = checkpoint.load_diffusion_model(tmp_path / "run" / "checkpoint")
-    assert info.config["inference"]["reference_size"] == 32
+    assert info.config["inference"]["reference_size"] == 16  # the reference's training edge
     codec, _ = checkpoint.load_codec(info.config["codec"], tmp_path / "run" / "checkpoint")
     assert codec.latent_channels == model.config.latent_channels
     assert (tmp_path / "run" / "samples" / "step_000002.png").is_file()
 
 
-def test_random_crop_keeps_maps_and_condition_aligned() -> None:
-    b, h = 3, 8
-    grid = torch.arange(h * h, dtype=torch.float32).view(1, 1, h, h).expand(b, 1, h, h)
-    batch = {"latents": grid.repeat(1, 4, 1, 1), "cond": grid.repeat(1, 2, 1, 1) + 1000, "cond_mask": grid.clone()}
-    out = random_crop(batch, 4, torch.Generator().manual_seed(3))
-    assert out["latents"].shape == (b, 4, 4, 4) and out["cond"].shape == (b, 2, 4, 4)
-    for i in range(b):
+def test_crops_keep_maps_and_condition_aligned_and_the_reference_whole() -> None:
+    n, h = 5, 8
+    grid = torch.arange(n * h * h, dtype=torch.float32).view(n, 1, h, h)
+    bank = TensorBank(
+        {
+            "latents": grid.repeat(1, 4, 1, 1).half(),
+            "cond": (grid.repeat(1, 2, 1, 1) + 1000).half(),
+            "cond_mask": grid.clone().half(),
+            "ref": torch.randn(n, 2, 3, 3).half(),
+            "ref_mask": torch.ones(n, 1, 3, 3).half(),
+        }
+    )
+    out = draw_crops(bank, 6, 4, torch.Generator().manual_seed(3), "cpu")
+    assert out["latents"].shape == (6, 4, 4, 4) and out["cond"].shape == (6, 2, 4, 4)
+    assert out["ref"].shape == (6, 2, 3, 3) and all(v.dtype == torch.float32 for v in out.values())
+    for i in range(6):
         origin = out["cond_mask"][i, 0]
         assert torch.equal(out["latents"][i, 0], origin) and torch.equal(out["cond"][i, 1], origin + 1000)
-        y0, x0 = divmod(int(origin[0, 0]), h)
-        assert torch.equal(origin, grid[0, 0, y0 : y0 + 4, x0 : x0 + 4])  # a true window of the frame
-    offsets = {int(out["cond_mask"][i, 0, 0, 0]) for i in range(b)}
-    assert len(offsets) > 1  # a window per sample
-    assert random_crop(batch, 0, torch.Generator()) is batch and random_crop(batch, 8, torch.Generator()) is batch
+        sample, rest = divmod(int(origin[0, 0]), h * h)
+        y0, x0 = divmod(rest, h)
+        assert torch.equal(origin, grid[sample, 0, y0 : y0 + 4, x0 : x0 + 4])  # a true window of one frame
+        assert any(torch.equal(out["ref"][i], r.float()) for r in bank.tensors["ref"])  # a whole reference
+    assert len({int(out["cond_mask"][i, 0, 0, 0]) for i in range(6)}) > 1  # a window per sample
+    assert draw_crops(bank, 2, 0, torch.Generator(), "cpu")["latents"].shape == (2, 4, 8, 8)  # 0: whole frames
 
 
 def test_tiny_preset_trains_on_the_lossless_codec(planes: TensorBank, tmp_path: Path) -> None:
@@ -143,11 +154,11 @@ def test_the_tiny_preset_as_shipped_lowers_its_loss(planes: TensorBank) -> None:
     pixels = TensorBank(
         {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
     )
-    latents = encode_bank(codec, pixels)
+    latents = encode_bank(codec, pixels, reference_edge=32)
     config = preset_config(
         "tiny", **{**preset.model_overrides, "latent_channels": 48}, concat_reference=preset.concat_reference
     )
-    assert config.skip_connection and config.schedule.beta_schedule == "linear"
+    assert config.skip_connection and config.schedule.beta_schedule == "linear" and config.has_predictor
     torch.manual_seed(0)
     objective = DiffusionObjective(latents, preset, config, codec, pixels, reference)
     before, after = fixed_batch_loss_drops(objective, steps=10, lr=1e-3)
