@@ -30,6 +30,7 @@ import sys
 import tempfile
 import threading
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -142,16 +143,25 @@ def loop_overhead(checkpoint: Path, size: int, steps: int, repeats: int, threads
     edge = size // int(pipeline.codec.downsample_factor)
     reference = torch.randn(1, model.config.latent_channels, edge, edge)
     x = torch.randn(1, model.config.map_channels, edge, edge)
+    condition, mask = torch.randn(1, model.config.latent_channels, edge, edge), torch.ones(1, 1, edge, edge)
     settings = SamplerSettings(steps=steps)
 
     def passes() -> None:
         with torch.no_grad(), circular_padding(model.main):
             features = model.encode_reference(reference)  # the loop computes these once too
+            concat = None
+            if model.config.concat_reference:  # so is the aligned condition (and the predictor's maps)
+                padding = circular_padding(model.predictor) if model.predictor is not None else nullcontext()
+                with padding:
+                    concat, _ = model.aligned_condition(condition, mask)
             for _ in range(steps):
-                model.denoise(x, 500, features)
+                model.denoise(x, 500, features, concat)
 
     def loop() -> None:
-        sample(model, reference, None, (edge, edge), settings, torch.Generator().manual_seed(0))
+        sample(
+            model, reference, None, (edge, edge), settings, torch.Generator().manual_seed(0),
+            concat_latent=condition, concat_mask=mask,
+        )  # fmt: skip
 
     best = {"passes": float("inf"), "loop": float("inf")}
     for _ in range(repeats):

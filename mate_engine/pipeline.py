@@ -29,9 +29,9 @@ from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
 from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
-from mate_engine.runtime import flush_denormals
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
+from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
 

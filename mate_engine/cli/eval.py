@@ -38,6 +38,12 @@ from mate_engine.cli.common import handles_input_errors
     help="What the engines are given: the photo and its mask (default: the product's default geometry path), or "
     "also the render's metric depth (exact: the output is in the truth's frame).",
 )  # fmt: skip
+@click.option(
+    "--sheet", "sheet_out", type=click.Path(dir_okay=False), default=None,
+    help="Write a contact sheet PNG here: per sample the photo, then the truth's, the engine's and the classical "
+    "baseline's four maps.",
+)  # fmt: skip
+@click.option("--sheet-rows", type=click.IntRange(min=1), default=6, show_default=True, help="Samples on the sheet.")
 @handles_input_errors
 def eval_command(
     data: str,
@@ -51,6 +57,8 @@ def eval_command(
     size: int | None,
     depth_model: str,
     geometry: str,
+    sheet_out: str | None,
+    sheet_rows: int,
 ) -> None:
     """Evaluate ENGINE on the synthetic set in --data (held-out materials and HDRIs, rendered by mate synth)."""
     from mate_engine.errors import InputError
@@ -68,13 +76,22 @@ def eval_command(
         )
     provider = load_depth_provider(depth_model)
     engines = default_engines(engine, checkpoint, steps, size, samples, provider)
-    report = evaluate(samples, engines, provider, geometry="exact" if geometry == "exact" else "default")
+    report = evaluate(
+        samples, engines, provider, geometry="exact" if geometry == "exact" else "default",
+        sheet_rows=sheet_rows if sheet_out else 0,
+    )  # fmt: skip
     report.info.update({"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model})
     text = markdown(report, title=f"Evaluation on {data}")
     if md_out:
         with atomic_path(md_out) as tmp:
             tmp.write_text(text)
     click.echo(text)
+    if sheet_out:
+        from mate_engine.evaluation.contact_sheet import contact_sheet
+        from mate_engine.maps import write_png
+
+        write_png(sheet_out, contact_sheet(report.sheet))
+        click.echo(f"contact sheet: {sheet_out}", err=True)
     if json_out:
         with atomic_path(json_out) as tmp:
             tmp.write_text(json.dumps(report.to_json(), indent=1) + "\n")

@@ -28,13 +28,14 @@ from typing import Any, Literal
 import numpy as np
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.evaluation.contact_sheet import SheetRow
 from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
-from mate_engine.options import DepthMode
 from mate_engine.geometry.rectify import Rectified, rectify_default, rectify_request
 from mate_engine.maps import MAP_NAMES, MaterialMaps
+from mate_engine.options import DepthMode
 from mate_engine.pipeline import letterbox_square
 
 NOT_AVAILABLE = "n/a (no weights)"
@@ -194,6 +195,7 @@ class EvalReport:
     depth: dict[str, float]  # the depth network's aligned AbsRel / delta1
     samples: list[dict[str, Any]] = field(default_factory=list)  # per sample, per engine
     info: dict[str, Any] = field(default_factory=dict)
+    sheet: list[SheetRow] = field(default_factory=list)  # the first samples' maps, for the contact sheet
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -253,10 +255,12 @@ def evaluate(
     depth_provider: DepthProvider | None,
     progress: bool = True,
     geometry: Geometry = "default",
+    sheet_rows: int = 0,
+    sheet_engines: Sequence[str] = ("diffusion", "classical"),
 ) -> EvalReport:
     """Run every engine on every sample; mean the measures. Every engine is given `sample.user_request(geometry)`
     and, for the baselines, its rectification (with `depth_provider` on the default path; None: no rectification
-    there)."""
+    there). The first `sheet_rows` samples keep the maps of `sheet_engines` (those that ran) for a contact sheet."""
     from tqdm import tqdm
 
     if not samples:
@@ -271,15 +275,19 @@ def evaluate(
     depth_rows: list[dict[str, float]] = []
     timings: dict[str, float] = {name: 0.0 for name in engines}
     records = []
+    sheet: list[SheetRow] = []
     for sample in tqdm(samples, desc="eval", file=sys.stderr, disable=not progress):
         depth = depth_provider.estimate(sample.image) if depth_provider is not None else None
         request = sample.user_request(geometry)
         rect = rectify_request(request, depth_provider=depth_provider)
         record: dict[str, Any] = {"name": sample.name, "material": sample.material, "hdri": sample.hdri}
+        shown: dict[str, MaterialMaps] = {}
         for name, engine in engines.items():
             t0 = time.perf_counter()
             maps = engine(sample, request, rect)
             timings[name] += time.perf_counter() - t0
+            if name in sheet_engines:
+                shown[name] = maps
             scores = compare_maps(maps, sample.truth)
             per_engine[name].append(scores)
             record[name] = scores
@@ -290,10 +298,14 @@ def evaluate(
         )
         rect_rows["default path"].append(_default_path_measures(sample))
         if depth is not None:
-            by_network = rectify_request(sample.request(depth, depth_provider.depth_mode if depth_provider else "relative"))
+            by_network = rectify_request(
+                sample.request(depth, depth_provider.depth_mode if depth_provider else "relative")
+            )
             rect_rows["depth network"].append(_albedo_measures(_as_albedo(by_network), truth))
             depth_rows.append(_depth_accuracy(depth, sample))
         records.append(record)
+        if len(sheet) < sheet_rows:
+            sheet.append(SheetRow(photo=sample.image, truth=sample.truth, engines=shown))
     rectification = {
         k: {m: float(np.mean([r[m] for r in rows])) for m in rows[0]} for k, rows in rect_rows.items() if rows
     }
@@ -311,6 +323,7 @@ def evaluate(
         depth=depth_summary,
         samples=records,
         info=info,
+        sheet=sheet,
     )
 
 

@@ -37,7 +37,7 @@ from torch import nn
 from mate_engine.models.config_io import config_from_dict, config_to_dict
 
 ReferenceMode = Literal["cached", "per_step"]
-PresetName = Literal["tiny", "small", "paper"]
+PresetName = Literal["tiny", "cpu", "small", "paper"]
 
 
 @dataclass
@@ -84,6 +84,10 @@ class DualUNetConfig:
     # beside the condition. Empty: no predictor (the diffusion model samples the maps themselves). Needs
     # concat_reference (the predictor reads the condition at the output's grid).
     predictor_channels: tuple[int, ...] = ()
+    # The predictor's albedo starts from the condition itself (its output is a correction added to the condition
+    # latent in the albedo's channels): both are the codec's encoding of an image in [-1, 1] in one layout, and
+    # albedo is the photo de-lit, so the predictor begins at the identity baseline instead of at a flat map.
+    predictor_skip: bool = True
     schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
 
     def __post_init__(self) -> None:
@@ -137,6 +141,23 @@ def preset_config(name: PresetName, **overrides: Any) -> DualUNetConfig:
     presets: dict[str, dict[str, Any]] = {
         # Trains on a 2-core CPU in about an hour at 32x32 latents.
         "tiny": {"block_out_channels": (32, 64, 64), "layers_per_block": 1, "attention_heads": 2, "norm_num_groups": 8},
+        # The layout the `tiny` training preset trains on this 2-core CPU (docs/TRAINING.md, "The tiny diffusion
+        # recipe"): space-to-depth latents (48 channels a map), predict-and-refine, the condition concatenated.
+        # The first level (64) is narrower than the main input, so the U-Net cannot copy noise through: the skip
+        # term does (DualUNet.precondition); a small data_std leans it toward predicting the clean residual, so
+        # little noise leaks into samples (at most data_std / 2). The DDPM linear schedule of pixel-space diffusion.
+        "cpu": {
+            "latent_channels": 48,
+            "block_out_channels": (64, 64, 64),
+            "layers_per_block": 1,
+            "attention_heads": 2,
+            "norm_num_groups": 8,
+            "concat_reference": True,
+            "predictor_channels": (64, 128, 128),
+            "skip_connection": True,
+            "data_std": 0.1,
+            "schedule": NoiseScheduleConfig(beta_schedule="linear", beta_start=0.0001, beta_end=0.02),
+        },
         # About 35 M parameters per branch.
         "small": {
             "block_out_channels": (64, 128, 256, 256),
@@ -538,7 +559,10 @@ class DualUNet(nn.Module):
         x = torch.cat([condition, condition_mask.to(condition.dtype)], dim=1)
         t = torch.zeros(condition.shape[0], device=condition.device)
         out: torch.Tensor = self.predictor(x, t).sample
-        return out
+        if not self.config.predictor_skip:
+            return out
+        c = self.config.latent_channels
+        return torch.cat([out[:, :c] + condition, out[:, c:]], dim=1)
 
     def aligned_condition(
         self,

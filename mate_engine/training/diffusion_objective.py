@@ -66,9 +66,7 @@ def encode_bank(codec: Codec, bank: TensorBank, reference_edge: int, batch_size:
     return TensorBank({k: torch.cat(v).to(BANK_DTYPE) for k, v in out.items()})
 
 
-def draw_crops(
-    bank: TensorBank, batch_size: int, size: int, generator: torch.Generator, device: str
-) -> Batch:
+def draw_crops(bank: TensorBank, batch_size: int, size: int, generator: torch.Generator, device: str) -> Batch:
     """A batch of `batch_size` samples drawn uniformly (with replacement), each cut to one random size x size
     window shared by its CROPPED_KEYS tensors (maps, condition, mask stay aligned); the reference's keys whole.
     size 0 or at least the latent's edge: whole frames. Cut before the copy to float32, so a step touches only its
@@ -82,7 +80,9 @@ def draw_crops(
     out: Batch = {}
     for key, x in t.items():
         if key in CROPPED_KEYS:
-            windows = [x[i, :, y : y + size_y, x0 : x0 + size_x] for i, y, x0 in zip(index.tolist(), ys, xs)]
+            windows = [
+                x[i, :, y : y + size_y, x0 : x0 + size_x] for i, y, x0 in zip(index.tolist(), ys, xs, strict=True)
+            ]
             out[key] = torch.stack(windows).to(device).float()
         else:
             out[key] = x[index].to(device).float()
@@ -94,6 +94,8 @@ class DiffusionObjective(Objective):
     without, the maps themselves. The residual is noised at a random timestep and the main U-Net, reading the
     reference's features and the aligned condition, predicts the noise (or velocity). A `cond_dropout` fraction of
     samples sees a zeroed reference (the unconditional branch)."""
+
+    model: DualUNet
 
     def __init__(
         self,
@@ -123,7 +125,7 @@ class DiffusionObjective(Objective):
         x0 = batch["latents"]
         b = x0.shape[0]
         device = x0.device
-        config: DualUNetConfig = self.model.config
+        config = self.model.config
         t = torch.randint(config.schedule.num_train_timesteps, (b,), generator=generator).to(device)
         noise = torch.randn(x0.shape, generator=generator).to(device)
         drop = (torch.rand(b, generator=generator) < self.preset.cond_dropout).to(device).view(-1, 1, 1, 1)
@@ -152,8 +154,9 @@ class DiffusionObjective(Objective):
         px = self.preview_pixels
         for i in range(lat["latents"].shape[0]):
             one = {k: v[i : i + 1] for k, v in lat.items()}
+            h, w = one["latents"].shape[-2:]
             sampled = sample(
-                model, one["ref"], one["ref_mask"], tuple(one["latents"].shape[-2:]), settings,
+                model, one["ref"], one["ref_mask"], (int(h), int(w)), settings,
                 torch.Generator().manual_seed(i), concat_latent=one["cond"], concat_mask=one["cond_mask"],
             )  # fmt: skip
             cond = to_rgb_uint8(px["rectified"][i] * px["rectified_mask"][i])

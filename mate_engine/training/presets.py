@@ -1,48 +1,47 @@
-"""Training presets: a model preset paired with optimiser, batch, steps and resolution, per target.
+"""Training presets: a model layout paired with data, batch, resolution and the loop's settings, per target.
 
-`tiny` is sized for this project's 2-core CPU (each target in minutes to about an hour), `small` for one GPU,
-`paper` for the paper's recipe (supplement: AdamW at a fixed 6.4e-5, batch 32, about 400k iterations, 4 GPUs).
+`tiny` is sized for this project's 2-core CPU (each target in minutes to about an hour or two), `small` for one GPU,
+`paper` for the paper's recipe (supplement: AdamW at a fixed 6.4e-5, batch 32, about 400k iterations, 4 GPUs). The
+model layouts themselves live with their models (`dual_unet.preset_config`, `codec.codec_preset`, the depth net's
+widths); a preset names one.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
+from mate_engine.training.loop import LoopConfig
 from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
 
 Target = Literal["codec", "depth", "diffusion"]
 PresetName = Literal["tiny", "small", "paper"]
 TARGETS: tuple[str, ...] = ("codec", "depth", "diffusion")
 PRESET_NAMES: tuple[str, ...] = ("tiny", "small", "paper")
+LOOP_FIELDS = frozenset(f.name for f in fields(LoopConfig))
 
 
 @dataclass(frozen=True)
 class TrainPreset:
-    """Everything `mate train --target T --preset P` fixes; `--steps` overrides `steps`."""
+    """Everything `mate train --target T --preset P` fixes; `--steps`, `--lr` and the others override it."""
 
     target: str
     name: str
-    model_preset: str  # the model's own preset (DualUNet / codec layout); depth: a DepthNet width name
-    resolution: int  # pixel edge of the training crops (maps and images); latents are resolution / codec factor
+    model_preset: str  # the model's layout by name (dual_unet.preset_config / codec_preset / DepthNet widths)
+    resolution: int  # pixel edge of the training frames (maps and images); latents are resolution / codec factor
     batch_size: int  # per process (DDP multiplies it by the world size)
-    steps: int
-    lr: float
-    weight_decay: float = 0.01
-    warmup_steps: int = 100
-    grad_clip: float = 1.0
-    ema_decay: float = 0.999
+    loop: LoopConfig  # steps, learning rate, warm-up, EMA, clipping, bookkeeping; the seed is the run's
     cond_dropout: float = 0.1  # diffusion: fraction of samples trained with a zeroed reference (for guidance)
-    concat_reference: bool = False  # diffusion: also concatenate the condition latent to the main input
+    concat_reference: bool | None = None  # diffusion: override the layout's concat_reference (None: the layout's)
     codec: str = "trained"  # diffusion: "trained" (the `--target codec` autoencoder) or "space_to_depth" (lossless)
     latent_crop: int = 0  # diffusion: train on random crops of this many latent cells a side (0: whole frames)
     reference_resolution: int = 0  # diffusion: pixel edge of the reference's whole-frame condition (0: resolution)
-    residual_warp: ResidualWarp = NO_WARP  # diffusion: the bounded distortion added to each rectified condition
+    residual_warp: ResidualWarp = field(default=NO_WARP)  # diffusion: the bounded distortion of each condition
     predictor_weight: float = 1.0  # diffusion with a predictor: weight of its L1 loss beside the noise loss
-    model_overrides: dict[str, Any] = field(default_factory=dict)  # DualUNetConfig fields over the model preset
-    log_every: int = 10
-    save_every: int = 250
-    sample_every: int = 500
+
+    @property
+    def steps(self) -> int:
+        return self.loop.steps
 
     @property
     def reference_edge(self) -> int:
@@ -53,67 +52,75 @@ class TrainPreset:
         return asdict(self)
 
 
+def _loop(steps: int, lr: float, **settings: Any) -> LoopConfig:
+    """A preset's loop: the project's usual warm-up (100 steps) and sheet cadence (every 500) unless given."""
+    return LoopConfig(**{"steps": steps, "lr": lr, "warmup_steps": 100, "sample_every": 500, **settings})
+
+
 _PRESETS: dict[tuple[str, str], TrainPreset] = {
     # -- codec: the small autoencoder on material maps and photos ---------------------------------------------------
     # tiny: 32-pixel crops (the network is convolutional; the crop only bounds the context it learns from).
-    ("codec", "tiny"): TrainPreset("codec", "tiny", "tiny", 32, 16, 1000, 1e-3, warmup_steps=50, ema_decay=0.99),
-    ("codec", "small"): TrainPreset("codec", "small", "small", 128, 16, 20_000, 4e-4, ema_decay=0.999),
+    ("codec", "tiny"): TrainPreset(
+        target="codec", name="tiny", model_preset="tiny", resolution=32, batch_size=16,
+        loop=_loop(steps=1000, lr=1e-3, warmup_steps=50, ema_decay=0.99),
+    ),
+    ("codec", "small"): TrainPreset(
+        target="codec", name="small", model_preset="small", resolution=128, batch_size=16,
+        loop=_loop(steps=20_000, lr=4e-4, ema_decay=0.999),
+    ),
     # The paper preset uses the frozen SD v1.4 VAE: nothing to train (the command refuses it).
-    ("codec", "paper"): TrainPreset("codec", "paper", "paper", 256, 8, 0, 0.0),
+    ("codec", "paper"): TrainPreset(
+        target="codec", name="paper", model_preset="paper", resolution=256, batch_size=8, loop=_loop(steps=0, lr=0.0)
+    ),
     # -- depth: the built-in relative-depth network ------------------------------------------------------------------
-    ("depth", "tiny"): TrainPreset("depth", "tiny", "tiny", 64, 8, 1000, 1e-3, warmup_steps=50, ema_decay=0.99),
-    ("depth", "small"): TrainPreset("depth", "small", "small", 256, 16, 30_000, 3e-4),
-    ("depth", "paper"): TrainPreset("depth", "paper", "small", 384, 32, 100_000, 2e-4),
+    ("depth", "tiny"): TrainPreset(
+        target="depth", name="tiny", model_preset="tiny", resolution=64, batch_size=8,
+        loop=_loop(steps=1000, lr=1e-3, warmup_steps=50, ema_decay=0.99),
+    ),
+    ("depth", "small"): TrainPreset(
+        target="depth", name="small", model_preset="small", resolution=256, batch_size=16,
+        loop=_loop(steps=30_000, lr=3e-4),
+    ),
+    ("depth", "paper"): TrainPreset(
+        target="depth", name="paper", model_preset="small", resolution=384, batch_size=32,
+        loop=_loop(steps=100_000, lr=2e-4),
+    ),
     # -- diffusion: the dual-branch denoiser --------------------------------------------------------------------------
-    # tiny, sized for this 2-core CPU (docs/TRAINING.md, "The tiny diffusion recipe, and why"):
+    # tiny, sized for this 2-core CPU (docs/TRAINING.md, "The tiny diffusion recipe, and why"): the "cpu" layout
+    # (space-to-depth latents, predict-and-refine, see dual_unet.preset_config) on
     # - the lossless space-to-depth codec (4x, 48 channels a map): the CPU-trained autoencoder blurs held-out maps
     #   more than the baselines' own error;
-    # - predict-and-refine: a deterministic U-Net maps the aligned condition to the maps, the dual U-Net samples the
-    #   residual; the condition (and the prediction) are concatenated to the main input, the reference U-Net reads
-    #   the whole photo at 128 px and injects its features as in the paper;
-    # - conditions rectified by the render's exact metric depth plus a bounded residual warp (1.5% corners, 0.5%
-    #   bends), so the photo's layout is the maps' layout;
-    # - trained at the scale of inference: 512 px frames (the default output size), 96 px crops (24x24 latents);
-    # - a 64-wide first level (it emits 4 x 48 channels) with the skip preconditioning, the DDPM linear schedule.
+    # - conditions rectified by the render's exact metric depth plus a bounded residual warp (0.5% corners, 0.25%
+    #   bends: a few pixels at 512, what a good plane estimate leaves), so the photo's layout is the maps' layout
+    #   (a deterministic predictor can only hedge against a warp it cannot see, by blurring);
+    # - the scale of inference: 512 px frames (the default output size), 96 px crops (24x24 latents); the reference
+    #   U-Net reads the whole photo at 128 px, as at inference.
     ("diffusion", "tiny"): TrainPreset(
-        "diffusion",
-        "tiny",
-        "tiny",
-        512,
-        8,
-        10_000,
-        4e-4,
-        warmup_steps=200,
-        ema_decay=0.999,
-        concat_reference=True,
-        codec="space_to_depth",
-        latent_crop=24,
-        reference_resolution=128,
-        residual_warp=ResidualWarp(corner_fraction=0.015, bend_fraction=0.005),
-        model_overrides={
-            "block_out_channels": (64, 64, 64),
-            "predictor_channels": (64, 128, 128),
-            # The first level (64) is narrower than the input, so the U-Net cannot copy noise through: the skip term
-            # does (DualUNet.precondition). A small data_std leans it toward predicting the clean residual, so
-            # little noise leaks into samples (at most data_std / 2).
-            "skip_connection": True,
-            "data_std": 0.1,
-            "schedule": {"beta_schedule": "linear", "beta_start": 0.0001, "beta_end": 0.02},
-        },
-        save_every=250,
-        sample_every=1000,
+        target="diffusion", name="tiny", model_preset="cpu", resolution=512, batch_size=8,
+        loop=_loop(steps=10_000, lr=4e-4, warmup_steps=200, ema_decay=0.999, sample_every=1000),
+        codec="space_to_depth", latent_crop=24, reference_resolution=128,
+        residual_warp=ResidualWarp(corner_fraction=0.005, bend_fraction=0.0025),
     ),
-    ("diffusion", "small"): TrainPreset("diffusion", "small", "small", 256, 16, 100_000, 1e-4, sample_every=2000),
+    ("diffusion", "small"): TrainPreset(
+        target="diffusion", name="small", model_preset="small", resolution=256, batch_size=16,
+        loop=_loop(steps=100_000, lr=1e-4, sample_every=2000),
+    ),
     ("diffusion", "paper"): TrainPreset(
-        "diffusion", "paper", "paper", 512, 32, 400_000, 6.4e-5, warmup_steps=0, ema_decay=0.9999, sample_every=5000
+        target="diffusion", name="paper", model_preset="paper", resolution=512, batch_size=32,
+        loop=_loop(steps=400_000, lr=6.4e-5, warmup_steps=0, ema_decay=0.9999, sample_every=5000),
     ),
-}
+}  # fmt: skip
 
 
 def get_preset(target: str, name: str, **overrides: Any) -> TrainPreset:
-    """The preset of `target` named `name`, with fields replaced by `overrides` (None values are ignored)."""
+    """The preset of `target` named `name`, with fields replaced by `overrides` (None values are ignored); the
+    loop's fields (steps, lr, warmup_steps, ...) are accepted by name too."""
     key = (target, name)
     if key not in _PRESETS:
         raise ValueError(f"no preset {name!r} for target {target!r}; choose one of {PRESET_NAMES}")
     changes = {k: v for k, v in overrides.items() if v is not None}
-    return replace(_PRESETS[key], **changes)
+    preset = _PRESETS[key]
+    loop_changes = {k: changes.pop(k) for k in list(changes) if k in LOOP_FIELDS}
+    if loop_changes:
+        changes["loop"] = replace(preset.loop, **loop_changes)
+    return replace(preset, **changes)

@@ -41,9 +41,7 @@ class ResidualWarp:
             axis += np.clip(field, -1, 1) * self.bend_fraction * edge
         return map_x.astype(np.float32), map_y.astype(np.float32)
 
-    def apply(
-        self, image: np.ndarray, mask: np.ndarray, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def apply(self, image: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """The warped HxWx3 image (float32) and HxW bool mask; what falls outside the input is masked out."""
         map_x, map_y = self.displacement(mask.shape, rng)
         warped = cv2.remap(image.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)

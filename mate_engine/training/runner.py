@@ -11,6 +11,7 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +19,8 @@ import numpy as np
 import torch
 
 from mate_engine.errors import InputError
-from mate_engine.runtime import flush_denormals
 from mate_engine.pipeline import letterbox_square
+from mate_engine.runtime import flush_denormals
 from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
 from mate_engine.training.loop import LoopConfig, Objective, has_state, train
@@ -35,18 +36,8 @@ Rectifier = Callable[
 
 
 def loop_config(preset: TrainPreset, seed: int) -> LoopConfig:
-    return LoopConfig(
-        steps=preset.steps,
-        lr=preset.lr,
-        weight_decay=preset.weight_decay,
-        warmup_steps=preset.warmup_steps,
-        grad_clip=preset.grad_clip,
-        ema_decay=preset.ema_decay,
-        seed=seed,
-        log_every=preset.log_every,
-        save_every=preset.save_every,
-        sample_every=preset.sample_every,
-    )
+    """The preset's loop with the run's seed."""
+    return replace(preset.loop, seed=seed)
 
 
 def data_identity(data: str) -> str:
@@ -181,19 +172,18 @@ def depth_objective(
     return DepthObjective(bank, preset)
 
 
-def codec_pool(
-    data: str, resolution: int, seed: int, materials: str | None, hdri: str | None, extra_materials: str | None
-) -> torch.Tensor:
-    """Nx3xHxW in [-1, 1]: the synth samples' maps and masked photos, plus crops of real material folders."""
+def codec_pool(data: str, resolution: int, seed: int, materials: str | None, hdri: str | None) -> torch.Tensor:
+    """Nx3xHxW in [-1, 1]: the synth samples' maps and masked photos, plus crops of the `materials` folders (the
+    real maps themselves, besides their renders)."""
     from mate_engine.training.codec_objective import CODEC_KEYS, codec_images
     from mate_engine.training.data import material_folder_bank
 
     size = max(resolution * 2, 128)
     pools = [codec_images(load_bank(data, size, CODEC_KEYS, seed=seed, materials=materials, hdri=hdri))]
-    if extra_materials:
-        pools.append(codec_images(material_folder_bank(extra_materials, size)))
+    if materials:
+        pools.append(codec_images(material_folder_bank(materials, size)))
         # And at twice the detail: each material at 2S, cut into four SxS tiles.
-        fine = codec_images(material_folder_bank(extra_materials, 2 * size))  # Nx3x2Sx2S
+        fine = codec_images(material_folder_bank(materials, 2 * size))  # Nx3x2Sx2S
         pools.append(torch.cat([fine[..., y : y + size, x : x + size] for y in (0, size) for x in (0, size)]))
     return torch.cat(pools)
 
@@ -210,7 +200,7 @@ def codec_objective(
     key = _cache_key(data=data_identity(data), res=preset.resolution, m=materials, h=hdri, s=seed)
     bank = cached_bank(
         run, "codec", key,
-        lambda: TensorBank({"pool": codec_pool(data, preset.resolution, seed, materials, hdri, materials)}),
+        lambda: TensorBank({"pool": codec_pool(data, preset.resolution, seed, materials, hdri)}),
     )  # fmt: skip
     return CodecObjective(bank.tensors["pool"], preset)
 
@@ -228,11 +218,10 @@ def diffusion_objective(
     from mate_engine.training.diffusion_objective import DiffusionObjective
 
     codec, reference, codec_id = diffusion_codec(codec_dir, preset)
-    config = preset_config(
-        preset.model_preset,  # type: ignore[arg-type]
-        **{**preset.model_overrides, "latent_channels": codec.latent_channels},
-        concat_reference=preset.concat_reference,
-    )
+    layout: dict[str, Any] = {"latent_channels": codec.latent_channels}
+    if preset.concat_reference is not None:
+        layout["concat_reference"] = preset.concat_reference
+    config = preset_config(preset.model_preset, **layout)  # type: ignore[arg-type]
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
     rectify = aligned_rectifier(preset.residual_warp)
     key = _cache_key(

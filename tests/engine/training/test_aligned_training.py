@@ -71,10 +71,7 @@ def memorised(tmp_path_factory: pytest.TempPathFactory) -> tuple[DiffusionObject
         warmup_steps=20, lr=2e-3, cond_dropout=0.0,
     )  # fmt: skip
     pixels = diffusion_pixels(dataset, list(range(16)), size, aligned_rectifier(NO_WARP))
-    layout = {"block_out_channels": (32, 32), "predictor_channels": (64, 64), "norm_num_groups": 8}
-    config = preset_config(
-        "tiny", **{**preset.model_overrides, **layout, "latent_channels": 48}, concat_reference=True
-    )
+    config = preset_config("cpu", block_out_channels=(32, 32), predictor_channels=(64, 64))
     objective = DiffusionObjective(encode_bank(codec, pixels, size), preset, config, codec, pixels, codec.reference())
     run = tmp_path_factory.mktemp("memorise")
     train(objective, LoopConfig(steps=250, lr=2e-3, warmup_steps=20, ema_decay=0.9, log_every=50), run, progress=False)

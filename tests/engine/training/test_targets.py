@@ -155,9 +155,7 @@ def test_the_tiny_preset_as_shipped_lowers_its_loss(planes: TensorBank) -> None:
         {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
     )
     latents = encode_bank(codec, pixels, reference_edge=32)
-    config = preset_config(
-        "tiny", **{**preset.model_overrides, "latent_channels": 48}, concat_reference=preset.concat_reference
-    )
+    config = preset_config(preset.model_preset)  # type: ignore[arg-type]
     assert config.skip_connection and config.schedule.beta_schedule == "linear" and config.has_predictor
     torch.manual_seed(0)
     objective = DiffusionObjective(latents, preset, config, codec, pixels, reference)
