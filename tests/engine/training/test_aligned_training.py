@@ -16,11 +16,14 @@ from mate_engine.models.codec import SpaceToDepthCodec, decode_maps
 from mate_engine.models.dual_unet import preset_config
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.synth.dataset import RenderedDataset
+from mate_engine.training.data import TensorBank
 from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
 from mate_engine.training.loop import LoopConfig, train
 from mate_engine.training.presets import get_preset
 from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
-from mate_engine.training.runner import aligned_rectifier, diffusion_pixels, rectified_condition, sample_generator
+from mate_engine.training.runner import aligned_rectifier, rectified_condition, sample_generator
+
+MEMORISE_STEPS = 300
 
 
 def blurred_ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray, sigma: float = 2.0) -> float:
@@ -61,21 +64,34 @@ def test_training_conditions_line_up_with_their_targets() -> None:
 
 @pytest.fixture(scope="module")
 def memorised(tmp_path_factory: pytest.TempPathFactory) -> tuple[DiffusionObjective, Path]:
-    """A small predict-and-refine model trained on 16 rendered samples (48 px, whole frames)."""
+    """A small predict-and-refine model of the shipped layout trained on 16 samples (32 px, whole frames) of
+    textured planes (tests/engine/training/conftest.py) photographed under a low light."""
+    from tests.engine.training.conftest import textured_planes
+
     torch.manual_seed(0)
-    size = 48
-    dataset = RenderedDataset(size=size, seed=5, length=16)
+    planes = textured_planes(16, 32, seed=4).tensors
+    # The photo: the albedo lit by a low sun over the relief (Lambert on the true normals) at a dim exposure, so
+    # the photo itself is far from its albedo and the model has to learn the de-lighting.
+    light = torch.nn.functional.normalize(torch.tensor([0.8, 0.3, 0.5]), dim=0).view(1, 3, 1, 1)
+    shading = (planes["normal"] * light).sum(1, keepdim=True).clamp_min(0)
+    photo = (planes["albedo"] * (0.15 + 0.85 * shading) * 0.8).clamp(0, 1)
+    pixels = TensorBank({**planes, "rectified": photo, "rectified_mask": planes["mask"]})
     codec = SpaceToDepthCodec(4)
     preset = get_preset(
-        "diffusion", "tiny", resolution=size, reference_resolution=size, batch_size=16, latent_crop=0,
-        warmup_steps=20, lr=2e-3, cond_dropout=0.0,
-    )  # fmt: skip
-    pixels = diffusion_pixels(dataset, list(range(16)), size, aligned_rectifier(NO_WARP))
-    config = preset_config("cpu", block_out_channels=(32, 32), predictor_channels=(64, 64))
-    objective = DiffusionObjective(encode_bank(codec, pixels, size), preset, config, codec, pixels, codec.reference())
+        "diffusion", "tiny", resolution=32, reference_resolution=32, batch_size=16, latent_crop=0, cond_dropout=0.0
+    )
+    config = preset_config("cpu", block_out_channels=(32, 32), predictor_channels=(32, 64))
+    objective = DiffusionObjective(encode_bank(codec, pixels, 32), preset, config, codec, pixels, codec.reference())
     run = tmp_path_factory.mktemp("memorise")
-    train(objective, LoopConfig(steps=250, lr=2e-3, warmup_steps=20, ema_decay=0.9, log_every=50), run, progress=False)
+    loop = LoopConfig(steps=MEMORISE_STEPS, lr=2e-3, warmup_steps=20, ema_decay=0.9, log_every=50)
+    train(objective, loop, run, progress=False)
     return objective, run
+
+
+def objective_photo(objective: DiffusionObjective, i: int) -> np.ndarray:
+    """Sample i's condition (the masked photo) decoded from the bank, HxWx3 in [0, 1]."""
+    condition = objective.codec.decode(objective.latents.take(torch.tensor([i]))["cond"])
+    return ((condition[0].permute(1, 2, 0) + 1) / 2).clamp(0, 1).numpy()
 
 
 def test_a_model_trained_on_16_samples_reproduces_their_albedo(memorised: tuple[DiffusionObjective, Path]) -> None:
@@ -84,7 +100,8 @@ def test_a_model_trained_on_16_samples_reproduces_their_albedo(memorised: tuple[
     objective, run = memorised
     model, _ = checkpoint.load_diffusion_model(run / "checkpoint")  # the exported EMA, as inference loads it
     bank = objective.latents.take(torch.arange(16))
-    scores = []
+    scores: list[float] = []
+    identity: list[float] = []
     for i in range(16):
         latents = sample(
             model, bank["ref"][i : i + 1], bank["ref_mask"][i : i + 1], tuple(bank["latents"].shape[-2:]),
@@ -94,4 +111,8 @@ def test_a_model_trained_on_16_samples_reproduces_their_albedo(memorised: tuple[
         albedo = decode_maps(objective.codec, latents).albedo[0].permute(1, 2, 0).numpy()
         true_albedo = decode_maps(objective.codec, bank["latents"][i : i + 1]).albedo[0].permute(1, 2, 0).numpy()
         scores.append(ssim(albedo, true_albedo))
+        identity.append(ssim(objective_photo(objective, i), true_albedo))
+    # The photo itself (the identity baseline) is far from its albedo: the model learned the de-lighting.
+    print(f"albedo SSIM: model {np.mean(scores):.3f}, the photo itself {np.mean(identity):.3f}")
+    assert float(np.mean(identity)) < 0.7, identity
     assert float(np.mean(scores)) >= 0.8, scores

@@ -1,0 +1,50 @@
+"""Copy a trained checkpoint into the package's shipped weights, optionally in half precision.
+
+    .venv/bin/python scripts/ship_weights.py runs/refine512/checkpoint mate_engine/weights/diffusion --half \\
+        --card docs/cards/diffusion.md
+
+Half precision halves the file (the shipped weights must stay under 40 MB together); the models load it into their
+own dtype, so inference is unchanged apart from rounding of the weights (about 1e-3 relative). `--card` appends a
+Markdown file (how it was trained and evaluated, with the commands) to the generated model card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from mate_engine.checkpoint import read_checkpoint, write_checkpoint
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("source", type=Path)
+    parser.add_argument("destination", type=Path)
+    parser.add_argument("--half", action="store_true", help="store floating-point weights as float16")
+    parser.add_argument("--card", type=Path, default=None, help="Markdown appended to the model card")
+    args = parser.parse_args()
+    info, weights = read_checkpoint(args.source)
+    if args.half:
+        weights = {k: v.half() if v.is_floating_point() else v for k, v in weights.items()}
+    config = dict(info.config)
+    extra = {k: v for k, v in config.items() if k not in {"format", "kind", "name", "version", "weights", "sha256",
+                                                           "created", "model"}}  # fmt: skip
+    extra["weights_dtype"] = "float16" if args.half else "float32"
+    card = args.card.read_text() if args.card else None
+    tmp = args.destination.with_name(args.destination.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    write_checkpoint(
+        tmp, kind=info.kind, name=info.name, version=info.version, weights=weights, model_config=config["model"],
+        extra=extra, card=card,
+    )  # fmt: skip
+    for side_file in ("scheduler_config.json",):
+        if (args.source / side_file).is_file():
+            shutil.copy2(args.source / side_file, tmp / side_file)
+    shutil.rmtree(args.destination, ignore_errors=True)
+    tmp.rename(args.destination)
+    print(f"{args.destination}: {sum(p.stat().st_size for p in args.destination.iterdir()) / 2**20:.1f} MB")
+
+
+if __name__ == "__main__":
+    main()
