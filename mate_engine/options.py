@@ -40,6 +40,10 @@ SIZE_MAX = 4096  # output edge in pixels
 STEPS_MIN, STEPS_MAX = 1, 1000
 SEED_MIN, SEED_MAX = 0, 2**63 - 1  # torch.Generator.manual_seed takes any of these
 GUIDANCE_MIN, GUIDANCE_MAX = 0.0, 30.0  # classifier-free guidance; 1 = none (no unconditional pass)
+# How much of the diffusion schedule refines the model's deterministic prediction (SDEdit-style): 1 = sample the
+# residual from pure noise, 0 = the prediction alone. The default is the value `mate eval` measured best on the
+# structure measures (docs/TRAINING.md, "Refinement strength").
+STRENGTH_MIN, STRENGTH_MAX = 0.0, 1.0
 D_SHIFT_MIN, D_SHIFT_MAX = 0.0, 100.0  # depth shift on [0, 1] depth, or "auto"
 REFERENCE_SIZE_MIN, REFERENCE_SIZE_MAX = 16, 2048  # engine-only: the condition image's longest edge
 # Export options: how the zip stores and a viewer shows the maps (the maps themselves do not change).
@@ -57,6 +61,7 @@ DEFAULTS: dict[str, Any] = {
     "tileable": True,
     "normal_convention": "opengl",
     "guidance": 1.0,
+    "strength": 0.0,
     "scheduler": "ddim",
     "rectify": "auto",
     "depth_mode": "relative",
@@ -101,6 +106,12 @@ def describe(model_multiple: int = 1) -> dict[str, Any]:
             "default": DEFAULTS["guidance"],
             "minimum": GUIDANCE_MIN,
             "maximum": GUIDANCE_MAX,
+        },
+        "strength": {
+            "type": "number",
+            "default": DEFAULTS["strength"],
+            "minimum": STRENGTH_MIN,
+            "maximum": STRENGTH_MAX,
         },
         "scheduler": {"type": "string", "default": DEFAULTS["scheduler"], "choices": list(SCHEDULERS)},
         "rectify": {"type": "string", "default": DEFAULTS["rectify"], "choices": list(RECTIFY_MODES)},
@@ -182,6 +193,8 @@ def check_options(options: Mapping[str, Any], *, model_multiple: int = 1) -> Non
             raise InputError(
                 f"{guidance!r} is out of range; use {GUIDANCE_MIN:g} to {GUIDANCE_MAX:g} (1 = none)", "guidance"
             )
+    if "strength" in options:
+        _number("strength", get("strength"), STRENGTH_MIN, STRENGTH_MAX, " (1 = from pure noise, 0 = no diffusion)")
     if "scheduler" in options:
         _choice("scheduler", get("scheduler"), SCHEDULERS)
     if "rectify" in options:

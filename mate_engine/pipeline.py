@@ -54,6 +54,7 @@ class ExtractOptions:
     tileable: bool = DEFAULTS["tileable"]
     normal_convention: NormalConvention = DEFAULTS["normal_convention"]
     guidance: float = DEFAULTS["guidance"]  # classifier-free guidance scale; 1 = no unconditional pass
+    strength: float = DEFAULTS["strength"]  # share of the schedule that refines the prediction (options.py)
     scheduler: Scheduler = DEFAULTS["scheduler"]  # each implemented by mate_engine.sampling.sampler.SCHEDULERS
     reference_size: int | None = None  # condition image's longest edge in pixels; None: the checkpoint's
     window: int | None = 512  # outputs larger than this (pixels) are denoised and decoded in overlapping windows
@@ -212,6 +213,7 @@ class ExtractionPipeline:
             guidance=float(options.guidance),
             tileable=options.tileable,
             window=window,
+            strength=float(options.strength),
             overlap=overlap,
         )
 
@@ -278,6 +280,7 @@ class ExtractionPipeline:
                         "engine": "diffusion",
                         "scheduler": options.scheduler,
                         "guidance": float(options.guidance),
+                        "strength": float(options.strength),
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,

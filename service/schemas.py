@@ -103,6 +103,12 @@ class ExtractionOptions(BaseModel):
         description="Classifier-free guidance scale; 1 = none.",
         json_schema_extra=_bounds(options.GUIDANCE_MIN, options.GUIDANCE_MAX),
     )
+    strength: float = Field(
+        default=options.DEFAULTS["strength"],
+        description="How much the diffusion refines the model's prediction: 1 = from pure noise, 0 = the prediction "
+        "alone.",
+        json_schema_extra=_bounds(options.STRENGTH_MIN, options.STRENGTH_MAX),
+    )
     scheduler: Scheduler = Field(default=options.DEFAULTS["scheduler"], description="The diffusion sampler.")
     normal_bits: int = Field(
         default=options.DEFAULTS["normal_bits"],

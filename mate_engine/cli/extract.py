@@ -103,6 +103,13 @@ def output_zip(path: str) -> str:
     show_default=True,
     help="Classifier-free guidance, 0 to 30 (1: none).",
 )
+@click.option(
+    "--strength",
+    type=float,
+    default=DEFAULTS["strength"],
+    show_default=True,
+    help="How much the diffusion refines the model's prediction, 0 to 1 (1: from pure noise; 0: the prediction alone).",
+)
 @click.option("--scheduler", default=DEFAULTS["scheduler"], show_default=True, help=", ".join(SCHEDULERS) + ".")
 @click.option(
     "--codec",
@@ -135,6 +142,7 @@ def extract_command(
     device: str,
     engine: str,
     guidance: float,
+    strength: float,
     scheduler: str,
     codec: str | None,
     depth_model: str | None,
@@ -146,7 +154,8 @@ def extract_command(
 
     out_path = output_zip(output)
     options = {"engine": engine, "size": size, "steps": steps, "seed": seed, "tileable": tileable,
-               "normal_convention": normal_convention, "guidance": guidance, "scheduler": scheduler}  # fmt: skip
+               "normal_convention": normal_convention, "guidance": guidance, "strength": strength,
+               "scheduler": scheduler}  # fmt: skip
     check_options(options)  # the contract, before any work (the pipeline adds its model's granularity once loaded)
     check_export_options(normal_bits, normal_strength, height_scale)  # before minutes of work, not after
     image_sha256 = hashlib.sha256(Path(image).read_bytes()).hexdigest() if Path(image).is_file() else ""

@@ -72,6 +72,10 @@ class SamplerSettings:
     window: int | None = None  # latent window edge for windowed denoising; None: the whole latent at once
     overlap: int = 8  # latent cells shared by neighbouring windows (blended with a ramp)
     eta: float = 0.0  # DDIM's stochasticity (0: deterministic)
+    # How much of the schedule the loop runs, SDEdit-style (Meng et al. 2022): the last `strength` of the steps,
+    # from a zero latent (the residual's prior mean with a predictor) noised to that level. 1: from pure noise;
+    # 0: no diffusion at all (the predictor's maps alone).
+    strength: float = 1.0
 
 
 def _step_kwargs(scheduler: Any, generator: torch.Generator, eta: float) -> dict[str, Any]:
@@ -138,6 +142,8 @@ def sample(
     scheduler = make_scheduler(settings.scheduler, model.config.schedule)
     scheduler.set_timesteps(settings.steps, device=device)
     step_kwargs = _step_kwargs(scheduler, generator, settings.eta)
+    if not 0.0 <= settings.strength <= 1.0:
+        raise ValueError(f"strength {settings.strength} is not in [0, 1]")
 
     def reference_features(t: torch.Tensor | None) -> ReferenceFeatures:
         """The conditional features, joined by the unconditional ones (a zeroed reference) when guiding."""
@@ -168,8 +174,18 @@ def sample(
             aligned = torch.cat([aligned, blank])
 
     noise = torch.randn((1, model.config.map_channels, h, w), generator=generator, device=generator.device)
-    latents = noise.to(device=device, dtype=torch.float32) * scheduler.init_noise_sigma
+    noise = noise.to(device=device, dtype=torch.float32)
     timesteps = scheduler.timesteps
+    if settings.strength < 1.0:
+        timesteps = timesteps[len(timesteps) - round(len(timesteps) * settings.strength) :]
+    if len(timesteps) == len(scheduler.timesteps):
+        latents = noise * scheduler.init_noise_sigma
+    elif len(timesteps):
+        if hasattr(scheduler, "set_begin_index"):  # samplers that keep a step index start from the first one run
+            scheduler.set_begin_index(len(scheduler.timesteps) - len(timesteps))
+        latents = scheduler.add_noise(torch.zeros_like(noise), noise, timesteps[:1])
+    else:
+        latents = torch.zeros_like(noise)
     with circular_padding(model.main, circular):
         for i, t in enumerate(timesteps):
             if should_cancel is not None and should_cancel():

@@ -139,6 +139,7 @@ def _extract(
         tileable=options.tileable,
         normal_convention=options.normal_convention,
         guidance=options.guidance,
+        strength=options.strength,
         scheduler=options.scheduler,
     )
     # The hash of the uploaded file's bytes (the gateway's, of the stored file), as `mate extract` records the file's.

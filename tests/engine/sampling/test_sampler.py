@@ -175,3 +175,31 @@ def test_tileable_sampling_has_no_wrap_seam(fitted: DualUNet) -> None:
     assert tile_latent <= 1.1 and tile_pixels <= 1.1
     assert plain_latent >= 1.3 and plain_pixels >= 1.5
     assert roll_latent < plain_latent  # noise rolling alone already moves toward seamless
+
+
+def test_strength_zero_is_the_prediction_and_partial_strength_runs_the_last_steps() -> None:
+    torch.manual_seed(0)
+    model = tiny(concat_reference=True, predictor_channels=(16, 32))
+    reference, condition, mask = torch.randn(1, 4, 8, 8), torch.randn(1, 4, 16, 16), torch.ones(1, 1, 16, 16)
+    with torch.no_grad():
+        prediction = model.predict(condition, mask)
+
+    def run(strength: float) -> tuple[torch.Tensor, int]:
+        calls = []
+        out = sample(
+            model, reference, None, (16, 16), SamplerSettings(steps=10, tileable=False, strength=strength),
+            torch.Generator().manual_seed(1), on_step=lambda i, n: calls.append(n),
+            concat_latent=condition, concat_mask=mask,
+        )  # fmt: skip
+        return out, len(calls)
+
+    alone, steps_run = run(0.0)
+    assert steps_run == 0 and torch.allclose(alone, prediction, atol=1e-6)  # no diffusion: the prediction itself
+    partial, steps_run = run(0.3)
+    assert steps_run == 3 and not torch.allclose(partial, prediction)
+    full, steps_run = run(1.0)
+    assert steps_run == 10
+    # Starting lower in the schedule leaves the result nearer the prediction than sampling from pure noise.
+    assert (partial - prediction).abs().mean() < (full - prediction).abs().mean()
+    with pytest.raises(ValueError, match="strength"):
+        run(1.5)
