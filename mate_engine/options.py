@@ -41,8 +41,9 @@ STEPS_MIN, STEPS_MAX = 1, 1000
 SEED_MIN, SEED_MAX = 0, 2**63 - 1  # torch.Generator.manual_seed takes any of these
 GUIDANCE_MIN, GUIDANCE_MAX = 0.0, 30.0  # classifier-free guidance; 1 = none (no unconditional pass)
 # How much of the diffusion schedule refines the model's deterministic prediction (SDEdit-style): 1 = sample the
-# residual from pure noise, 0 = the prediction alone. The default is the value `mate eval` measured best on the
-# structure measures (docs/TRAINING.md, "Refinement strength").
+# residual from pure noise, 0 = the prediction alone; a model without a predictor always samples from pure noise.
+# The default is the value `mate eval` measured best on the structure measures (docs/TRAINING.md, "Refinement
+# strength").
 STRENGTH_MIN, STRENGTH_MAX = 0.0, 1.0
 D_SHIFT_MIN, D_SHIFT_MAX = 0.0, 100.0  # depth shift on [0, 1] depth, or "auto"
 REFERENCE_SIZE_MIN, REFERENCE_SIZE_MAX = 16, 2048  # engine-only: the condition image's longest edge

@@ -205,6 +205,11 @@ class ExtractionPipeline:
         window = max(align, options.window // int(self.codec.downsample_factor) // align * align)
         return window, max(align, window // 8 // align * align)
 
+    def strength(self, options: ExtractOptions) -> float:
+        """The share of the schedule run: the option's with a predictor to refine; without one the maps themselves
+        are sampled, from pure noise (1)."""
+        return float(options.strength) if self.model.config.has_predictor else 1.0
+
     def sampler_settings(self, options: ExtractOptions) -> SamplerSettings:
         window, overlap = self.latent_window(options)
         return SamplerSettings(
@@ -213,7 +218,7 @@ class ExtractionPipeline:
             guidance=float(options.guidance),
             tileable=options.tileable,
             window=window,
-            strength=float(options.strength),
+            strength=self.strength(options),
             overlap=overlap,
         )
 
@@ -280,7 +285,7 @@ class ExtractionPipeline:
                         "engine": "diffusion",
                         "scheduler": options.scheduler,
                         "guidance": float(options.guidance),
-                        "strength": float(options.strength),
+                        "strength": self.strength(options),
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,

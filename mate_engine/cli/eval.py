@@ -30,6 +30,10 @@ from mate_engine.cli.common import handles_input_errors
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Diffusion steps (default: the pipeline's).")
 @click.option("--size", type=click.IntRange(min=16), default=None, help="Output size (default: the pipeline's).")
 @click.option(
+    "--strength", type=click.FloatRange(0, 1), default=None,
+    help="Diffusion refinement strength (default: the pipeline's; see mate extract --strength).",
+)  # fmt: skip
+@click.option(
     "--depth-model", default="builtin", show_default=True,
     help="Depth provider for rectification: builtin, a transformers folder, or none.",
 )  # fmt: skip
@@ -55,6 +59,7 @@ def eval_command(
     limit: int | None,
     steps: int | None,
     size: int | None,
+    strength: float | None,
     depth_model: str,
     geometry: str,
     sheet_out: str | None,
@@ -75,7 +80,7 @@ def eval_command(
             f"{data!r} holds no samples with real materials under HDRI files (add --all-samples to use all)", "data"
         )
     provider = load_depth_provider(depth_model)
-    engines = default_engines(engine, checkpoint, steps, size, samples, provider)
+    engines = default_engines(engine, checkpoint, steps, size, samples, provider, strength)
     report = evaluate(
         samples, engines, provider, geometry="exact" if geometry == "exact" else "default",
         sheet_rows=sheet_rows if sheet_out else 0,

@@ -171,6 +171,7 @@ def diffusion_engine(
     size: int | None,
     depth_provider: DepthProvider | None = None,
     device: str = "cpu",
+    strength: float | None = None,
 ) -> Engine:
     """The full pipeline on the request a user would give (the default geometry path uses `depth_provider`)."""
     from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
@@ -181,6 +182,8 @@ def diffusion_engine(
         options.steps = steps
     if size is not None:
         options.size = size
+    if strength is not None:
+        options.strength = strength
 
     def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
         return pipeline.run(request, options).maps
@@ -393,11 +396,12 @@ def default_engines(
     size: int | None,
     samples: Sequence[EvalSample] = (),
     depth_provider: DepthProvider | None = None,
+    strength: float | None = None,
 ) -> dict[str, Engine]:
     """The engine asked for, always beside both baselines and, with `samples`, the two references."""
     engines: dict[str, Engine] = {}
     if engine == "diffusion":
-        engines["diffusion"] = diffusion_engine(checkpoint, steps, size, depth_provider)
+        engines["diffusion"] = diffusion_engine(checkpoint, steps, size, depth_provider, strength=strength)
     engines["classical"] = baseline_engine(classical_maps)
     engines["identity"] = baseline_engine(identity_maps)
     if samples:
