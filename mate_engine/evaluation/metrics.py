@@ -34,6 +34,7 @@ SPECTRUM_BINS = 32
 SPECTRUM_FLOOR = 1e-8
 NCC_SIGMA = 2.0  # pixels: the blur forgives sub-pixel and one-pixel misregistration, not misplaced structure
 NORMAL_NCC_CHANNELS = (0, 1)  # X and Y of the normal
+NCC_FLAT = 1e-5  # a channel whose spread is below this (about 1/400 of an 8-bit level) counts as flat
 
 
 def map_channels(maps: MaterialMaps, name: str) -> np.ndarray:
@@ -127,16 +128,18 @@ def normal_angular_error(pred: np.ndarray, true: np.ndarray) -> float:
 
 
 def structure_ncc(pred: np.ndarray, true: np.ndarray, channels: tuple[int, ...] | None = None) -> float:
-    """Blurred zero-lag NCC of two HxWxC maps, averaged over `channels` (None: all). A channel with no variance
-    in either map scores 0 (nothing in it can correlate)."""
+    """Blurred zero-lag NCC of two HxWxC maps, averaged over `channels` (None: all). A channel flat in either map
+    scores 0 (nothing in it can correlate)."""
     _check_pair(pred, true)
     values = []
     for c in channels if channels is not None else range(pred.shape[2]):
         x = gaussian_filter(pred[..., c].astype(np.float64), NCC_SIGMA)
         y = gaussian_filter(true[..., c].astype(np.float64), NCC_SIGMA)
         x, y = x - x.mean(), y - y.mean()
-        denominator = float(np.sqrt((x * x).sum() * (y * y).sum()))
-        values.append(float((x * y).sum()) / denominator if denominator > 1e-12 else 0.0)
+        if x.std() < NCC_FLAT or y.std() < NCC_FLAT:  # a flat map (up to resampling round-off) has no structure
+            values.append(0.0)
+            continue
+        values.append(float((x * y).sum()) / float(np.sqrt((x * x).sum() * (y * y).sum())))
     return float(np.mean(values))
 
 

@@ -11,6 +11,7 @@ from mate_engine.evaluation.metrics import (
     spectrum_distance,
     ssim,
     stats_distance,
+    structure_ncc,
 )
 from mate_engine.maps import MaterialMaps, normal_from_height
 
@@ -79,3 +80,24 @@ def test_compare_resizes_prediction_to_truth() -> None:
     scores = compare_maps(pred, truth)
     assert set(scores) == {"albedo", "normal", "roughness", "height"}
     assert scores["normal"]["angular_deg"] > 1.0
+
+
+def test_structure_ncc_needs_the_right_things_in_the_right_place() -> None:
+    truth = material(3)
+    same = compare_maps(truth, truth)
+    assert all(same[name]["ncc"] > 0.999 for name in ("albedo", "normal", "roughness", "height"))
+    flat = np.full((64, 64, 1), 0.4, np.float32)
+    assert structure_ncc(flat, truth.height[..., None]) == 0.0  # a constant has no structure
+    # A texture of the same kind and grain, elsewhere: statistics near perfect, structure near none.
+    other = texture(11)[..., None]
+    assert abs(structure_ncc(other, truth.height[..., None])) < 0.2
+    assert stats_distance(other, truth.height[..., None]) < 0.1
+    shifted = np.roll(truth.height, 16, axis=1)[..., None]
+    assert (
+        abs(structure_ncc(shifted, truth.height[..., None]))
+        < 0.2
+        < structure_ncc(truth.height[..., None] * 0.5, truth.height[..., None])
+    )
+    # Normals: only X and Y are compared (Z of a bumpy normal is nearly constant).
+    normal = truth.normal * 0.5 + 0.5
+    assert structure_ncc(normal, normal, (0, 1)) > 0.999

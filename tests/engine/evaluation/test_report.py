@@ -69,12 +69,21 @@ def test_eval_cli_baselines_json(synth_dir: Path, depth_dir: Path, tmp_path: Pat
     result = CliRunner().invoke(
         engine,
         ["eval", "--data", str(synth_dir), "--engine", "classical", "--all-samples", "--depth-model", "test-random",
-         "--json", str(out), "--markdown", str(tmp_path / "r.md")],
+         "--json", str(out), "--markdown", str(tmp_path / "r.md"), "--geometry", "exact",
+         "--sheet", str(tmp_path / "sheet.png"), "--sheet-rows", "2"],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
-    assert set(data["engines"]) == {"classical", "identity"}
-    assert "| height | spectrum distance ↓ |" in (tmp_path / "r.md").read_text()
+    assert set(data["engines"]) == {"classical", "identity", "constant", "unrelated"}
+    assert data["info"]["geometry"] == "exact"
+    for name in ("albedo", "normal", "roughness", "height"):  # the references carry no structure of the truth
+        assert abs(data["engines"]["constant"][name]["ncc"]) < 1e-6
+    text = (tmp_path / "r.md").read_text()
+    assert "| height | spectrum distance ↓ |" in text and "| albedo | NCC ↑ |" in text
+    from PIL import Image
+
+    with Image.open(tmp_path / "sheet.png") as sheet:  # 2 rows; photo + (truth, classical) x 4 maps
+        assert sheet.size[0] > 9 * 128 and sheet.size[1] > 2 * 128
 
 
 def test_eval_cli_refuses_a_folder_without_held_out_samples(synth_dir: Path) -> None:
