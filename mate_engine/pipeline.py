@@ -26,7 +26,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
-from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition
+from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition, letterbox_square
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
@@ -299,21 +299,6 @@ class ExtractionPipeline:
             )
         info.timings_ms = dict(clock.timings_ms)
         return ExtractionResult(maps=maps, rectified=rectified, info=info)
-
-
-def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pad a rectified hxwx3 image and hxw mask to a centred square, the padding masked out (aspect kept).
-
-    The synthetic ground truth covers the bounding square of the masked surface, centred on it (synth/render.py);
-    training letterboxes the rectified photo the same way, so the condition lines up with the maps."""
-    h, w = mask.shape
-    side = max(h, w)
-    y0, x0 = (side - h) // 2, (side - w) // 2
-    square = np.zeros((side, side, 3), np.float32)
-    square_mask = np.zeros((side, side), bool)
-    square[y0 : y0 + h, x0 : x0 + w] = image
-    square_mask[y0 : y0 + h, x0 : x0 + w] = mask
-    return square, square_mask
 
 
 def _load_codec_folder(folder: str | os.PathLike[str]) -> tuple[Codec, str]:

@@ -35,8 +35,8 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_default, rectify_request
 from mate_engine.maps import MAP_NAMES, MaterialMaps
+from mate_engine.models.codec import letterbox_square
 from mate_engine.options import DepthMode
-from mate_engine.pipeline import letterbox_square
 
 NOT_AVAILABLE = "n/a (no weights)"
 MEASURES = ("ssim", "stats", "spectrum")

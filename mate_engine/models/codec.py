@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -276,6 +277,21 @@ def decode_maps(
     if len(chunks) != 4:
         raise ValueError(f"expected 4 x {codec.latent_channels} latent channels, got {latents.shape[1]}")
     return MapTensors.from_codec_images([decode(z) for z in chunks])
+
+
+def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pad a rectified hxwx3 image and hxw mask to a centred square, the padding masked out (aspect kept).
+
+    The synthetic ground truth covers the bounding square of the masked surface, centred on it (synth/render.py);
+    training letterboxes the rectified photo the same way, so the condition lines up with the maps."""
+    h, w = mask.shape
+    side = max(h, w)
+    y0, x0 = (side - h) // 2, (side - w) // 2
+    square = np.zeros((side, side, 3), np.float32)
+    square_mask = np.zeros((side, side), bool)
+    square[y0 : y0 + h, x0 : x0 + w] = image
+    square_mask[y0 : y0 + h, x0 : x0 + w] = mask
+    return square, square_mask
 
 
 def encode_condition(

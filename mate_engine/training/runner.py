@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from mate_engine.errors import InputError
-from mate_engine.pipeline import letterbox_square
+from mate_engine.models.codec import letterbox_square
 from mate_engine.runtime import flush_denormals
 from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
