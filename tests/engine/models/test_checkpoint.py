@@ -77,3 +77,14 @@ def test_sd_vae_reference(tmp_path: Path) -> None:
     assert isinstance(relative, SDVAECodec)
     with pytest.raises(InputError, match="unknown codec kind"):
         C.load_codec({"kind": "jpeg", "path": "x"})
+
+
+def test_the_shipped_weights_fit_their_budget_and_the_diffusion_model_loads() -> None:
+    """All shipped weights under 40 MB together, the depth network's under 15 MB; the diffusion checkpoint (stored in
+    float16) loads into a float32 model with its predictor."""
+    sizes = {p.parent.name: p.stat().st_size for p in C.DEFAULT_WEIGHTS_DIR.glob("*/model.safetensors")}
+    assert {"diffusion", "depth"} <= set(sizes)
+    assert sum(sizes.values()) < 40 * 2**20 and sizes["depth"] < 15 * 2**20
+    model, _ = C.load_diffusion_model(C.DEFAULT_WEIGHTS_DIR / "diffusion")
+    assert model.config.has_predictor and model.dtype == torch.float32
+    assert (C.DEFAULT_WEIGHTS_DIR / "diffusion" / "scheduler_config.json").is_file()
