@@ -132,12 +132,12 @@ def test_quad_mode(scene_files: dict[str, Path], tmp_path: Path) -> None:
         (["--depth", "{text}"], "depth:"),
         (["--quad", "10,10,11,10,11,11,10,11"], "quad:"),
         (["--box", "10,10,5,5"], "box:"),
-        (["--sample-scale", "5"], "sample_scale:"),
-        (["--d-shift", "-1"], "d_shift:"),
+        (["--sample-scale", "5"], "--sample-scale:"),
+        (["--d-shift", "-1"], "--d-shift:"),
         (["--fov", "200"], "fov:"),
         (["--rectify", "quad"], "rectify:"),
         (["--rectify", "depth", "--depth-model", "none"], "depth:"),
-        (["--depth-model", "{text}"], "depth_model:"),
+        (["--depth-model", "{text}"], "--depth-model:"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(
@@ -154,7 +154,7 @@ def test_bad_input_exits_2_with_one_line(
 
 def test_non_image_and_bad_output(scene_files: dict[str, Path], tmp_path: Path) -> None:
     result = run(str(scene_files["text"]), "-o", str(tmp_path / "x.png"))
-    assert result.exit_code == 2 and "image:" in result.stderr
+    assert result.exit_code == 2 and "IMAGE:" in result.stderr
     result = run(str(scene_files["image"]), "-o", str(tmp_path / "x.jpg"))
     assert result.exit_code == 2 and "output:" in result.stderr
     assert list(tmp_path.iterdir()) == []
@@ -164,4 +164,4 @@ def test_depth_model_from_environment(scene_files: dict[str, Path], tmp_path: Pa
     result = CliRunner(env={"MATE_DEPTH_MODEL": str(tmp_path / "missing-model")}).invoke(
         engine, ["rectify", str(scene_files["image"]), "-o", str(tmp_path / "x.png")]
     )
-    assert result.exit_code == 2 and "depth_model:" in result.stderr
+    assert result.exit_code == 2 and "--depth-model:" in result.stderr

@@ -65,7 +65,7 @@ def test_resolve_finds_diffusion_subfolder(tmp_path: Path) -> None:
 
 def test_missing_default_weights_say_pass_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(C, "DEFAULT_WEIGHTS_DIR", tmp_path)
-    with pytest.raises(InputError, match="--checkpoint"):
+    with pytest.raises(InputError, match="pass checkpoint DIR"):
         C.resolve_checkpoint(None)
 
 

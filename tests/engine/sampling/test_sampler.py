@@ -146,7 +146,7 @@ def fitted() -> DualUNet:
         x0 = smooth_fields(4, 16, 16, data)
         t = torch.randint(0, 1000, (4,), generator=data)
         noisy = noising.add_noise(x0, torch.randn(x0.shape, generator=data), t)
-        loss = (model(noisy, t, reference) - x0).square().mean()
+        loss = (model.denoise(noisy, t, model.encode_reference(reference)) - x0).square().mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
