@@ -55,7 +55,7 @@ def fit(picture: np.ndarray, edge: int) -> np.ndarray:
     return out
 
 
-def contact_sheet(rows: list[SheetRow], edge: int = 128) -> np.ndarray:
+def contact_sheet(rows: list[SheetRow], edge: int = 96) -> np.ndarray:
     """The sheet as one HxWx3 uint8 image (RGB)."""
     if not rows:
         raise ValueError("a contact sheet needs at least one row")
@@ -67,7 +67,8 @@ def contact_sheet(rows: list[SheetRow], edge: int = 128) -> np.ndarray:
     labels = ["photo"] + [f"{group} {name}" for group in groups for name in MAPS]
     for j, label in enumerate(labels):
         x = GAP + j * (edge + GAP)
-        cv2.putText(sheet, label[:20], (x, HEADER - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+        scale = 0.36 * edge / 128  # the label fits its column at any thumbnail size
+        cv2.putText(sheet, label, (x, HEADER - 7), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 1, cv2.LINE_AA)
     for i, row in enumerate(rows):
         pictures = [fit(row.photo, edge)]
         for maps in [row.truth, *row.engines.values()]:

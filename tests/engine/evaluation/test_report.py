@@ -83,7 +83,7 @@ def test_eval_cli_baselines_json(synth_dir: Path, depth_dir: Path, tmp_path: Pat
     from PIL import Image
 
     with Image.open(tmp_path / "sheet.png") as sheet:  # 2 rows; photo + (truth, classical) x 4 maps
-        assert sheet.size[0] > 9 * 128 and sheet.size[1] > 2 * 128
+        assert sheet.size[0] > 9 * 96 and sheet.size[1] > 2 * 96
 
 
 def test_eval_cli_refuses_a_folder_without_held_out_samples(synth_dir: Path) -> None:
