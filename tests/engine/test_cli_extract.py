@@ -78,12 +78,13 @@ def test_no_tileable_flag_is_recorded(files: dict[str, Path], tmp_path: Path) ->
         (["--quad", "1,2,3"], "quad"),
         (["--mask", "MISSING.png"], "mask"),
         (["--mask", "SMALL"], "mask"),
-        (["--device", "cuda"], "device"),
+        pytest.param(
+            ["--device", "cuda"], "device",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="on a CUDA machine --device cuda is valid"),
+        ),
     ],
-)
+)  # fmt: skip
 def test_bad_input_exits_2_with_one_line(files: dict[str, Path], tmp_path: Path, extra: list[str], needle: str) -> None:
-    if needle == "device" and torch.cuda.is_available():
-        pytest.skip("this machine has CUDA")
     named = {"SMALL": str(files["small_mask"]), "MISSING.png": str(tmp_path / "MISSING.png")}
     extra = [named.get(e, e) for e in extra]
     out = tmp_path / "mat.zip"

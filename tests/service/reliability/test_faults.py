@@ -179,7 +179,7 @@ def _fill(volume: Path) -> Path:
 def test_artefact_volume_refusing_writes_fails_the_job_cleanly(fault_deployment: FaultDeployment, refusal: str) -> None:
     deployment = fault_deployment
     volume = deployment.artifact_dir
-    if not deployment.tmpfs:
+    if not deployment.tmpfs:  # conditional: CI and `make test` run as root here, where the fixture mounts one
         pytest.skip("needs a tmpfs of its own for the artefact volume (root with mount rights)")
     with deployment.client() as client:
         job_id = submit(client, steps=20)
