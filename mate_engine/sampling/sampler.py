@@ -153,7 +153,6 @@ def sample(
         return ReferenceFeatures.cat([cond, model.encode_reference(torch.zeros_like(reference), None, t)])
 
     per_step = model.config.reference_mode == "per_step"
-    cached = None if per_step else reference_features(None)
     one_window = settings.window is None or (h <= settings.window and w <= settings.window)
     circular = settings.tileable and settings.circular_unet and one_window
 
@@ -186,6 +185,8 @@ def sample(
         latents = scheduler.add_noise(torch.zeros_like(noise), noise, timesteps[:1])
     else:
         latents = torch.zeros_like(noise)
+    # The reference U-Net runs only when the loop does (strength 0 is the prediction alone).
+    cached = None if per_step or not len(timesteps) else reference_features(None)
     with circular_padding(model.main, circular):
         for i, t in enumerate(timesteps):
             if should_cancel is not None and should_cancel():
