@@ -1,5 +1,5 @@
-"""`mate train --target diffusion`: the noise loss of the dual-branch model (and the predictor's L1 loss in
-predict-and-refine), with condition dropout for guidance.
+"""`mate train --target diffusion`: the noise loss of the dual-branch model (and, in predict-and-refine, the
+predictor's L1 and structure losses), with condition dropout for guidance.
 
 The frozen codec encodes the data once, before the first step: the four maps' latents (Bx4Cxhxw), the condition
 `z_c = E(I_rect * m)` at the maps' grid with its mask pooled to it (what the main U-Net and the predictor read, cropped
@@ -22,7 +22,7 @@ from mate_engine.models.codec import Codec, MapTensors, decode_maps, encode_cond
 from mate_engine.models.dual_unet import DualUNet, DualUNetConfig
 from mate_engine.training.data import TensorBank
 from mate_engine.training.loop import Batch, Objective
-from mate_engine.training.losses import epsilon_loss
+from mate_engine.training.losses import epsilon_loss, structure_loss
 from mate_engine.training.presets import TrainPreset
 from mate_engine.training.sheets import grid, to_rgb_uint8, training_card
 
@@ -140,7 +140,16 @@ class DiffusionObjective(Objective):
             return noise_loss, metrics
         predictor_loss = (out.prediction.float() - x0.float()).abs().mean()
         metrics["predictor_l1"] = predictor_loss.item()
-        return noise_loss + self.preset.predictor_weight * predictor_loss, metrics
+        loss = noise_loss + self.preset.predictor_weight * predictor_loss
+        if self.preset.structure_weight > 0:
+            structure, ncc = structure_loss(self._codec_images(out.prediction), self._codec_images(x0))
+            metrics.update(ncc)
+            loss = loss + self.preset.structure_weight * structure
+        return loss, metrics
+
+    def _codec_images(self, latents: torch.Tensor) -> list[torch.Tensor]:
+        """Bx(4C)xhxw -> the four decoded Bx3xHxW codec images, unclamped (so gradients reach every value)."""
+        return [self.codec.decode(z) for z in torch.split(latents, self.codec.latent_channels, dim=1)]
 
     def sample_sheet(self, model: nn.Module, device: str) -> np.ndarray | None:
         """Per preview sample: the condition and the true maps; the condition and the maps the inference sampler

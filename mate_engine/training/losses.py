@@ -1,4 +1,5 @@
-"""The training losses of the three targets: codec reconstruction, scale-and-shift-invariant depth, epsilon."""
+"""The training losses of the three targets: codec reconstruction, scale-and-shift-invariant depth, epsilon, and
+the predictor's structure term."""
 
 from __future__ import annotations
 
@@ -89,3 +90,42 @@ def scale_shift_invariant_loss(
 def epsilon_loss(pred_noise: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     """Denoising diffusion's simple loss (Ho et al. 2020): MSE between predicted and true noise."""
     return F.mse_loss(pred_noise.float(), noise.float())
+
+
+# Channels of each codec image (albedo, normal, roughness, height) whose structure the predictor is asked for: the
+# albedo's three, the normal's X and Y (Z is nearly constant and follows from them), one of the replicated scalars.
+STRUCTURE_CHANNELS: tuple[tuple[int, ...], ...] = ((0, 1, 2), (0, 1), (0,), (0,))
+STRUCTURE_BLUR = 5  # box blur edge (pixels) before correlating: a few pixels of residual warp should not count
+FLAT_STD = 1e-3  # a truth channel flatter than this (in [-1, 1] units) has no structure to correlate with
+
+
+def structure_loss(pred: list[torch.Tensor], true: list[torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """1 - the blurred zero-lag correlation of predicted and true maps, per sample and channel, averaged per map and
+    then over the maps: the structure measure `mate eval` leads with, made a loss. It does not care about contrast,
+    so a hedging flat map scores the worst (1), where under L1 it is a strong minimum for low-contrast maps such as
+    normals. Channels where the truth is flat are left out.
+
+    pred, true: the four codec images (Bx3xHxW each, in `MapTensors.as_codec_images` order)."""
+    per_map: list[torch.Tensor] = []
+    metrics: dict[str, float] = {}
+    names = ("albedo", "normal", "roughness", "height")
+    for name, p, t, channels in zip(names, pred, true, STRUCTURE_CHANNELS, strict=True):
+        x = _blur(p[:, list(channels)].float())
+        y = _blur(t[:, list(channels)].float())
+        x = x - x.mean(dim=(2, 3), keepdim=True)
+        y = y - y.mean(dim=(2, 3), keepdim=True)
+        sxx, syy = (x * x).mean(dim=(2, 3)), (y * y).mean(dim=(2, 3))
+        corr = (x * y).mean(dim=(2, 3)) / torch.sqrt(sxx * syy + 1e-8)  # BxC
+        valid = syy.sqrt() > FLAT_STD
+        if not bool(valid.any()):
+            continue
+        ncc = corr[valid].mean()
+        metrics[f"ncc_{name}"] = ncc.item()
+        per_map.append(1 - ncc)
+    if not per_map:
+        return pred[0].new_zeros(()), metrics
+    return torch.stack(per_map).mean(), metrics
+
+
+def _blur(x: torch.Tensor) -> torch.Tensor:
+    return F.avg_pool2d(x, STRUCTURE_BLUR, stride=1, padding=STRUCTURE_BLUR // 2, count_include_pad=False)

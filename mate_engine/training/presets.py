@@ -38,6 +38,7 @@ class TrainPreset:
     reference_resolution: int = 0  # diffusion: pixel edge of the reference's whole-frame condition (0: resolution)
     residual_warp: ResidualWarp = field(default=NO_WARP)  # diffusion: the bounded distortion of each condition
     predictor_weight: float = 1.0  # diffusion with a predictor: weight of its L1 loss beside the noise loss
+    structure_weight: float = 0.0  # diffusion with a predictor: weight of its structure loss (losses.structure_loss)
 
     @property
     def steps(self) -> int:
@@ -94,12 +95,14 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
     #   bends: a few pixels at 512, what a good plane estimate leaves), so the photo's layout is the maps' layout
     #   (a deterministic predictor can only hedge against a warp it cannot see, by blurring);
     # - the scale of inference: 512 px frames (the default output size), 96 px crops (24x24 latents); the reference
-    #   U-Net reads the whole photo at 128 px, as at inference.
+    #   U-Net reads the whole photo at 128 px, as at inference;
+    # - a structure term beside the predictor's L1 (losses.structure_loss): under L1 alone the flat normal is a
+    #   strong minimum, and the normals came out flat.
     ("diffusion", "tiny"): TrainPreset(
         target="diffusion", name="tiny", model_preset="cpu", resolution=512, batch_size=8,
         loop=_loop(steps=10_000, lr=4e-4, warmup_steps=200, ema_decay=0.999, sample_every=1000),
         codec="space_to_depth", latent_crop=24, reference_resolution=128,
-        residual_warp=ResidualWarp(corner_fraction=0.005, bend_fraction=0.0025),
+        residual_warp=ResidualWarp(corner_fraction=0.005, bend_fraction=0.0025), structure_weight=0.5,
     ),
     ("diffusion", "small"): TrainPreset(
         target="diffusion", name="small", model_preset="small", resolution=256, batch_size=16,

@@ -18,7 +18,7 @@ from mate_engine.training.data import TensorBank
 from mate_engine.training.depth_objective import DepthObjective
 from mate_engine.training.diffusion_objective import DiffusionObjective, draw_crops, encode_bank
 from mate_engine.training.loop import LoopConfig, Objective, train
-from mate_engine.training.losses import scale_shift_invariant_loss
+from mate_engine.training.losses import scale_shift_invariant_loss, structure_loss
 from mate_engine.training.presets import get_preset
 
 
@@ -49,6 +49,25 @@ def test_scale_shift_invariant_loss_ignores_affine_changes() -> None:
     same, _ = scale_shift_invariant_loss(3.0 * depth - 1.0, depth, mask)
     other, _ = scale_shift_invariant_loss(torch.rand(2, 1, 16, 16), depth, mask)
     assert float(same) < 1e-4 < float(other)
+
+
+def test_structure_loss_rewards_structure_not_contrast() -> None:
+    """A copy at a tenth of the contrast scores as the truth itself; a flat map or an unrelated texture scores about
+    1 (no structure); an inverted copy 2. A flat truth channel is left out rather than rewarding anything."""
+    gen = torch.Generator().manual_seed(3)
+    truth = [torch.rand(2, 3, 32, 32, generator=gen) * 2 - 1 for _ in range(4)]
+
+    def score(pred: list[torch.Tensor], true: list[torch.Tensor] = truth) -> float:
+        return float(structure_loss(pred, true)[0])
+
+    faint = [0.1 * t + 0.3 for t in truth]
+    assert score(faint) < 0.01
+    assert score([torch.zeros_like(t) for t in truth]) == pytest.approx(1.0, abs=1e-3)
+    assert score([torch.rand(t.shape, generator=gen) for t in truth]) == pytest.approx(1.0, abs=0.1)
+    assert score([-t for t in truth]) == pytest.approx(2.0, abs=1e-3)
+    flat_normal = [truth[0], torch.zeros_like(truth[1]), truth[2], truth[3]]
+    loss, metrics = structure_loss(faint, flat_normal)
+    assert "ncc_normal" not in metrics and float(loss) < 0.01
 
 
 def test_depth_target(planes: TensorBank, tmp_path: Path) -> None:
