@@ -1,10 +1,12 @@
 """`mate eval`: engines against ground truth on a synthetic data set, per map, beside the two baselines.
 
 Every engine sees the same input as a user would give it: the photo, its material mask and the camera's field of
-view (what EXIF would say); depth comes from the built-in depth network (no depth file), and every engine works on
-the one coarse rectification that depth gives, letterboxed to a square (the ground truth covers the bounding square
-of the masked surface, see synth/render.py). Predictions are resized to the ground truth's size, then compared by
-metrics.py. LPIPS and CLIP need pretrained weights that cannot be downloaded here: they are reported as
+view (what EXIF would say), and with `geometry="exact"` also the render's metric depth. Every engine works on the one
+coarse rectification that gives, letterboxed to a square. With the exact geometry that square is the truth's frame
+(the ground truth covers the bounding square of the masked surface, see synth/render.py) and predictions are only
+resized to it; on the default path (photo and region only) each output is first carried into the truth's frame
+through the photo (registration.py), so zero-lag measures judge the maps rather than the frame. Then metrics.py
+compares them. LPIPS and CLIP need pretrained weights that cannot be downloaded here: they are reported as
 "n/a (no weights)".
 
 A second table measures rectification itself: the rectified photo taken as an albedo guess, with no rectification,
@@ -30,6 +32,7 @@ import numpy as np
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.contact_sheet import SheetRow
 from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
+from mate_engine.evaluation.registration import Registration, register
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
@@ -244,6 +247,17 @@ def _depth_accuracy(pred: np.ndarray, sample: EvalSample) -> dict[str, float]:
     return {"abs_rel": float(np.mean(np.abs(aligned - t) / t)), "delta1": float(np.mean(ratio < 1.25))}
 
 
+def _registration(
+    sample: EvalSample, request: RectifyRequest, depth_provider: DepthProvider | None
+) -> Registration | None:
+    """How the output of `request` lies in the truth's frame (registration.py); None when it cannot be traced (the
+    output is then scored as it is, which at zero lag is about 0)."""
+    try:
+        return register(request, sample.user_request("exact"), depth_provider, sample.truth.albedo.shape[:2])
+    except ValueError:
+        return None
+
+
 def _default_path_measures(sample: EvalSample) -> dict[str, float]:
     """The default path's rectification (no depth) against the true albedo, and whether it rectified (1) or fell
     back to none (0)."""
@@ -277,6 +291,7 @@ def evaluate(
     }
     depth_rows: list[dict[str, float]] = []
     timings: dict[str, float] = {name: 0.0 for name in engines}
+    covered: list[float] = []  # default geometry: share of the truth's frame each output covers once registered
     records = []
     sheet: list[SheetRow] = []
     for sample in tqdm(samples, desc="eval", file=sys.stderr, disable=not progress):
@@ -284,6 +299,10 @@ def evaluate(
         request = sample.user_request(geometry)
         rect = rectify_request(request, depth_provider=depth_provider)
         record: dict[str, Any] = {"name": sample.name, "material": sample.material, "hdri": sample.hdri}
+        registration = None
+        if geometry == "default":
+            registration = _registration(sample, request, depth_provider)
+            record["registered"] = registration is not None
         shown: dict[str, MaterialMaps] = {}
         for name, engine in engines.items():
             t0 = time.perf_counter()
@@ -291,6 +310,9 @@ def evaluate(
             timings[name] += time.perf_counter() - t0
             if name in sheet_engines:
                 shown[name] = maps
+            if registration is not None:
+                maps, inside = registration.to_truth(maps, sample.truth.albedo.shape[:2])
+                record["covered"] = round(float(inside.mean()), 4)
             scores = compare_maps(maps, sample.truth)
             per_engine[name].append(scores)
             record[name] = scores
@@ -306,6 +328,8 @@ def evaluate(
             )
             rect_rows["depth network"].append(_albedo_measures(_as_albedo(by_network), truth))
             depth_rows.append(_depth_accuracy(depth, sample))
+        if "covered" in record:
+            covered.append(record["covered"])
         records.append(record)
         if len(sheet) < sheet_rows:
             sheet.append(SheetRow(photo=sample.image, truth=sample.truth, engines=shown))
@@ -313,13 +337,16 @@ def evaluate(
         k: {m: float(np.mean([r[m] for r in rows])) for m in rows[0]} for k, rows in rect_rows.items() if rows
     }
     depth_summary = {k: float(np.mean([r[k] for r in depth_rows])) for k in ("abs_rel", "delta1")} if depth_rows else {}
-    info = {
+    info: dict[str, Any] = {
         "count": len(samples),
         "geometry": geometry,
         "materials": sorted({s.material for s in samples}),
         "hdris": sorted({s.hdri for s in samples}),
         "seconds_per_sample": {k: round(v / len(samples), 3) for k, v in timings.items()},
     }
+    if geometry == "default":
+        info["registered"] = sum(bool(r.get("registered")) for r in records)
+        info["covered"] = round(float(np.mean(covered)), 4) if covered else 0.0
     return EvalReport(
         engines={name: _mean_tables(rows) for name, rows in per_engine.items()},
         rectification=rectification,
@@ -350,6 +377,12 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             f"The best method in bold; {' and '.join(REFERENCES)} are references, not methods.",
             "",
         ]
+        if "registered" in info:
+            lines += [
+                f"Outputs registered to the truth's frame through the photo (registration.py): {info['registered']} "
+                f"of {info.get('count')}; they cover {float(info.get('covered', 0.0)):.0%} of it on average.",
+                "",
+            ]
     lines += ["| map | measure | " + " | ".join(engines) + " |", "|---|---|" + "---|" * len(engines)]
     labels = {
         "ncc": "NCC ↑",

@@ -169,6 +169,14 @@ def rectify_default(
     """The default path (a photo and a region, no depth): the plane from the photo when it can be trusted, else the
     region untouched; either way the result says why (`reason`, and a note)."""
     estimate = estimate_plane(image, mask, intrinsics)
+    return rectify_by_estimate(image, mask, intrinsics, estimate, sample_scale), estimate
+
+
+def rectify_by_estimate(
+    image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, estimate: PlaneEstimate, sample_scale: float = 1.0
+) -> Rectified:
+    """The default path's decision applied to `image` (HxWx3 uint8): the estimate's plane when trusted, else none.
+    Apart from `rectify_default` so that another image of the same view follows the photo's geometry exactly."""
     if estimate.trusted and estimate.normal is not None:
         result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale, estimate.axis)
         result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
@@ -177,7 +185,7 @@ def rectify_default(
         result.notes.append(f"left the region as it is (no rectification): {estimate.reason}")
     result.reason = estimate.reason
     result.plane = estimate.record()
-    return result, estimate
+    return result
 
 
 # ---------------------------------------------------------------------------------------------------------------
