@@ -1,6 +1,6 @@
 """The plane of a photographed region from the photo alone (no depth), and whether to trust it.
 
-Two cues, each judged on its own evidence:
+Three cues, each judged on its own evidence:
 
 - Straight edges. Man-made surfaces (tiles, planks, bricks, paving) carry two families of lines that are parallel on
   the plane; in the photo each family meets at a vanishing point, and the line through the two points (the vanishing
@@ -16,18 +16,29 @@ Two cues, each judged on its own evidence:
   moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
   alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
   widening its bootstrap, so this cue counts only when the elements are alike (BLOB_ALIKE).
+- Texture gradient (shape from texture), for stochastic textures (chips, fibres, stone). Small overlapping windows
+  give the autocorrelation of the texture; those in each of about TEXTURE_BLOCKS x TEXTURE_BLOCKS blocks are pooled
+  and the second moments C of the pooled central lobe measured. The photo near a point is T(J x) (J: the local
+  Jacobian image -> plane), so on the right plane J C J^T is alike in every block of a homogeneous texture; the
+  estimate is the normal that makes them most alike (log spread after whitening by their mean, so only the change
+  across the region counts). Where the lobe is near the pixels' own size the measure shows the pixels, not the
+  plane, and the cue declines (MIN_LOBE). The least precise cue (a few degrees on the benchmark's terrazzo and on
+  smooth noise): it is tried only when neither other cue is trusted.
 
-Trust (`_judged`): the bootstrap spread of the estimate (resampled lines or blobs), turned into the residual it
-would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the region as it
-is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still near
-orthogonal, and the vanishing line outside the region. When both cues pass they must agree. Otherwise the region is
-left untouched, with the reason.
+Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs or windows), turned into the
+residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
+region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
+near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
+Otherwise the region is left untouched, with the reason. The texture gradient's bootstrap resamples overlapping
+windows and misses the texture's own unevenness, so it is overconfident (docs/RECTIFY.md measures by how much).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 
 import cv2
 import numpy as np
@@ -60,6 +71,15 @@ BLOB_STARTS = 4  # refined starts from the coarse scan
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
+TEXTURE_EDGE = 640  # the texture windows are cut from a copy whose longest edge is at most this
+TEXTURE_WINDOW = 32  # work pixels a side (windows every half of this): small enough for steep, narrow regions
+TEXTURE_BLOCKS = 6  # blocks across the region's longer side, each pooling the windows in it
+LOBE_LEVEL = 0.5  # the autocorrelation's central lobe: the part above this share of its peak
+MIN_WINDOW_CONTRAST = 3.0  # grey-level standard deviation below which a window is plain (no texture to measure)
+MIN_BLOCKS = 6
+MIN_LOBE = 0.6  # work pixels: the narrowest lobe's minor radius (sqrt of its smaller moment) must exceed this
+TEXTURE_TRIM = 0.9  # share of the windows (nearest the mean shape) the spread is measured on
+TEXTURE_BOOTSTRAP = 12
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -365,7 +385,7 @@ class PlaneEstimate:
     predicted_residual: float | None = None  # of rectifying, at the bootstrap's 90th percentile
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
-    cue: str | None = None  # "lines" or "blobs": what the normal came from
+    cue: str | None = None  # "lines", "blobs" or "texture": what the normal came from
     axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines cue)
     blobs: int = 0  # texture elements used
 
@@ -474,8 +494,8 @@ def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
 
 def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
     """The region's plane from its straight edges and from its texture elements, and whether to trust it (module
-    docstring): a cue that passes its own test is used; when both pass they must agree; else the more telling
-    reason for leaving the region as it is.
+    docstring): a cue that passes its own test is used; when both pass they must agree; when neither does, the
+    texture gradient; else the more telling reason for leaving the region as it is.
 
     image: HxWx3 uint8; mask: HxW bool."""
     pix = region_pixels(mask)
@@ -496,7 +516,12 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     for cue in (lines, blobs):
         if cue.trusted:
             return cue
-    # neither: the one that got further tells the user more
+    # the texture gradient only as the last resort: it is the least precise cue, so it must not overrule (or be
+    # asked to confirm) the others; it is what is left for chips, fibres and stone
+    texture = texture_estimate(image, mask, pix, intrinsics)
+    if texture.trusted:
+        return texture
+    # none: the one that got further tells the user more
     return lines if lines.normal is not None or blobs.normal is None else blobs
 
 
@@ -612,9 +637,15 @@ def _normal_of(pq: np.ndarray) -> np.ndarray:
 def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | None) -> np.ndarray:
     """The normal that makes the blobs most alike: a coarse scan of tilt and direction (unless `start`), then
     Nelder-Mead on (p, q), n ~ (p, q, 1)."""
+    return fit_normal(lambda n: blob_spread(blobs, n, intrinsics), start)
+
+
+def fit_normal(spread: Callable[[np.ndarray], float], start: np.ndarray | None) -> np.ndarray:
+    """3: the unit normal minimising `spread` (of a unit normal): a coarse scan of tilt and direction (unless
+    `start`), its BLOB_STARTS best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1)."""
 
     def cost(pq: np.ndarray) -> float:
-        return blob_spread(blobs, _normal_of(pq), intrinsics)
+        return spread(_normal_of(pq))
 
     if start is not None:
         starts = [start[:2] / start[2]]
@@ -656,3 +687,210 @@ def blobs_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
         sample = Blobs(blobs.u[pick], blobs.v[pick], blobs.cov[pick])
         boot.append(fit_blob_plane(sample, intrinsics, normal))
     return _judged(base, boot, mask, pix, intrinsics, f"{count} texture elements")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Texture gradient: windows whose autocorrelation is alike on the plane
+
+
+@dataclass(frozen=True)
+class TextureWindows:
+    """Square windows of the region and the shape of their texture's autocorrelation peak, in full-image pixels."""
+
+    u: np.ndarray  # N window centre x
+    v: np.ndarray  # N window centre y
+    cov: np.ndarray  # Nx2x2 second moments of the autocorrelation's central lobe (pixels^2 of lag)
+
+    def subset(self, keep: np.ndarray) -> TextureWindows:
+        return TextureWindows(self.u[keep], self.v[keep], self.cov[keep])
+
+
+def _window_envelope(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(size x size Hann taper, (size + 1) x (size + 1) its own autocorrelation at lags -size/2..size/2, peak 1):
+    the taper keeps the window's edges out of the spectrum; dividing by its autocorrelation undoes the taper's
+    narrowing of the measured peak (an image-space shape, which would otherwise bias every window alike)."""
+    hann = np.hanning(size + 2)[1:-1]
+    taper = np.outer(hann, hann)
+    return taper, _autocorrelation(taper[None], size)[0]
+
+
+def _autocorrelation(patches: np.ndarray, size: int) -> np.ndarray:
+    """Nxsxs -> Nx(size+1)x(size+1): circular-free autocorrelation (zero padded FFT) at lags -size/2..size/2,
+    centred (lag 0 at [size/2, size/2])."""
+    spectrum = np.fft.rfft2(patches, s=(2 * size, 2 * size))
+    corr = np.fft.fftshift(np.fft.irfft2(np.abs(spectrum) ** 2, s=(2 * size, 2 * size)), axes=(1, 2))
+    half = size // 2
+    return corr[:, size - half : size + half + 1, size - half : size + half + 1]
+
+
+def lobe_moments(rho: np.ndarray) -> np.ndarray | None:
+    """2x2: the second moment (lags^2) of the autocorrelation's central lobe, weighted by rho - LOBE_LEVEL over the
+    connected part above LOBE_LEVEL that holds lag 0; None when that part reaches the crop's edge (the texture is
+    too coarse for the window). rho: (s+1)x(s+1), lag 0 in the centre, rho = 1 there.
+
+    Why this measure: if the plane's texture is T, the photo near a point is T(J x) (J: the local Jacobian
+    image -> plane), so its autocorrelation is R_T(J tau) and the lobe's moments are J^-1 C_T J^-T: on the plane,
+    J C J^T is the same in every window of a homogeneous texture. The weights fall to 0 at the level, so the
+    measure does not jump with the pixel grid; the lobe is a few chips or fibres wide, far above the pixel blur."""
+    above = (rho > LOBE_LEVEL).astype(np.uint8)
+    _, labels = cv2.connectedComponents(above, connectivity=4)
+    c = rho.shape[0] // 2
+    lobe = labels == labels[c, c]
+    if lobe[0].any() or lobe[-1].any() or lobe[:, 0].any() or lobe[:, -1].any():
+        return None
+    lag = np.arange(rho.shape[0], dtype=np.float64) - c
+    ty, tx = np.meshgrid(lag, lag, indexing="ij")
+    w = np.where(lobe, rho - LOBE_LEVEL, 0.0)
+    total = w.sum()
+    sxx, sxy, syy = (w * tx * tx).sum() / total, (w * tx * ty).sum() / total, (w * ty * ty).sum() / total
+    return np.array([[sxx, sxy], [sxy, syy]])
+
+
+@dataclass(frozen=True)
+class WindowCorrelations:
+    """Small overlapping windows of the region and their texture's autocorrelation, in work pixels."""
+
+    x: np.ndarray  # N window centre x
+    y: np.ndarray  # N window centre y
+    corr: np.ndarray  # Nx(s+1)x(s+1) autocorrelation (grey levels^2, taper undone), lag 0 in the centre
+    scale: float  # work pixels per full-image pixel
+
+
+def window_correlations(image: np.ndarray, mask: np.ndarray, size: int = TEXTURE_WINDOW) -> WindowCorrelations:
+    """Windows of `size` work pixels every size / 2, wholly inside the region (on a TEXTURE_EDGE copy), with their
+    autocorrelations; plain windows (no texture) are dropped. image: HxWx3 uint8; mask: HxW bool."""
+    h, w = mask.shape
+    scale = min(1.0, TEXTURE_EDGE / max(h, w))
+    dims = (max(1, round(w * scale)), max(1, round(h * scale)))
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    small_mask = mask
+    if scale < 1.0:
+        gray = cv2.resize(gray, dims, interpolation=cv2.INTER_AREA).astype(np.float32)
+        small_mask = cv2.resize(mask.astype(np.uint8), dims, interpolation=cv2.INTER_AREA) > 0
+    empty = WindowCorrelations(np.zeros(0), np.zeros(0), np.zeros((0, size + 1, size + 1)), scale)
+    ys, xs = np.nonzero(small_mask)
+    if len(xs) == 0:
+        return empty
+    # a window wholly inside: its centre is inside the mask eroded by half a window
+    inside = cv2.erode(small_mask.astype(np.uint8), np.ones((size + 1, size + 1), np.uint8), borderValue=0) > 0
+    half = size // 2
+    grid_y, grid_x = np.meshgrid(
+        np.arange(ys.min() + half, ys.max() - half + 1, half), np.arange(xs.min() + half, xs.max() - half + 1, half)
+    )
+    keep = inside[grid_y, grid_x]
+    cy, cx = grid_y[keep], grid_x[keep]
+    if len(cx) == 0:
+        return empty
+    patches = np.stack(
+        [gray[y - half : y - half + size, x - half : x - half + size] for y, x in zip(cy, cx, strict=True)]
+    )
+    patches = patches.astype(np.float64)
+    patches -= patches.mean(axis=(1, 2), keepdims=True)
+    textured = patches.std(axis=(1, 2)) >= MIN_WINDOW_CONTRAST
+    taper, envelope = _window_envelope(size)
+    corr = _autocorrelation(patches[textured] * taper, size) / envelope
+    return WindowCorrelations(cx[textured].astype(np.float64), cy[textured].astype(np.float64), corr, scale)
+
+
+def pool_blocks(windows: WindowCorrelations, pick: np.ndarray | None = None) -> TextureWindows:
+    """The windows (those in `pick`, a resample, or all) pooled into square blocks, TEXTURE_BLOCKS across the
+    longer side of the region: each block's lobe is measured on the sum of its windows' autocorrelations (pooling
+    the power, not averaging the lobes: one window holds too few chips or fibres for a steady lobe), at the mean of
+    their centres. Blocks of fewer than three windows, or whose lobe fills the window, are dropped.
+    -> in full-image pixels."""
+    idx = np.arange(len(windows.x)) if pick is None else pick
+    empty = TextureWindows(np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)))
+    if len(windows.x) == 0:
+        return empty
+    x0, y0 = windows.x.min(), windows.y.min()
+    cell = (max(windows.x.max() - x0, windows.y.max() - y0) + 1.0) / TEXTURE_BLOCKS
+    key = np.floor((windows.x - x0) / cell).astype(int) * (TEXTURE_BLOCKS + 1) + np.floor(
+        (windows.y - y0) / cell
+    ).astype(int)
+    us, vs, covs = [], [], []
+    centre = windows.corr.shape[1] // 2
+    for block in np.unique(key[idx]):
+        members = idx[key[idx] == block]
+        if len(members) < 3:
+            continue
+        pooled = windows.corr[members].sum(axis=0)
+        moments = lobe_moments(pooled / pooled[centre, centre])
+        if moments is not None:
+            us.append(windows.x[members].mean())
+            vs.append(windows.y[members].mean())
+            covs.append(moments)
+    if not us:
+        return empty
+    u = (np.array(us) + 0.5) / windows.scale - 0.5
+    v = (np.array(vs) + 0.5) / windows.scale - 0.5
+    return TextureWindows(u, v, np.array(covs) / windows.scale**2)
+
+
+def texture_spread(windows: TextureWindows, normal: np.ndarray, intrinsics: Intrinsics) -> float:
+    """How unlike the windows' lobes are on the plane `normal`: the mean squared log distance of J C J^T to their
+    log-Euclidean mean, after whitening by that mean (so a common shape or scale of the texture costs nothing and
+    only the change across the region counts); inf when the plane is behind a window."""
+    r = np.stack(
+        [
+            (windows.u - intrinsics.cx) / intrinsics.fx,
+            (windows.v - intrinsics.cy) / intrinsics.fy,
+            np.ones(len(windows.u)),
+        ],
+        axis=1,
+    )
+    if np.any(r @ normal <= 1e-6):
+        return math.inf
+    g = plane_jacobians(normal, intrinsics, windows.u, windows.v)
+    plane = congruence2(g, windows.cov)
+    mean_log = log_spd2(plane).mean(axis=0)
+    lm = np.array([[mean_log[0], mean_log[1] / math.sqrt(2.0)], [mean_log[1] / math.sqrt(2.0), mean_log[2]]])
+    values, vectors = np.linalg.eigh(lm)
+    whiten = (vectors * np.exp(-values / 2)) @ vectors.T  # exp(-L/2): the mean's inverse square root
+    full = np.stack([plane[:, 0], plane[:, 1], plane[:, 1], plane[:, 2]], axis=1).reshape(-1, 2, 2)
+    logs = log_spd2(congruence2(np.broadcast_to(whiten, g.shape), full))
+    d2 = np.sum(logs**2, axis=1)
+    keep = d2 <= np.quantile(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
+    return float(np.mean(d2[keep]))
+
+
+def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
+    """The windows grouped by the window-sized cell their centre falls in (about four each): the bootstrap's
+    units. Overlapping windows share pixels, so resampling them one by one would count the same texture twice and
+    understate the spread; cells of a window's size overlap only at their rims."""
+    if len(windows.x) == 0:
+        return []
+    size = float(windows.corr.shape[1] - 1)
+    cell = np.floor(windows.x / size).astype(int) * 100_000 + np.floor(windows.y / size).astype(int)
+    return [np.flatnonzero(cell == c) for c in np.unique(cell)]
+
+
+def _texture_cost(blocks: TextureWindows, intrinsics: Intrinsics, normal: np.ndarray) -> float:
+    return texture_spread(blocks, normal, intrinsics)
+
+
+def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The plane that makes the texture's autocorrelation alike across the region (shape from texture), judged."""
+    windows = window_correlations(image, mask)
+    blocks = pool_blocks(windows)
+    count = len(blocks.u)
+    if count < MIN_BLOCKS:
+        return PlaneEstimate(False, f"too little texture to compare across the region ({count} blocks)", cue="texture")
+    finest = float(np.sqrt(np.linalg.eigvalsh(blocks.cov)[:, 0].min())) * min(1.0, TEXTURE_EDGE / max(mask.shape))
+    if finest < MIN_LOBE:  # a lobe near the pixel's own blur has the pixels' shape, not the texture's: no measure
+        return PlaneEstimate(
+            False, f"the texture is too fine for the pixels to show its gradient ({finest:.2f} px)", cue="texture"
+        )
+    normal = fit_normal(partial(_texture_cost, blocks, intrinsics), None)
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="texture")
+    if not line_outside_region(normal, pix, intrinsics):
+        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    rng = np.random.default_rng(SEED)
+    boot = []
+    clusters = window_clusters(windows)
+    for _ in range(TEXTURE_BOOTSTRAP):  # resample the clusters of windows, pool again, refit
+        drawn = rng.choice(len(clusters), len(clusters))
+        sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
+        if len(sample.u) >= MIN_BLOCKS:
+            boot.append(fit_normal(partial(_texture_cost, sample, intrinsics), normal))
+    return _judged(base, boot, mask, pix, intrinsics, f"the texture gradient ({count} blocks)")

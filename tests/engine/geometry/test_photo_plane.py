@@ -7,10 +7,17 @@ import json
 import cv2
 import numpy as np
 import pytest
+from scipy.ndimage import gaussian_filter
 
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.geometry.photo_plane import Segments, estimate_plane, merge_collinear
+from mate_engine.geometry.photo_plane import (
+    Segments,
+    estimate_plane,
+    merge_collinear,
+    region_pixels,
+    texture_estimate,
+)
 from mate_engine.geometry.plane_scene import (
     PlaneScene,
     dot_centroids,
@@ -146,3 +153,35 @@ def test_broken_line_is_merged_into_one() -> None:
     merged = merge_collinear(Segments(np.r_[p, other[0]], np.r_[q, other[1]]), tol=1.5)
     assert len(merged.p) == 2
     assert sorted(np.round(merged.length).tolist()) == [200.0, 230.0]
+
+
+def smooth_noise(sigma: float) -> np.ndarray:
+    """256x256x3 grey random field in [0, 1], blurred by `sigma` texels (wrapped: it tiles): a stochastic texture
+    with no straight edges and no alike elements."""
+    field = gaussian_filter(np.random.default_rng(0).random((256, 256)), sigma, mode="wrap")
+    field = (field - field.min()) / np.ptp(field)
+    return np.repeat(field[:, :, None], 3, axis=2)
+
+
+def test_the_texture_gradient_recovers_a_stochastic_plane() -> None:
+    # blobs of every shape and no lines: only the change of the texture's scale and squash across the region
+    photo = render_plane(*SIZE, image_texture(smooth_noise(8.0), 1.0), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    error = np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2]))))
+    assert error < 5.0
+    combined = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert combined.trusted and combined.cue == "texture"
+
+
+def test_the_texture_gradient_falls_back_on_a_plain_or_too_fine_texture() -> None:
+    flat = np.full((240, 320, 3), 128, np.uint8)
+    mask = np.ones((240, 320), bool)
+    est = texture_estimate(flat, mask, region_pixels(mask), Intrinsics.from_fov(320, 240))
+    assert not est.trusted and "too little texture" in est.reason
+    # grain at the pixels' own scale: the autocorrelation shows the pixels, not the plane, so it must not decide
+    photo = render_plane(*SIZE, image_texture(smooth_noise(1.5), 1.0), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert not est.trusted and "too fine" in est.reason
