@@ -88,6 +88,10 @@ class DualUNetConfig:
     # latent in the albedo's channels): both are the codec's encoding of an image in [-1, 1] in one layout, and
     # albedo is the photo de-lit, so the predictor begins at the identity baseline instead of at a flat map.
     predictor_skip: bool = True
+    # Latent cells a side of the crops the predictor was trained on (0: whole frames). Inference runs it over windows
+    # of this size: its GroupNorm statistics are then those of a training crop, not of a whole letterboxed frame with
+    # its masked-out border (on 8 held-out photos at step 3000 of the tiny run: albedo NCC 0.41 against 0.37).
+    predictor_window: int = 0
     schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
 
     def __post_init__(self) -> None:

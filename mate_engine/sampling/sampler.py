@@ -27,7 +27,7 @@ from diffusers import (
 
 from mate_engine.errors import Canceled
 from mate_engine.models.dual_unet import DualUNet, NoiseScheduleConfig, ReferenceFeatures
-from mate_engine.sampling.tiling import blend_windows, circular_padding, random_shift, roll, unroll
+from mate_engine.sampling.tiling import blend_windows, circular_padding, random_shift, roll, torus_windows, unroll
 
 SCHEDULERS: dict[str, Any] = {
     "ddim": DDIMScheduler,
@@ -212,13 +212,21 @@ def predict_maps(
     settings: SamplerSettings,
     circular: bool,
 ) -> torch.Tensor:
-    """The predictor's maps, 1x(4C)xhxw: seamless (circular padding) when tileable in one window, else over the
-    sampler's windows so memory stays bounded by the window."""
+    """The predictor's maps, 1x(4C)xhxw. A predictor trained on crops (`predictor_window`) runs over windows of that
+    size, laid on the torus when tileable (seamless); otherwise in one window, circularly padded when tileable, or
+    over the sampler's windows so memory stays bounded by the window."""
     c = condition.shape[1]
     both = torch.cat([condition, mask], dim=1)
+    align = model.config.downsample_factor
+    trained = model.config.predictor_window
+    h, w = both.shape[-2:]
 
-    def one_window(xw: torch.Tensor, sy: tuple[int, int], sx: tuple[int, int]) -> torch.Tensor:
+    def predict(xw: torch.Tensor) -> torch.Tensor:
         return model.predict(xw[:, :c], xw[:, c:])
 
+    if trained and trained < h and trained < w:  # over windows of its training crops (DualUNetConfig)
+        if settings.tileable:
+            return torus_windows(predict, both, trained, settings.overlap, align)
+        return blend_windows(lambda xw, sy, sx: predict(xw), both, trained, settings.overlap, align)
     with circular_padding(model.predictor, circular):
-        return blend_windows(one_window, both, settings.window, settings.overlap, model.config.downsample_factor)
+        return blend_windows(lambda xw, sy, sx: predict(xw), both, settings.window, settings.overlap, align)

@@ -132,6 +132,44 @@ def blend_windows(
     return out / total.to(out)
 
 
+def torus_starts(length: int, window: int, overlap: int, align: int = 1) -> list[int]:
+    """Starts of windows laid around a circle of `length` cells (the last one wraps past the end), evenly spaced so
+    neighbours share at least `overlap` cells; multiples of `align`. Needs window < length."""
+    count = math.ceil(length / max(1, window - overlap))
+    return sorted({round(i * length / count / align) * align % length for i in range(count)})
+
+
+def torus_windows(
+    fn: Callable[[torch.Tensor], torch.Tensor],
+    x: torch.Tensor,  # BxCxHxW, periodic in both directions
+    window: int,
+    overlap: int,
+    align: int = 1,
+) -> torch.Tensor:
+    """fn over `window`-sized windows of x laid on the torus (windows wrap around the edges), blended with ramps:
+    fn(BxCxwindowxwindow) -> BxC'xwindowxwindow. Every window sees an ordinary, non-wrapping input (what fn was
+    trained on), and the blend is defined on the torus, so the result tiles without a seam. Needs window < H, W."""
+    h, w = x.shape[-2:]
+    if not (window < h and window < w):
+        raise ValueError(f"torus windows of {window} need a larger input than {h}x{w}")
+    weight = (ramp(window, overlap, True, True)[:, None] * ramp(window, overlap, True, True)[None, :])[None, None]
+    out: torch.Tensor | None = None
+    total = x.new_zeros(1, 1, h, w)
+    for y0 in torus_starts(h, window, overlap, align):
+        for x0 in torus_starts(w, window, overlap, align):
+            part = fn(torch.roll(x, (-y0, -x0), dims=(-2, -1))[..., :window, :window])
+            if out is None:
+                out = part.new_zeros(part.shape[0], part.shape[1], h, w)
+            canvas = out.new_zeros(out.shape)
+            canvas[..., :window, :window] = part * weight.to(part)
+            out += torch.roll(canvas, (y0, x0), dims=(-2, -1))
+            ones = total.new_zeros(total.shape)
+            ones[..., :window, :window] = weight.to(total)
+            total += torch.roll(ones, (y0, x0), dims=(-2, -1))
+    assert out is not None
+    return out / total.to(out)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Decoding
 

@@ -222,6 +222,8 @@ def diffusion_objective(
     if preset.concat_reference is not None:
         layout["concat_reference"] = preset.concat_reference
     config = preset_config(preset.model_preset, **layout)  # type: ignore[arg-type]
+    if config.has_predictor and preset.latent_crop:
+        config.predictor_window = preset.latent_crop  # inference runs the predictor over windows of its crops
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
     rectify = aligned_rectifier(preset.residual_warp)
     key = _cache_key(

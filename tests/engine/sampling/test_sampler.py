@@ -11,7 +11,7 @@ import torch
 from mate_engine.errors import Canceled
 from mate_engine.models.codec import MapTensors, SmallAutoencoder, codec_preset, decode_maps
 from mate_engine.models.dual_unet import DualUNet, DualUNetConfig, NoiseScheduleConfig, preset_config
-from mate_engine.sampling.sampler import SCHEDULERS, SamplerSettings, make_scheduler, sample
+from mate_engine.sampling.sampler import SCHEDULERS, SamplerSettings, make_scheduler, predict_maps, sample
 from mate_engine.sampling.tiling import decode_latents, seam_ratio
 
 
@@ -203,3 +203,21 @@ def test_strength_zero_is_the_prediction_and_partial_strength_runs_the_last_step
     assert (partial - prediction).abs().mean() < (full - prediction).abs().mean()
     with pytest.raises(ValueError, match="strength"):
         run(1.5)
+
+
+def test_a_crop_trained_predictor_runs_over_windows_of_its_crops() -> None:
+    """predictor_window: the predictor sees inputs of its training crops' size, laid on the torus when tileable
+    (so the prediction tiles), and the whole frame when the output is no larger than a crop."""
+    model = tiny(concat_reference=True, predictor_channels=(16, 32), predictor_window=8)
+    sizes: list[tuple[int, int]] = []
+    model.predictor.register_forward_pre_hook(lambda m, args: sizes.append(tuple(args[0].shape[-2:])))
+    condition = torch.randn(1, 4, 24, 24, generator=torch.Generator().manual_seed(2))
+    mask = torch.ones(1, 1, 24, 24)
+    with torch.no_grad():
+        tiled = predict_maps(model, condition, mask, SamplerSettings(overlap=2), circular=True)
+        assert sizes and set(sizes) == {(8, 8)}
+        assert seam_ratio(tiled) <= 1.2
+        sizes.clear()
+        predict_maps(model, condition[..., :8, :8], mask[..., :8, :8], SamplerSettings(), circular=True)
+    assert sizes == [(8, 8)]
+    assert DualUNetConfig.from_dict(model.config.to_dict()).predictor_window == 8

@@ -15,6 +15,8 @@ from mate_engine.sampling.tiling import (
     decode_latents,
     roll,
     seam_ratio,
+    torus_starts,
+    torus_windows,
     unroll,
     window_spans,
 )
@@ -63,6 +65,30 @@ def test_blend_windows_reproduces_pointwise_functions() -> None:
     calls: list[tuple[tuple[int, int], tuple[int, int]]] = []
     blend_windows(lambda xw, sy, sx: calls.append((sy, sx)) or xw, x, window=16, overlap=4, align=4)
     assert len(calls) == 3 * 4
+
+
+@pytest.mark.parametrize(("length", "window", "overlap", "align"), [(128, 24, 8, 4), (100, 30, 6, 2), (40, 16, 4, 4)])
+def test_torus_starts_go_round_with_overlap(length: int, window: int, overlap: int, align: int) -> None:
+    starts = torus_starts(length, window, overlap, align)
+    gaps = [b - a for a, b in itertools.pairwise([*starts, starts[0] + length])]  # the last gap wraps around
+    assert all(s % align == 0 for s in starts)
+    assert all(0 < g <= window - overlap + align for g in gaps)
+
+
+def test_torus_windows_reproduce_pointwise_functions_and_tile_without_a_seam() -> None:
+    x = smooth_periodic(8, 48, 64)
+    assert torch.allclose(torus_windows(lambda xw: xw * 2 + 1, x, 16, 4, 4), x * 2 + 1, atol=1e-5)
+    # A zero-padded convolution, as a crop-trained network is: alone over the whole tile it breaks at the wrap;
+    # over windows laid on the torus every window is an ordinary crop and the blend wraps around.
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(8, 8, 5, padding=2)
+    with torch.no_grad():
+        whole = conv(x)
+        windowed = torus_windows(conv, x, 16, 6, 4)
+    assert seam_ratio(whole) > 1.5
+    assert seam_ratio(windowed) <= 1.1
+    with pytest.raises(ValueError, match="larger input"):
+        torus_windows(conv, x, 48, 4, 4)
 
 
 def test_circular_padding_makes_convolution_roll_equivariant() -> None:
