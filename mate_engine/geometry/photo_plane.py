@@ -22,15 +22,16 @@ Three cues, each judged on its own evidence:
   Jacobian image -> plane), so on the right plane J C J^T is alike in every block of a homogeneous texture; the
   estimate is the normal that makes them most alike (log spread after whitening by their mean, so only the change
   across the region counts). Where the lobe is near the pixels' own size the measure shows the pixels, not the
-  plane, and the cue declines (MIN_LOBE). The least precise cue (a few degrees on the benchmark's terrazzo and on
-  smooth noise): it is tried only when neither other cue is trusted.
+  plane, and the cue declines (MIN_LOBE). The least precise cue (2 to 9 degrees, median 3, on the benchmark's
+  terrazzo): it is tried only when neither other cue is trusted.
 
 Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs or windows), turned into the
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
 near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
-Otherwise the region is left untouched, with the reason. The texture gradient's bootstrap resamples overlapping
-windows and misses the texture's own unevenness, so it is overconfident (docs/RECTIFY.md measures by how much).
+Otherwise the region is left untouched, with the reason. The texture gradient's bootstrap resamples window-sized
+clusters of its overlapping windows; it cannot see unevenness of the texture itself at the region's scale, so it
+can be overconfident (on the benchmark its 90th percentile is below the error in 2 of 9 cases; docs/RECTIFY.md).
 """
 
 from __future__ import annotations
@@ -893,4 +894,4 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
         sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
         if len(sample.u) >= MIN_BLOCKS:
             boot.append(fit_normal(partial(_texture_cost, sample, intrinsics), normal))
-    return _judged(base, boot, mask, pix, intrinsics, f"the texture gradient ({count} blocks)")
+    return _judged(base, boot, mask, pix, intrinsics, f"{count} blocks of texture gradient")
