@@ -205,6 +205,9 @@ def sample(
     return latents if prediction is None else prediction.float() + latents
 
 
+PREDICTOR_OVERLAP_DIVISOR = 2  # neighbouring predictor windows share half their edge (12 of 24 cells)
+
+
 def predict_maps(
     model: DualUNet,
     condition: torch.Tensor,  # 1xCxhxw at the output's grid
@@ -225,8 +228,9 @@ def predict_maps(
         return model.predict(xw[:, :c], xw[:, c:])
 
     if trained and trained < h and trained < w:  # over windows of its training crops (DualUNetConfig)
+        overlap = max(align, trained // PREDICTOR_OVERLAP_DIVISOR // align * align)
         if settings.tileable:
-            return torus_windows(predict, both, trained, settings.overlap, align)
-        return blend_windows(lambda xw, sy, sx: predict(xw), both, trained, settings.overlap, align)
+            return torus_windows(predict, both, trained, overlap, align)
+        return blend_windows(lambda xw, sy, sx: predict(xw), both, trained, overlap, align)
     with circular_padding(model.predictor, circular):
         return blend_windows(lambda xw, sy, sx: predict(xw), both, settings.window, settings.overlap, align)

@@ -141,33 +141,47 @@ def torus_starts(length: int, window: int, overlap: int, align: int = 1) -> list
 
 def torus_windows(
     fn: Callable[[torch.Tensor], torch.Tensor],
-    x: torch.Tensor,  # BxCxHxW, periodic in both directions
+    x: torch.Tensor,  # 1xCxHxW, periodic in both directions
     window: int,
     overlap: int,
     align: int = 1,
+    batch: int = 16,
 ) -> torch.Tensor:
     """fn over `window`-sized windows of x laid on the torus (windows wrap around the edges), blended with ramps:
-    fn(BxCxwindowxwindow) -> BxC'xwindowxwindow. Every window sees an ordinary, non-wrapping input (what fn was
-    trained on), and the blend is defined on the torus, so the result tiles without a seam. Needs window < H, W."""
+    fn(Nxcxwindowxwindow) -> NxC'xwindowxwindow, called on up to `batch` windows at once (a small network's cost
+    is mostly per call). Every window sees an ordinary, non-wrapping input (what fn was trained on), and the blend
+    is defined on the torus, so the result tiles without a seam. Needs window < H, W."""
     h, w = x.shape[-2:]
     if not (window < h and window < w):
         raise ValueError(f"torus windows of {window} need a larger input than {h}x{w}")
-    weight = (ramp(window, overlap, True, True)[:, None] * ramp(window, overlap, True, True)[None, :])[None, None]
+    extended = F.pad(x, (0, window, 0, window), mode="circular")  # a window starting anywhere is a plain slice
+    edge = ramp(window, overlap, True, True)
+    weight = (edge[:, None] * edge[None, :])[None, None].to(x)
+    starts = [
+        (y0, x0) for y0 in torus_starts(h, window, overlap, align) for x0 in torus_starts(w, window, overlap, align)
+    ]
     out: torch.Tensor | None = None
-    total = x.new_zeros(1, 1, h, w)
-    for y0 in torus_starts(h, window, overlap, align):
-        for x0 in torus_starts(w, window, overlap, align):
-            part = fn(torch.roll(x, (-y0, -x0), dims=(-2, -1))[..., :window, :window])
-            if out is None:
-                out = part.new_zeros(part.shape[0], part.shape[1], h, w)
-            canvas = out.new_zeros(out.shape)
-            canvas[..., :window, :window] = part * weight.to(part)
-            out += torch.roll(canvas, (y0, x0), dims=(-2, -1))
-            ones = total.new_zeros(total.shape)
-            ones[..., :window, :window] = weight.to(total)
-            total += torch.roll(ones, (y0, x0), dims=(-2, -1))
+    total = x.new_zeros(1, 1, h + window, w + window)
+    for i in range(0, len(starts), batch):
+        chunk = starts[i : i + batch]
+        parts = fn(torch.cat([extended[..., y0 : y0 + window, x0 : x0 + window] for y0, x0 in chunk]))
+        if out is None:
+            out = parts.new_zeros(1, parts.shape[1], h + window, w + window)
+        for part, (y0, x0) in zip(parts, chunk, strict=True):
+            out[..., y0 : y0 + window, x0 : x0 + window] += part * weight.to(part)
+            total[..., y0 : y0 + window, x0 : x0 + window] += weight
     assert out is not None
-    return out / total.to(out)
+    return _fold(out, h, w) / _fold(total, h, w).to(out)
+
+
+def _fold(padded: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """BxCx(h+a)x(w+b) accumulated past the edges -> BxCxhxw, the overhang added back at the start (a <= h, b <= w)."""
+    out = padded[..., :h, :w].clone()
+    a, b = padded.shape[-2] - h, padded.shape[-1] - w
+    out[..., :a, :] += padded[..., h:, :w]
+    out[..., :, :b] += padded[..., :h, w:]
+    out[..., :a, :b] += padded[..., h:, w:]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------------------
