@@ -1,6 +1,6 @@
 """The plane of a photographed region from the photo alone (no depth), and whether to trust it.
 
-Three cues, each judged on its own evidence:
+Four cues, each judged on its own evidence:
 
 - Straight edges. Man-made surfaces (tiles, planks, bricks, paving) carry two families of lines that are parallel on
   the plane; in the photo each family meets at a vanishing point, and the line through the two points (the vanishing
@@ -16,6 +16,16 @@ Three cues, each judged on its own evidence:
   moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
   alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
   widening its bootstrap, so this cue counts only when the elements are alike (BLOB_ALIKE).
+- One family and its courses, for steep bricks: the head joints that would give the second vanishing point are a
+  few pixels long, but the courses' point stays within about 1 degree. The normals through it are a 1-D family; the
+  member is fixed by the courses' even spacing on the plane. The region's grey levels are averaged along the lines
+  through the point (a 1-D profile across them: head joints and mortar double edges wash out or become the period's
+  shape), binned by where each line meets a transversal (t); equally spaced lines on the plane sit evenly in
+  s = t / (1 + c t) for one c, found by the strongest single frequency of a non-uniform DFT of the bins at their s
+  (each bin weighted alike, so the stretched near side cannot fake a rhythm). Wood grain also has a rhythm, not
+  periodic on the plane: a fit at the search's edge, or without a second harmonic (sharp joints have one, grain
+  almost none: COURSE_HARMONIC), declines. Bootstrap: the family's segments and chunks of the region along the
+  lines. Tried only when neither the edges nor the blobs pass, before the texture gradient.
 - Texture gradient (shape from texture), for stochastic textures (chips, fibres, stone). Small overlapping windows
   give the autocorrelation of the texture; those in each of about TEXTURE_BLOCKS x TEXTURE_BLOCKS blocks are pooled
   and the second moments C of the pooled central lobe measured. The photo near a point is T(J x) (J: the local
@@ -29,9 +39,11 @@ Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs 
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
 near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
-Otherwise the region is left untouched, with the reason. The texture gradient's bootstrap resamples window-sized
-clusters of its overlapping windows; it cannot see unevenness of the texture itself at the region's scale, so it
-can be overconfident (on the benchmark its 90th percentile is below the error in 2 of 9 cases; docs/RECTIFY.md).
+Neither passing: the courses, then the texture gradient. Otherwise the region is left untouched, with the reason.
+The texture gradient's bootstrap resamples window-sized clusters of its overlapping windows; it cannot see
+unevenness of the texture itself at the region's scale, so it can be overconfident (on the benchmark its 90th
+percentile is below the error in 2 of 9 cases; docs/RECTIFY.md). The courses' stated uncertainty was above the
+error in all 7 benchmark cases they decided (errors 0.8 to 3.7 degrees).
 """
 
 from __future__ import annotations
@@ -81,6 +93,14 @@ MIN_BLOCKS = 6
 MIN_LOBE = 0.6  # work pixels: the narrowest lobe's minor radius (sqrt of its smaller moment) must exceed this
 TEXTURE_TRIM = 0.9  # share of the windows (nearest the mean shape) the spread is measured on
 TEXTURE_BOOTSTRAP = 12
+COURSE_LINES = 8  # distinct lines in the strong family before its courses are measured
+COURSE_PIXELS = 60_000  # region pixels binned into the course profile (an even subsample beyond this)
+COURSE_BINS = 384  # bins across the courses at most (the non-uniform DFT's cost grows with their square)
+COURSE_C = 0.6  # the 1-D perspective searched: scale across the region changing at most (1.6 / 0.4)^2 = 16 fold
+COURSE_HARMONIC = 0.18  # the second harmonic's power over the fundamental's, at least: sharp joints, not grain
+COURSE_EDGE = 0.05  # a fit this near the end of the search is the search's edge, not a measurement
+COURSE_CHUNKS = 8  # chunks of the region along the lines, the bootstrap's units
+COURSE_BOOTSTRAP = 12
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -273,6 +293,39 @@ def find_vps(
     return vp1, vp2, in1, in2
 
 
+def find_one_vp(
+    segments: Segments, intrinsics: Intrinsics, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The one vanishing point with the most segment length pointing at it (RANSAC over pairs of segments), refined
+    on its inliers: for a steep view where the second family is too short for `find_vps`.
+    -> (vp 3, inliers N bool) in pixels, or None."""
+    n = len(segments.p)
+    if n < MIN_FAMILY:
+        return None
+    lines, length = segments.lines, segments.length
+    probs = length / length.sum()
+    everything = np.ones(n, bool)
+    best: tuple[float, np.ndarray] | None = None
+    for _ in range(RANSAC_TRIALS):
+        i, j = rng.choice(n, size=2, replace=False, p=probs)
+        vp = np.cross(lines[i], lines[j])
+        if not np.any(vp):
+            continue
+        score = float(length[_gather(segments, everything, vp)].sum())
+        if best is None or score > best[0]:
+            best = (score, vp)
+    if best is None:
+        return None
+    vp = best[1]
+    scale = float(max(intrinsics.width, intrinsics.height))
+    for _ in range(3):
+        inliers = _gather(segments, everything, vp)
+        if inliers.sum() < MIN_FAMILY:
+            return None
+        vp = refine_vp(segments.subset(inliers), initial_vp(lines[inliers], length[inliers], scale), scale)
+    return vp, _gather(segments, everything, vp)
+
+
 def normal_from_vps(vp1: np.ndarray, vp2: np.ndarray, intrinsics: Intrinsics) -> np.ndarray | None:
     """The plane normal whose vanishing line passes through both points: n ~ K^T (vp1 x vp2), facing away."""
     line = np.cross(vp1, vp2)
@@ -386,7 +439,7 @@ class PlaneEstimate:
     predicted_residual: float | None = None  # of rectifying, at the bootstrap's 90th percentile
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
-    cue: str | None = None  # "lines", "blobs" or "texture": what the normal came from
+    cue: str | None = None  # "lines", "blobs", "courses" or "texture": what the normal came from
     axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines cue)
     blobs: int = 0  # texture elements used
 
@@ -517,6 +570,10 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     for cue in (lines, blobs):
         if cue.trusted:
             return cue
+    # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
+    courses = course_estimate(image, mask, pix, intrinsics)
+    if courses.trusted:
+        return courses
     # the texture gradient only as the last resort: it is the least precise cue, so it must not overrule (or be
     # asked to confirm) the others; it is what is left for chips, fibres and stone
     texture = texture_estimate(image, mask, pix, intrinsics)
@@ -688,6 +745,185 @@ def blobs_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
         sample = Blobs(blobs.u[pick], blobs.v[pick], blobs.cov[pick])
         boot.append(fit_blob_plane(sample, intrinsics, normal))
     return _judged(base, boot, mask, pix, intrinsics, f"{count} texture elements")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# One family of lines and the spacing of its courses
+
+
+@dataclass(frozen=True)
+class CourseProfile:
+    """The region's grey levels averaged along the lines through one vanishing point: a 1-D profile across them.
+
+    Each region pixel lies on one line through the point; that line meets a fixed transversal (through the
+    region's centre, square to the direction of the point) at t. Lines parallel on the plane and equally spaced
+    there (courses of bricks) are equally spaced in s = t / (1 + c t) for one c: the 1-D perspective left once the
+    point is known. Averaging along the lines keeps the courses and washes out the staggered head joints."""
+
+    t: np.ndarray  # B bin centres, scaled to [-1, 1] over the region
+    bins: np.ndarray  # N each pixel's bin
+    gray: np.ndarray  # N each pixel's grey level
+    along: np.ndarray  # N each pixel's position along the lines (pixels), for the bootstrap's chunks
+    centre: np.ndarray  # 2 the transversal's point (pixels)
+    across: np.ndarray  # 2 the transversal's unit direction
+    half: float  # pixels: t = 1 here
+
+
+def course_profile(image: np.ndarray, mask: np.ndarray, vp: np.ndarray) -> CourseProfile | None:
+    """Bin the region's pixels (a subsample of at most COURSE_PIXELS) by the line through `vp` they lie on.
+    image: HxWx3 uint8; mask: HxW bool; vp: 3 homogeneous pixels. None when the region is too thin."""
+    inside = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0) > 0
+    ys, xs = np.nonzero(inside)
+    if len(xs) < 100:
+        return None
+    pick = np.linspace(0, len(xs) - 1, min(len(xs), COURSE_PIXELS)).astype(int)
+    ys, xs = ys[pick], xs[pick]
+    pts = np.stack([xs, ys], axis=1).astype(np.float64)
+    centre = pts.mean(axis=0)
+    toward = vp[:2] - centre * vp[2]
+    toward = toward / np.linalg.norm(toward)
+    across = np.array([-toward[1], toward[0]])
+    transversal = np.cross(np.r_[centre, 1.0], np.r_[centre + across, 1.0])
+    meet = np.cross(np.cross(np.c_[pts, np.ones(len(pts))], vp[None, :]), transversal[None, :])
+    t = (meet[:, :2] / meet[:, 2:3] - centre) @ across
+    half = float(np.abs(t).max())
+    count = int(min(COURSE_BINS, max(16, 2 * half)))  # about two bins a pixel across the courses
+    bins = np.clip(((t / half + 1) / 2 * count).astype(int), 0, count - 1)
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[ys, xs].astype(np.float64)
+    centres = (np.arange(count) + 0.5) / count * 2 - 1
+    return CourseProfile(centres, bins, gray, (pts - centre) @ toward, centre, across, half)
+
+
+def profile_of(course: CourseProfile, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(t K, profile K): the mean grey level of each bin (of the pixels in `keep`, a resample, or all), bins of
+    fewer than three pixels dropped; the slow trend (a quadratic) removed and the ends tapered, so only the
+    courses' rhythm is left."""
+    bins = course.bins if keep is None else course.bins[keep]
+    gray = course.gray if keep is None else course.gray[keep]
+    count = np.bincount(bins, minlength=len(course.t))
+    total = np.bincount(bins, gray, minlength=len(course.t))
+    ok = count >= 3
+    t, profile = course.t[ok], total[ok] / np.maximum(count[ok], 1)
+    if len(t) < 16:
+        return t, np.zeros(len(t))
+    profile = profile - np.polyval(np.polyfit(t, profile, 2), t)
+    return t, profile * np.hanning(len(t) + 2)[1:-1]
+
+
+def _dft_power(s: np.ndarray, profile: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """K: |sum profile exp(-2 pi i k s)|^2 at the evenly spaced frequencies `k` (cycles across s in [0, 1]). The
+    exponentials by recurrence (each row the previous times one step's), a few times cheaper than K x N exp."""
+    first = np.exp(-2j * np.pi * k[0] * s)
+    if len(k) == 1:
+        return np.array([abs(complex((first * profile).sum())) ** 2])
+    turn = np.exp(-2j * np.pi * (k[1] - k[0]) * s)
+    rows = np.cumprod(np.vstack([first, np.broadcast_to(turn, (len(k) - 1, len(s)))]), axis=0)
+    # a plain sum, not BLAS: a complex matrix-vector product there was 15x slower once torch had set its threads
+    return np.abs((rows * profile).sum(axis=1)) ** 2
+
+
+def _even_s(t: np.ndarray, c: float) -> np.ndarray:
+    s = t / (1 + c * t)
+    return (s - s.min()) / max(float(s.max() - s.min()), 1e-12)
+
+
+def rhythm(t: np.ndarray, profile: np.ndarray, c: float, step: float) -> float:
+    """How much of the profile one frequency holds when the bins sit at s = t / (1 + c t): the largest |DFT|^2
+    (frequencies every `step` cycles across the region, from 4 to a period of 6 bins), over the profile's power.
+    A non-uniform DFT over the bins as they are, each weighted alike: resampling s uniformly would weigh the
+    stretched (near) side by its stretch, and a few smooth pixels there would look like a rhythm."""
+    k = np.arange(4.0, max(len(t) / 6.0, 5.0), step)
+    power = _dft_power(_even_s(t, c), profile, k)
+    return float(power.max()) / max(float(profile @ profile) * len(t), 1e-12)
+
+
+def harmonic_share(t: np.ndarray, profile: np.ndarray, c: float) -> float:
+    """The power at twice the dominant frequency over the dominant's, at the plane `c`: courses are sharp joints
+    repeated (bricks' mortar: strong harmonics); wood grain is near sinusoidal and not periodic on the plane, so
+    its best rhythm has almost none (measured in docs/RECTIFY.md)."""
+    s = _even_s(t, c)
+    k = np.arange(4.0, max(len(t) / 6.0, 5.0), 0.25)
+    power = _dft_power(s, profile, k)
+    top = float(k[int(np.argmax(power))])
+    second = _dft_power(s, profile, np.arange(2 * top - 0.5, 2 * top + 0.51, 0.25))
+    return float(second.max()) / max(float(power.max()), 1e-12)
+
+
+def fit_rhythm(t: np.ndarray, profile: np.ndarray) -> float:
+    """c in [-COURSE_C, COURSE_C] (the image scale across the region changing at most ((1 + COURSE_C) /
+    (1 - COURSE_C))^2 fold) that makes the courses most evenly spaced: a coarse scan, then a finer one round its
+    best."""
+    coarse = np.linspace(-COURSE_C, COURSE_C, 46)
+    best = float(coarse[int(np.argmax([rhythm(t, profile, float(c), 0.5) for c in coarse]))])
+    fine = np.linspace(best - 0.04, best + 0.04, 21)
+    return float(fine[int(np.argmax([rhythm(t, profile, float(c), 0.25) for c in fine]))])
+
+
+def normal_from_course(course: CourseProfile, vp: np.ndarray, c: float, intrinsics: Intrinsics) -> np.ndarray:
+    """3: the plane whose vanishing line passes through `vp` and the transversal's point at t = -1 / c (where the
+    courses' spacing would shrink to nothing), facing away."""
+    if abs(c) < 1e-9:
+        point = np.r_[course.across, 0.0]
+    else:
+        point = np.r_[course.centre + (-course.half / c) * course.across, 1.0]
+    normal = intrinsics.K.T @ np.cross(vp, point)
+    normal /= np.linalg.norm(normal)
+    return normal if normal[2] >= 0 else -normal
+
+
+def course_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The plane from one strong family of lines (its vanishing point) and the even spacing of those lines on the
+    plane (the courses of bricks), judged: for steep views where the other family (head joints, plank ends) is
+    too short to give its point."""
+    segments = region_segments(image, mask)
+    rng = np.random.default_rng(SEED)
+    h, w = mask.shape
+    tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))
+    found = find_vps(segments, intrinsics, rng)
+    if found is not None:
+        families = [(found[0], found[2]), (found[1], found[3])]
+    else:  # the second family is too short even to be found: the strongest point alone
+        one = find_one_vp(segments, intrinsics, rng)
+        if one is None:
+            return PlaneEstimate(False, "too few straight edges for a vanishing point", cue="courses")
+        families = [one]
+    lengths = [float(merge_collinear(segments.subset(inl), tol).length.sum()) for _, inl in families]
+    vp, inliers = families[int(np.argmax(lengths))]
+    family = segments.subset(inliers)
+    count = len(merge_collinear(family, tol).p)
+    if count < COURSE_LINES:
+        return PlaneEstimate(False, f"no strong family of straight lines ({count} lines)", cue="courses")
+    course = course_profile(image, mask, vp)
+    if course is None:
+        return PlaneEstimate(False, "the region is too thin to measure its courses", cue="courses")
+    t, profile = profile_of(course)
+    c = fit_rhythm(t, profile)
+    normal = normal_from_course(course, vp, c, intrinsics)
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=(count, 0), cue="courses")
+    if abs(c) > COURSE_C - COURSE_EDGE:  # grain or noise, not courses: the best is the most extreme perspective
+        return replace(base, reason="the lines' spacing shows no even courses")
+    harmonic = harmonic_share(t, profile, c)
+    if harmonic < COURSE_HARMONIC:
+        return replace(base, reason=f"the lines' rhythm is not sharp joints ({harmonic:.2f} second harmonic)")
+    if not line_outside_region(normal, pix, intrinsics):
+        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    # the bootstrap resamples both measurements: the family's segments (its point) and chunks of the region along
+    # the lines (the profile); neighbouring pixels are not independent, chunks of a course's length nearly are
+    scale = float(max(w, h))
+    edges = np.quantile(course.along, np.linspace(0, 1, COURSE_CHUNKS + 1)[1:-1])
+    chunk = np.searchsorted(edges, course.along)
+    members = [np.flatnonzero(chunk == k) for k in range(COURSE_CHUNKS)]
+    boot = []
+    for _ in range(COURSE_BOOTSTRAP):
+        b_vp = refine_vp(family.subset(rng.choice(len(family.p), len(family.p))), vp, scale)
+        b_course = course_profile(image, mask, b_vp)
+        if b_course is None:
+            continue
+        keep = np.concatenate([members[k] for k in rng.choice(COURSE_CHUNKS, COURSE_CHUNKS)])
+        b_t, b_profile = profile_of(b_course, keep)
+        boot.append(normal_from_course(b_course, b_vp, fit_rhythm(b_t, b_profile), intrinsics))
+    return _judged(base, boot, mask, pix, intrinsics, f"{count} parallel lines and their even spacing")
 
 
 # ---------------------------------------------------------------------------------------------------------------

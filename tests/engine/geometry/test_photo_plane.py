@@ -14,6 +14,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     Segments,
     estimate_plane,
+    lines_estimate,
     merge_collinear,
     region_pixels,
     texture_estimate,
@@ -185,3 +186,32 @@ def test_the_texture_gradient_falls_back_on_a_plain_or_too_fine_texture() -> Non
     _, _, mask = region_of(photo)
     est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
     assert not est.trusted and "too fine" in est.reason
+
+
+def steep_bricks() -> np.ndarray:
+    """256x256x3 grey bricks, six courses a plane unit: bright mortar between the courses, and head joints so thin
+    and faint that at a steep view they are a few pixels of low contrast (the second family that fails)."""
+    n = 256
+    y, x = np.mgrid[0:n, 0:n] / n
+    course = np.floor(y * 6)
+    ly, lx = (y * 6) % 1.0, (x * 1.5 + 0.5 * (course % 2)) % 1.0
+    mortar = (np.minimum(ly, 1 - ly) < 0.06) | (np.minimum(lx, 1 - lx) < 0.008)
+    img = np.where(mortar, 0.9, 0.55 + 0.15 * np.random.default_rng(0).random((n, n)))
+    return np.repeat(img[:, :, None], 3, axis=2)
+
+
+def test_steep_bricks_are_recovered_from_one_family_and_its_courses() -> None:
+    # tilted 70 degrees: the two-family lines cue is rejected; the course lines' vanishing point and their even
+    # spacing on the plane still give the plane
+    photo = render_plane(*SIZE, image_texture(steep_bricks(), 1.0), tilt_deg=70.0, yaw_deg=10.0, fov_deg=55.0)
+    half, _, mask = region_of(photo)
+    assert not lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics).trusted
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "courses" and est.normal is not None, est.reason
+    error = np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2]))))
+    assert error < 4.0
+    grid = grid_like(photo, 70.0, 10.0, half)
+    rectified = rectify_plane(grid.image, mask, est.normal, grid.intrinsics)
+    untouched = rectify_none(grid.image, mask)
+    residual = lattice_residual(rectified.image, rectified.mask).rms
+    assert residual < 0.3 * lattice_residual(untouched.image, untouched.mask).rms
