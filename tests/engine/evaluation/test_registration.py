@@ -16,7 +16,7 @@ from mate_engine.evaluation.registration import (
     decode_positions,
     register,
 )
-from mate_engine.evaluation.report import load_eval_samples, letterbox
+from mate_engine.evaluation.report import letterbox, load_eval_samples
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.maps import MaterialMaps
 from mate_engine.synth.dataset import write_dataset
