@@ -587,23 +587,29 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
 # Texture elements: blobs whose shapes are alike on the plane
 
 
+def grey_copy(image: np.ndarray, mask: np.ndarray, edge: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The photo in grey (float32) and its region, shrunk so the longest edge is at most `edge` (never enlarged),
+    and the scale applied. image: HxWx3 uint8; mask: HxW bool."""
+    h, w = mask.shape
+    scale = min(1.0, edge / max(h, w))
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    if scale >= 1.0:
+        return gray, mask, scale
+    dims = (max(1, round(w * scale)), max(1, round(h * scale)))
+    small = cv2.resize(gray, dims, interpolation=cv2.INTER_AREA).astype(np.float32)
+    return small, cv2.resize(mask.astype(np.uint8), dims, interpolation=cv2.INTER_AREA) > 0, scale
+
+
 def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
     """Light and dark blobs (the photo against its local mean) wholly inside the region, on a BLOB_EDGE copy:
     centroids and second moments, in full-image pixels. image: HxWx3 uint8; mask: HxW bool."""
-    h, w = mask.shape
-    scale = min(1.0, BLOB_EDGE / max(h, w))
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
-    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    small_mask = mask
-    if scale < 1.0:
-        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA).astype(np.float32)
-        small_mask = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_AREA) > 0
+    gray, small_mask, scale = grey_copy(image, mask, BLOB_EDGE)
     ys, xs = np.nonzero(small_mask)
     extent = int(max(xs.max() - xs.min(), ys.max() - ys.min(), 8))
     window = max(3, extent // 8) | 1
     local = cv2.blur(gray, (window, window))
     inside = cv2.erode(small_mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0).ravel() > 0
-    yy, xx = np.mgrid[0 : size[1], 0 : size[0]]
+    yy, xx = np.mgrid[0 : gray.shape[0], 0 : gray.shape[1]]
     xr, yr = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
     region_area = float(small_mask.sum())
     parts = []
@@ -996,14 +1002,7 @@ class WindowCorrelations:
 def window_correlations(image: np.ndarray, mask: np.ndarray, size: int = TEXTURE_WINDOW) -> WindowCorrelations:
     """Windows of `size` work pixels every size / 2, wholly inside the region (on a TEXTURE_EDGE copy), with their
     autocorrelations; plain windows (no texture) are dropped. image: HxWx3 uint8; mask: HxW bool."""
-    h, w = mask.shape
-    scale = min(1.0, TEXTURE_EDGE / max(h, w))
-    dims = (max(1, round(w * scale)), max(1, round(h * scale)))
-    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    small_mask = mask
-    if scale < 1.0:
-        gray = cv2.resize(gray, dims, interpolation=cv2.INTER_AREA).astype(np.float32)
-        small_mask = cv2.resize(mask.astype(np.uint8), dims, interpolation=cv2.INTER_AREA) > 0
+    gray, small_mask, scale = grey_copy(image, mask, TEXTURE_EDGE)
     empty = WindowCorrelations(np.zeros(0), np.zeros(0), np.zeros((0, size + 1, size + 1)), scale)
     ys, xs = np.nonzero(small_mask)
     if len(xs) == 0:
