@@ -94,9 +94,13 @@ def _answers(client: redis.Redis) -> bool:
 # The artefact volume: a tmpfs of its own when this machine lets us mount, so a test can make it refuse writes
 
 
+# Mounting needs root and mount(8); CI and `make test` run as root here.
+CAN_MOUNT = os.geteuid() == 0 and shutil.which("mount") is not None
+
+
 def mount_tmpfs(path: Path, size: str = "64m") -> bool:
     path.mkdir(parents=True, exist_ok=True)
-    if os.geteuid() != 0 or shutil.which("mount") is None:
+    if not CAN_MOUNT:
         return False
     done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size},mode=0755", "tmpfs", str(path)],
                           capture_output=True, check=False)  # fmt: skip

@@ -26,6 +26,7 @@ from tests.service.conftest import KEY_A, KEY_B
 from tests.service.helpers import multipart
 from tests.service.reliability.conftest import (
     BOX,
+    CAN_MOUNT,
     CRASH_SEED,
     MAX_DELIVERIES,
     PHOTO,
@@ -175,12 +176,12 @@ def _fill(volume: Path) -> Path:
     return filler
 
 
+@pytest.mark.skipif(not CAN_MOUNT, reason="needs a tmpfs of its own for the artefact volume (root and mount(8))")
 @pytest.mark.parametrize("refusal", ["read-only", "full"])
 def test_artefact_volume_refusing_writes_fails_the_job_cleanly(fault_deployment: FaultDeployment, refusal: str) -> None:
     deployment = fault_deployment
     volume = deployment.artifact_dir
-    if not deployment.tmpfs:  # conditional: CI and `make test` run as root here, where the fixture mounts one
-        pytest.skip("needs a tmpfs of its own for the artefact volume (root with mount rights)")
+    assert deployment.tmpfs, "this machine may mount, but the artefact tmpfs was not mounted"
     with deployment.client() as client:
         job_id = submit(client, steps=20)
         wait_sampling(client, job_id)
