@@ -11,9 +11,22 @@ from typing import Any, TypeVar
 import click
 
 from mate_engine.errors import InputError
-from mate_engine.options import DEPTH_MODES, RECTIFY_MODES
+from mate_engine.options import DEFAULTS, DEPTH_MODES, RECTIFY_MODES, describe
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def number_option(name: str, help_text: str) -> Callable[[F], F]:
+    """A `--name` flag for one of the contract's numbers: its default and range come from mate_engine.options (the
+    range is written at the end of the help), so the flag cannot drift from what the API serves."""
+    spec = describe()[name]
+    return click.option(
+        "--" + name.replace("_", "-"),
+        type=float,
+        default=DEFAULTS[name],
+        show_default=True,
+        help=f"{help_text}, {spec['minimum']:g} to {spec['maximum']:g}.",
+    )
 
 
 def fail(message: str) -> None:

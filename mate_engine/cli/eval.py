@@ -8,6 +8,7 @@ import json
 import click
 
 from mate_engine.cli.common import handles_input_errors
+from mate_engine.options import STRENGTH_MAX, STRENGTH_MIN
 
 
 @click.command("eval")
@@ -30,7 +31,7 @@ from mate_engine.cli.common import handles_input_errors
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Diffusion steps (default: the pipeline's).")
 @click.option("--size", type=click.IntRange(min=16), default=None, help="Output size (default: the pipeline's).")
 @click.option(
-    "--strength", type=click.FloatRange(0, 1), default=None,
+    "--strength", type=click.FloatRange(STRENGTH_MIN, STRENGTH_MAX), default=None,
     help="Diffusion refinement strength (default: the pipeline's; see mate extract --strength).",
 )  # fmt: skip
 @click.option(

@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
+from mate_engine.cli.common import depth_model_option, handles_input_errors, number_option, region_options
 from mate_engine.errors import InputError
 from mate_engine.options import (
     DEFAULTS,
@@ -63,20 +63,8 @@ def output_zip(path: str) -> str:
     show_default=True,
     help="normal.png's bit depth: 8 or 16.",
 )
-@click.option(
-    "--normal-strength",
-    type=float,
-    default=DEFAULTS["normal_strength"],
-    show_default=True,
-    help="How strongly viewers apply the normal map (glTF normalTexture.scale), 0 to 10.",
-)
-@click.option(
-    "--height-scale",
-    type=float,
-    default=DEFAULTS["height_scale"],
-    show_default=True,
-    help="Relief of height 0 to 1 in material widths (viewers' displacement; shapes ao.png), 0 to 1.",
-)
+@number_option("normal_strength", "How strongly viewers apply the normal map (glTF normalTexture.scale)")
+@number_option("height_scale", "Relief of height 0 to 1 in material widths (viewers' displacement; shapes ao.png)")
 @click.option(
     "--checkpoint",
     default=lambda: os.environ.get("MATE_CHECKPOINT") or None,
@@ -96,19 +84,9 @@ def output_zip(path: str) -> str:
     show_default=True,
     help="diffusion: the model; classical: the hand-made method (no model; honours --size and --tileable).",
 )
-@click.option(
-    "--guidance",
-    type=float,
-    default=DEFAULTS["guidance"],
-    show_default=True,
-    help="Classifier-free guidance, 0 to 30 (1: none).",
-)
-@click.option(
-    "--strength",
-    type=float,
-    default=DEFAULTS["strength"],
-    show_default=True,
-    help="How much the diffusion refines the model's prediction, 0 to 1 (1: from pure noise; 0: the prediction alone).",
+@number_option("guidance", "Classifier-free guidance (1: none)")
+@number_option(
+    "strength", "How much the diffusion refines the model's prediction (1: from pure noise; 0: the prediction alone)"
 )
 @click.option("--scheduler", default=DEFAULTS["scheduler"], show_default=True, help=", ".join(SCHEDULERS) + ".")
 @click.option(
