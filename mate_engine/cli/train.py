@@ -38,6 +38,19 @@ from mate_engine.cli.common import handles_input_errors
     "--concat-reference/--no-concat-reference", default=None,
     help="Diffusion: also concatenate the condition latent to the main U-Net's input (default: the preset's).",
 )  # fmt: skip
+@click.option(
+    "--init-from", type=click.Path(file_okay=False), default=None,
+    help="Diffusion: start from the weights of this checkpoint folder (same layout; fresh optimiser). With --resume "
+    "the saved state wins.",
+)  # fmt: skip
+@click.option(
+    "--parts", type=click.Choice(["all", "predictor"]), default=None,
+    help="Diffusion: train every part, or the predictor alone with the rest frozen (default: the preset's).",
+)  # fmt: skip
+@click.option(
+    "--augment/--no-augment", default=None,
+    help="Diffusion: flips, turns and colour swaps of each training sample (default: the preset's).",
+)  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda (torchrun: one GPU a rank).")
 @handles_input_errors
@@ -55,6 +68,9 @@ def train_command(
     lr: float | None,
     resolution: int | None,
     concat_reference: bool | None,
+    init_from: str | None,
+    parts: str | None,
+    augment: bool | None,
     seed: int,
     device: str,
 ) -> None:
@@ -68,7 +84,16 @@ def train_command(
     # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
     with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
         signal.signal(signal.SIGTERM, signal.default_int_handler)
-    overrides = {"batch_size": batch_size, "lr": lr, "resolution": resolution, "concat_reference": concat_reference}
+    from mate_engine.training.augment import NO_AUGMENT, MapAugment
+
+    overrides = {
+        "batch_size": batch_size,
+        "lr": lr,
+        "resolution": resolution,
+        "concat_reference": concat_reference,
+        "train_parts": parts,
+        "augment": None if augment is None else MapAugment(dihedral=True, colour_swap=True) if augment else NO_AUGMENT,
+    }
     summary = run_training(
         target,
         preset,
@@ -79,6 +104,7 @@ def train_command(
         materials=materials,
         hdri=hdri,
         codec_dir=codec_dir,
+        init_from=init_from,
         seed=seed,
         device=device,
         overrides=overrides,

@@ -234,7 +234,7 @@ class ReferenceFeatures:
 class TrainingOutputs:
     """What one training pass of DualUNet gives the objective (shapes Bx(num_maps*C)xhxw)."""
 
-    output: torch.Tensor  # the main U-Net's output (noise or velocity, by the schedule's prediction_type)
+    output: torch.Tensor | None  # the main U-Net's output (noise or velocity, by prediction_type); None: not run
     residual: torch.Tensor  # what was noised: the maps, or the maps minus the (detached) prediction
     prediction: torch.Tensor | None  # the predictor's maps, with gradient; None without a predictor
 
@@ -642,6 +642,7 @@ class DualUNet(nn.Module):
         ref_mask: torch.Tensor | None = None,  # Bx1xh'xw'
         condition: torch.Tensor | None = None,  # BxCxhxw: the condition at the maps' grid (concat_reference)
         condition_mask: torch.Tensor | None = None,  # Bx1xhxw
+        predictor_only: bool = False,  # run the predictor alone (output None): training it with the rest frozen
     ) -> TrainingOutputs:
         """The training path, every trained part in one call (so a DDP wrapper sees them all): the prediction
         (with a predictor), the residual `clean - prediction` noised at `timesteps` under the model's schedule,
@@ -651,6 +652,10 @@ class DualUNet(nn.Module):
             mask = condition_mask if condition_mask is not None else torch.ones_like(condition[:, :1])
             concat, prediction = self.aligned_condition(condition, mask)
         residual = clean if prediction is None else clean - prediction.detach()
+        if predictor_only:
+            if prediction is None:
+                raise ValueError("predictor_only needs a model with a predictor and the condition")
+            return TrainingOutputs(output=None, residual=residual, prediction=prediction)
         ref_t = timesteps if self.config.reference_mode == "per_step" else None
         features = self.encode_reference(reference, ref_mask, ref_t)
         output = self.denoise(self.add_noise(residual, noise, timesteps), timesteps, features, concat)

@@ -20,6 +20,7 @@ from torch import nn
 
 from mate_engine.models.codec import Codec, MapTensors, decode_maps, encode_condition, encode_maps
 from mate_engine.models.dual_unet import DualUNet, DualUNetConfig
+from mate_engine.training.augment import augment_batch
 from mate_engine.training.data import TensorBank
 from mate_engine.training.loop import Batch, Objective
 from mate_engine.training.losses import epsilon_loss, structure_loss
@@ -110,6 +111,12 @@ class DiffusionObjective(Objective):
         self.latents = latents
         self.preset = preset
         self.model = DualUNet(config)
+        self.predictor_only = preset.train_parts == "predictor"
+        if self.predictor_only:
+            if not config.has_predictor:
+                raise ValueError("training the predictor alone needs a layout with a predictor")
+            for part in (self.model.main, self.model.reference):
+                part.requires_grad_(False)  # kept as initialised (see --init-from); the loop skips frozen weights
         self.codec = codec.eval().requires_grad_(False)
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)
@@ -119,10 +126,15 @@ class DiffusionObjective(Objective):
         self.codec.to(device)
 
     def batch(self, step: int, generator: torch.Generator, device: str) -> Batch:
-        return draw_crops(self.latents, self.preset.batch_size, self.preset.latent_crop, generator, device)
+        crops = draw_crops(self.latents, self.preset.batch_size, self.preset.latent_crop, generator, device)
+        return augment_batch(crops, self.codec, self.preset.augment, generator)
 
     def loss(self, model: nn.Module, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         x0 = batch["latents"]
+        if self.predictor_only:
+            out = model(x0, x0, torch.zeros(x0.shape[0]), batch["ref"], None, batch["cond"], batch["cond_mask"], True)
+            assert out.prediction is not None
+            return self._predictor_loss(out.prediction, x0, torch.zeros((), device=x0.device), {})
         b = x0.shape[0]
         device = x0.device
         config = self.model.config
@@ -134,15 +146,22 @@ class DiffusionObjective(Objective):
         out = model(x0, noise, t, reference, ref_mask, batch["cond"], batch["cond_mask"])
         v_prediction = config.schedule.prediction_type == "v_prediction"
         target = self.model.velocity(out.residual, noise, t) if v_prediction else noise
+        assert out.output is not None
         noise_loss = epsilon_loss(out.output, target)
         metrics = {"dropped": float(drop.float().mean()), "noise_loss": noise_loss.item()}
         if out.prediction is None:
             return noise_loss, metrics
-        predictor_loss = (out.prediction.float() - x0.float()).abs().mean()
+        return self._predictor_loss(out.prediction, x0, noise_loss, metrics)
+
+    def _predictor_loss(
+        self, prediction: torch.Tensor, x0: torch.Tensor, loss: torch.Tensor, metrics: dict[str, float]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """`loss` plus the predictor's weighted L1 and structure terms (prediction and x0 Bx(4C)xhxw)."""
+        predictor_loss = (prediction.float() - x0.float()).abs().mean()
         metrics["predictor_l1"] = predictor_loss.item()
-        loss = noise_loss + self.preset.predictor_weight * predictor_loss
+        loss = loss + self.preset.predictor_weight * predictor_loss
         if self.preset.structure_weight > 0:
-            structure, ncc = structure_loss(self._codec_images(out.prediction), self._codec_images(x0))
+            structure, ncc = structure_loss(self._codec_images(prediction), self._codec_images(x0))
             metrics.update(ncc)
             loss = loss + self.preset.structure_weight * structure
         return loss, metrics

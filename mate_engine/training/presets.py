@@ -11,11 +11,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
+from mate_engine.training.augment import NO_AUGMENT, MapAugment
 from mate_engine.training.loop import LoopConfig
 from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
 
 Target = Literal["codec", "depth", "diffusion"]
 PresetName = Literal["tiny", "small", "paper"]
+TrainParts = Literal["all", "predictor"]
 TARGETS: tuple[str, ...] = ("codec", "depth", "diffusion")
 PRESET_NAMES: tuple[str, ...] = ("tiny", "small", "paper")
 LOOP_FIELDS = frozenset(f.name for f in fields(LoopConfig))
@@ -39,6 +41,10 @@ class TrainPreset:
     residual_warp: ResidualWarp = field(default=NO_WARP)  # diffusion: the bounded distortion of each condition
     predictor_weight: float = 1.0  # diffusion with a predictor: weight of its L1 loss beside the noise loss
     structure_weight: float = 0.0  # diffusion with a predictor: weight of its structure loss (losses.structure_loss)
+    augment: MapAugment = field(default=NO_AUGMENT)  # diffusion: flips/turns and colour swaps per sample (augment.py)
+    # diffusion with a predictor: "all" trains every part; "predictor" only the predictor (the refining U-Nets are
+    # frozen and not run: about a fifth of the step's time), the shipped default path (strength 0) being its output.
+    train_parts: TrainParts = "all"
 
     @property
     def steps(self) -> int:

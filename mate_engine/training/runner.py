@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mate_engine import checkpoint
 from mate_engine.errors import InputError
 from mate_engine.models.codec import letterbox_square
 from mate_engine.runtime import flush_denormals
@@ -213,6 +214,7 @@ def diffusion_objective(
     materials: str | None,
     hdri: str | None,
     codec_dir: str | None,
+    init_from: str | None = None,
 ) -> Objective:
     from mate_engine.models.dual_unet import preset_config
     from mate_engine.training.diffusion_objective import DiffusionObjective
@@ -232,13 +234,31 @@ def diffusion_objective(
     )  # fmt: skip
     latents = cached_bank(run, "latents", key, lambda: diffusion_latents(samples, n, preset, rectify, codec, seed))
     pixels = diffusion_pixels(samples, list(range(min(3, n))), preset.resolution, rectify, seed)
-    return DiffusionObjective(latents, preset, config, codec, pixels, reference)
+    objective = DiffusionObjective(latents, preset, config, codec, pixels, reference)
+    if init_from is not None:
+        initialise_from(objective.model, init_from)
+    return objective
+
+
+def initialise_from(model: Any, folder: str) -> None:
+    """Load the weights of the diffusion checkpoint in `folder` into `model` (a DualUNet), which must have its
+    layout: a fine-tune starts from a trained model with a fresh optimiser. The window the predictor runs over at
+    inference is the new run's to set, so it may differ."""
+    try:
+        trained, _ = checkpoint.load_diffusion_model(folder)
+    except (InputError, FileNotFoundError, ValueError) as err:
+        raise InputError(str(err), field="init_from") from err
+    mine = {**model.config.to_dict(), "predictor_window": 0}
+    theirs = {**trained.config.to_dict(), "predictor_window": 0}
+    if mine != theirs:
+        changed = sorted(k for k in mine if mine.get(k) != theirs.get(k))
+        raise InputError(f"{folder!r} has another layout ({', '.join(changed)} differ)", field="init_from")
+    model.load_state_dict(trained.state_dict())
 
 
 def diffusion_codec(codec_dir: str | None, preset: TrainPreset) -> tuple[Any, dict[str, Any], str]:
     """The frozen codec the diffusion model trains on: (codec, its reference for the checkpoint, an identity for the
     latent cache). `codec_dir`: a codec checkpoint folder or "space_to_depth"; None: the preset's choice."""
-    from mate_engine import checkpoint
     from mate_engine.models.codec import SpaceToDepthCodec
 
     choice = codec_dir or ("space_to_depth" if preset.codec == "space_to_depth" else None)
@@ -263,6 +283,7 @@ def run_training(
     materials: str | None = None,
     hdri: str | None = None,
     codec_dir: str | None = None,
+    init_from: str | None = None,
     seed: int = 0,
     device: str | None = None,
     overrides: dict[str, Any] | None = None,
@@ -277,6 +298,13 @@ def run_training(
         raise InputError(f"{run} holds no saved state to resume (drop --resume to start a run)", field="resume")
     if not resume and has_state(run):
         raise InputError(f"{run} already holds a run: add --resume to continue it, or pick another --out", "out")
+    if init_from is not None:
+        if target != "diffusion":
+            raise InputError("a checkpoint to start from applies to --target diffusion only", field="init_from")
+        try:  # before any data is prepared
+            checkpoint.read_checkpoint_config(init_from, "diffusion")
+        except InputError as err:
+            raise InputError(err.message, field="init_from") from None
     ctx: DistContext = init_distributed(device)
     try:
         if target == "depth":
@@ -284,7 +312,7 @@ def run_training(
         elif target == "codec":
             objective = codec_objective(preset, data, run, seed, materials, hdri)
         elif target == "diffusion":
-            objective = diffusion_objective(preset, data, run, seed, materials, hdri, codec_dir)
+            objective = diffusion_objective(preset, data, run, seed, materials, hdri, codec_dir, init_from)
         else:
             raise InputError(f"unknown target {target!r}; choose codec, depth or diffusion", field="target")
         barrier(ctx)

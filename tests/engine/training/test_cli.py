@@ -50,3 +50,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     assert code == 2 and "render:N" in out
     code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"), "--resume")
     assert code == 2 and "no saved state" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--init-from", str(tmp_path))  # fmt: skip
+    assert code == 2 and "--target diffusion only" in out
+    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--init-from", str(tmp_path / "nothing"), "--steps", "1", "--resolution", "32")  # fmt: skip
+    assert code == 2 and "--init-from: " in out and "not a MatE checkpoint" in out and "encode" not in out

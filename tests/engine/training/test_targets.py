@@ -12,12 +12,12 @@ from mate_engine import checkpoint
 from mate_engine.errors import InputError
 from mate_engine.models.codec import SmallAutoencoder, codec_preset
 from mate_engine.models.depth_net import BuiltinDepthProvider, load_depth_net
-from mate_engine.models.dual_unet import preset_config
+from mate_engine.models.dual_unet import DualUNet, preset_config
 from mate_engine.training.codec_objective import CodecObjective, codec_images
 from mate_engine.training.data import TensorBank
 from mate_engine.training.depth_objective import DepthObjective
 from mate_engine.training.diffusion_objective import DiffusionObjective, draw_crops, encode_bank
-from mate_engine.training.loop import LoopConfig, Objective, train
+from mate_engine.training.loop import LoopConfig, Objective, read_metrics, train
 from mate_engine.training.losses import scale_shift_invariant_loss, structure_loss
 from mate_engine.training.presets import get_preset
 
@@ -180,3 +180,41 @@ def test_the_tiny_preset_as_shipped_lowers_its_loss(planes: TensorBank) -> None:
     objective = DiffusionObjective(latents, preset, config, codec, pixels, reference)
     before, after = fixed_batch_loss_drops(objective, steps=10, lr=1e-3)
     assert after < 0.8 * before
+
+
+def _predictor_objective(planes: TensorBank, **preset_fields: object) -> DiffusionObjective:
+    """The tiny preset's kind of layout (lossless codec, predictor), test-sized, over `planes`."""
+    from mate_engine.training.runner import diffusion_codec
+
+    preset = get_preset("diffusion", "tiny", batch_size=4, latent_crop=0, **preset_fields)
+    codec, reference, _ = diffusion_codec(None, preset)
+    pixels = TensorBank(
+        {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
+    )
+    latents = encode_bank(codec, pixels, reference_edge=32)
+    config = preset_config("cpu", block_out_channels=(16, 16), predictor_channels=(16, 16))
+    return DiffusionObjective(latents, preset, config, codec, pixels, reference)
+
+
+def test_training_the_predictor_alone_leaves_the_rest_as_initialised(planes: TensorBank, tmp_path: Path) -> None:
+    from mate_engine.training.augment import MapAugment
+    from mate_engine.training.runner import initialise_from
+
+    torch.manual_seed(0)
+    trained = _predictor_objective(planes)
+    checkpoint.save_diffusion_checkpoint(tmp_path / "init", trained.model, codec=trained.codec_reference)
+    torch.manual_seed(1)  # another random start, so loading the checkpoint is seen to replace it
+    objective = _predictor_objective(planes, train_parts="predictor", augment=MapAugment(True, True))
+    initialise_from(objective.model, str(tmp_path / "init"))
+    start = {k: v.clone() for k, v in objective.model.state_dict().items()}
+    assert all(torch.equal(start[k], v) for k, v in trained.model.state_dict().items())
+    train(objective, LoopConfig(steps=3, log_every=1, lr=1e-3, warmup_steps=0), tmp_path / "run", progress=False)
+    after = objective.model.state_dict()
+    moved = {k for k in start if not torch.equal(start[k], after[k])}
+    assert moved and all(k.startswith("predictor.") for k in moved)
+    assert "noise_loss" not in read_metrics(tmp_path / "run")[-1]  # the refining U-Net did not run
+    with pytest.raises(InputError, match="another layout"):
+        wider = DualUNet(preset_config("cpu", block_out_channels=(16, 32), predictor_channels=(16, 16)))
+        initialise_from(wider, str(tmp_path / "init"))
+    with pytest.raises(InputError, match="not a MatE checkpoint"):
+        initialise_from(objective.model, str(tmp_path / "missing"))
