@@ -1,6 +1,6 @@
 """The plane of a photographed region from the photo alone (no depth), and whether to trust it.
 
-Four cues, each judged on its own evidence:
+Five cues, each judged on its own evidence:
 
 - Straight edges. Man-made surfaces (tiles, planks, bricks, paving) carry two families of lines that are parallel on
   the plane; in the photo each family meets at a vanishing point, and the line through the two points (the vanishing
@@ -26,6 +26,14 @@ Four cues, each judged on its own evidence:
   periodic on the plane: a fit at the search's edge, or without a second harmonic (sharp joints have one, grain
   almost none: COURSE_HARMONIC), declines. Bootstrap: the family's segments and chunks of the region along the
   lines. Tried only when neither the edges nor the blobs pass, before the texture gradient.
+- One periodic rhythm (weaves, knits, meshes: threads a few pixels wide, too fine and too many for the edges and
+  alike in every direction to the blobs). Windows of FREQ_WINDOW pixels (every quarter window) give the frequency of
+  their spectrum's strongest peak, refined between the bins. A plane wave f on the plane is the image wave J^T f
+  near a pixel (J: the local Jacobian image -> plane), so on the right plane J^-T w is one frequency in every
+  window; the estimate is the normal that makes them most alike (Cauchy loss of the relative deviations: windows
+  whose peak is another rhythm, a harmonic or the other threads, cost a bounded amount). Most windows must agree
+  (FREQ_AGREE within FREQ_INLIER): stone, grain and joints have a strongest frequency in every window too, but a
+  different one, and decline. Bootstrap: window-sized clusters of the windows. Tried after the courses.
 - Texture gradient (shape from texture), for stochastic textures (chips, fibres, stone). Small overlapping windows
   give the autocorrelation of the texture; those in each of about TEXTURE_BLOCKS x TEXTURE_BLOCKS blocks are pooled
   and the second moments C of the pooled central lobe measured. The photo near a point is T(J x) (J: the local
@@ -39,7 +47,8 @@ Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs 
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
 near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
-Neither passing: the courses, then the texture gradient. Otherwise the region is left untouched, with the reason.
+Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
+with the reason.
 The texture gradient's bootstrap resamples window-sized clusters of its overlapping windows; it cannot see
 unevenness of the texture itself at the region's scale, so it can be overconfident (on the benchmark its 90th
 percentile is below the error in 2 of 9 cases; docs/RECTIFY.md). The courses' stated uncertainty was above the
@@ -101,6 +110,20 @@ COURSE_HARMONIC = 0.18  # the second harmonic's power over the fundamental's, at
 COURSE_EDGE = 0.05  # a fit this near the end of the search is the search's edge, not a measurement
 COURSE_CHUNKS = 8  # chunks of the region along the lines, the bootstrap's units
 COURSE_BOOTSTRAP = 12
+FREQ_WINDOW = 64  # work pixels a side: several periods of a weave's threads, narrow enough for steep regions
+FREQ_PAD = 2  # the FFT zero padded to twice the window: half-bin steps for the peak's parabola
+FREQ_LOW = 2.5  # cycles a window: below this the spectrum is the window's shading, not the texture's rhythm
+FREQ_MAX_WINDOWS = 240  # the windows' step is widened beyond this (the FFTs' cost; the fit needs no more)
+FREQ_MIN_WINDOWS = 24
+FREQ_SCALE = 0.02  # relative frequency deviation at which the robust (Cauchy) loss turns
+FREQ_INLIER = 0.05  # a window agrees when its plane frequency is within this share of the common one
+FREQ_AGREE = 0.7  # share of the windows that must agree: one periodic rhythm, not stone or grain
+FREQ_BOOTSTRAP = 12
+FREQ_SCAN_WINDOWS = 60  # windows the first fit of the plane is computed on
+# that fit's scan: tilts every 5 degrees, 24 directions, the best 4 refined (2 missed steep weaves' planes)
+FREQ_SCAN = (5.0, BLOB_AZIMUTHS, BLOB_STARTS)
+FREQ_EARLY = 0.2  # that fit's agreement may fall this far short of FREQ_AGREE before the cue gives up on it
+FREQ_BOOT_XATOL = 1e-3  # the bootstrap refits' tolerance in tan(tilt)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -439,7 +462,7 @@ class PlaneEstimate:
     predicted_residual: float | None = None  # of rectifying, at the bootstrap's 90th percentile
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
-    cue: str | None = None  # "lines", "blobs", "courses" or "texture": what the normal came from
+    cue: str | None = None  # "lines", "blobs", "courses", "frequency" or "texture": what the normal came from
     axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines cue)
     blobs: int = 0  # texture elements used
 
@@ -574,6 +597,10 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     courses = course_estimate(image, mask, pix, intrinsics)
     if courses.trusted:
         return courses
+    # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
+    frequency = frequency_estimate(image, mask, pix, intrinsics)
+    if frequency.trusted:
+        return frequency
     # the texture gradient only as the last resort: it is the least precise cue, so it must not overrule (or be
     # asked to confirm) the others; it is what is left for chips, fibres and stone
     texture = texture_estimate(image, mask, pix, intrinsics)
@@ -704,9 +731,16 @@ def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | Non
     return fit_normal(lambda n: blob_spread(blobs, n, intrinsics), start)
 
 
-def fit_normal(spread: Callable[[np.ndarray], float], start: np.ndarray | None) -> np.ndarray:
+def fit_normal(
+    spread: Callable[[np.ndarray], float],
+    start: np.ndarray | None,
+    xatol: float = 1e-5,
+    scan: tuple[float, int, int] = (5.0, BLOB_AZIMUTHS, BLOB_STARTS),
+) -> np.ndarray:
     """3: the unit normal minimising `spread` (of a unit normal): a coarse scan of tilt and direction (unless
-    `start`), its BLOB_STARTS best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1)."""
+    `start`; `scan`: its tilt step in degrees, its directions, and how many of its best cells are refined), its
+    best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1), to `xatol` in p and q."""
+    tilt_step, azimuths, best_cells = scan
 
     def cost(pq: np.ndarray) -> float:
         return spread(_normal_of(pq))
@@ -715,14 +749,14 @@ def fit_normal(spread: Callable[[np.ndarray], float], start: np.ndarray | None) 
         starts = [start[:2] / start[2]]
     else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
         cells = [(cost(np.zeros(2)), np.zeros(2))]
-        for tilt in np.arange(5.0, 80.1, 5.0):
-            for k in range(BLOB_AZIMUTHS):
-                az = 2 * math.pi * k / BLOB_AZIMUTHS
+        for tilt in np.arange(tilt_step, 80.1, tilt_step):
+            for k in range(azimuths):
+                az = 2 * math.pi * k / azimuths
                 pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
                 cells.append((cost(pq), pq))
         cells.sort(key=lambda c: c[0])
-        starts = [pq for _, pq in cells[:BLOB_STARTS]]
-    options = {"xatol": 1e-5, "fatol": 1e-10, "maxiter": 300}
+        starts = [pq for _, pq in cells[:best_cells]]
+    options = {"xatol": xatol, "fatol": 1e-10, "maxiter": 300}
     res = min((minimize(cost, pq, method="Nelder-Mead", options=options) for pq in starts), key=lambda r: r.fun)
     return _normal_of(res.x)
 
@@ -1130,3 +1164,191 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
         if len(sample.u) >= MIN_BLOCKS:
             boot.append(fit_normal(partial(_texture_cost, sample, intrinsics), normal))
     return _judged(base, boot, mask, pix, intrinsics, f"{count} blocks of texture gradient")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# A periodic texture: the frequency of its strongest rhythm, alike on the plane
+
+
+@dataclass(frozen=True)
+class WindowPeaks:
+    """Overlapping windows of the region and the strongest frequency of each one's spectrum, in full-image pixels."""
+
+    u: np.ndarray  # N window centre x
+    v: np.ndarray  # N window centre y
+    freq: np.ndarray  # Nx2 the peak's frequency (cycles per pixel, x and y), on the half plane (sign is arbitrary)
+    size: float  # the window's side (full-image pixels), for the bootstrap's clusters
+
+    def subset(self, keep: np.ndarray) -> WindowPeaks:
+        return WindowPeaks(self.u[keep], self.v[keep], self.freq[keep], self.size)
+
+
+def _window_grid(mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(y N, x N): centres of `size`-pixel windows wholly inside `mask`, every size / 4 (finer steps add windows
+    that share almost all their pixels), the step widened so there are at most FREQ_MAX_WINDOWS (the FFTs' cost)."""
+    inside = cv2.erode(mask.astype(np.uint8), np.ones((size + 1, size + 1), np.uint8), borderValue=0) > 0
+    ys, xs = np.nonzero(inside)
+    if len(xs) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    base = size // 4
+    step = max(base, math.ceil(base * math.sqrt(len(xs) / base**2 / FREQ_MAX_WINDOWS)))
+    grid_y, grid_x = np.meshgrid(np.arange(ys.min(), ys.max() + 1, step), np.arange(xs.min(), xs.max() + 1, step))
+    keep = inside[grid_y, grid_x]
+    return grid_y[keep], grid_x[keep]
+
+
+def _half_spectra(patches: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N x n x (n/2 + 2) power, fx, fy in bins): the power spectra of the patches zero padded to n x n, for the
+    frequencies fx >= -1 (a real patch's spectrum is symmetric, so half of it is all of it; the column fx = -1,
+    mirrored from fx = 1, is there for the peaks' parabolas), fy centred (row n / 2 is fy = 0)."""
+    spectrum = np.fft.fftshift(np.fft.rfft2(patches, s=(n, n)), axes=1)
+    power = spectrum.real**2 + spectrum.imag**2
+    mirror = power[:, (n - np.arange(n)) % n, 1]  # P(fy, -1) = P(-fy, 1)
+    power = np.concatenate([mirror[:, :, None], power], axis=2)
+    fy, fx = np.meshgrid(np.arange(n) - n // 2, np.arange(-1, n // 2 + 1), indexing="ij")
+    return power, fx, fy
+
+
+def _peak_of(power: np.ndarray, valid: np.ndarray) -> tuple[float, float] | None:
+    """(fx, fy) in bins: the strongest bin of `power` (from `_half_spectra`) among `valid`, refined by a parabola
+    through the log power of its neighbours (a tenth of a bin; the bins alone would quantise the foreshortening);
+    None at the spectrum's edge."""
+    rows, cols = power.shape
+    iy, ix = divmod(int(np.argmax(np.where(valid, power, 0.0))), cols)
+    if not (1 <= iy < rows - 1 and 1 <= ix < cols - 1):
+        return None
+    near = np.log(power[iy - 1 : iy + 2, ix - 1 : ix + 2] + 1e-12)
+    curve_x = near[1, 0] - 2 * near[1, 1] + near[1, 2]
+    curve_y = near[0, 1] - 2 * near[1, 1] + near[2, 1]
+    dx = 0.5 * (near[1, 0] - near[1, 2]) / curve_x if curve_x < 0 else 0.0
+    dy = 0.5 * (near[0, 1] - near[2, 1]) / curve_y if curve_y < 0 else 0.0
+    return ix - 1 + float(np.clip(dx, -0.5, 0.5)), iy - rows // 2 + float(np.clip(dy, -0.5, 0.5))
+
+
+def window_peaks(image: np.ndarray, mask: np.ndarray) -> WindowPeaks:
+    """The strongest frequency of each FREQ_WINDOW-pixel window inside the region (on a TEXTURE_EDGE copy), over the
+    half plane of frequencies above FREQ_LOW cycles a window (lower is the window's shading, not the texture).
+    image: HxWx3 uint8; mask: HxW bool."""
+    gray, small_mask, scale = grey_copy(image, mask, TEXTURE_EDGE)
+    size = FREQ_WINDOW
+    cy, cx = _window_grid(small_mask, size)
+    empty = WindowPeaks(np.zeros(0), np.zeros(0), np.zeros((0, 2)), size / scale)
+    if len(cx) == 0:
+        return empty
+    half = size // 2
+    patches = np.stack(
+        [gray[y - half : y - half + size, x - half : x - half + size] for y, x in zip(cy, cx, strict=True)]
+    ).astype(np.float64)
+    patches -= patches.mean(axis=(1, 2), keepdims=True)
+    textured = patches.std(axis=(1, 2)) >= MIN_WINDOW_CONTRAST
+    hann = np.hanning(size + 2)[1:-1]
+    power, fx, fy = _half_spectra(patches[textured] * np.outer(hann, hann), size * FREQ_PAD)
+    radius = np.hypot(fx, fy) / FREQ_PAD  # cycles a window
+    valid = ((fx > 0) | ((fx == 0) & (fy > 0))) & (radius >= FREQ_LOW) & (radius < size / 2)
+    n = size * FREQ_PAD
+    us, vs, freqs = [], [], []
+    for k, (y, x) in enumerate(zip(cy[textured], cx[textured], strict=True)):
+        peak = _peak_of(power[k], valid)
+        if peak is not None:
+            us.append(x)
+            vs.append(y)
+            freqs.append(np.array(peak) / n * scale)  # cycles per work pixel -> per full-image pixel
+    if not us:
+        return empty
+    u = (np.array(us, np.float64) + 0.5) / scale - 0.5
+    v = (np.array(vs, np.float64) + 0.5) / scale - 0.5
+    return WindowPeaks(u, v, np.array(freqs), size / scale)
+
+
+def plane_frequencies(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray | None:
+    """Nx2: each window's peak frequency on the plane `normal` (cycles per plane unit along `plane_axes`), or None
+    when the plane is behind a window. A plane wave f on the plane is, near a pixel, the image wave J^T f (J: the
+    local Jacobian image -> plane), so the plane's frequency is J^-T times the image's."""
+    r = np.stack(
+        [(peaks.u - intrinsics.cx) / intrinsics.fx, (peaks.v - intrinsics.cy) / intrinsics.fy, np.ones(len(peaks.u))],
+        axis=1,
+    )
+    if np.any(r @ normal <= 1e-6):
+        return None
+    g = plane_jacobians(normal, intrinsics, peaks.u, peaks.v)
+    a, b, c, d = g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], g[:, 1, 1]
+    det = a * d - b * c
+    wx, wy = peaks.freq[:, 0], peaks.freq[:, 1]
+    return np.stack([(d * wx - c * wy) / det, (a * wy - b * wx) / det], axis=1)  # solves J^T f = w in closed form
+
+
+def frequency_deviation(f: np.ndarray) -> np.ndarray:
+    """N: each plane frequency's squared distance to the common one, as a share of its length squared; the sign of
+    each is free (a spectrum's peaks come in pairs +-f), so the nearer of +-f counts. The common frequency: the main
+    axis of the frequencies' outer products (the sign-free mean), then a robust mean of those aligned to it."""
+    _, vectors = np.linalg.eigh(f.T @ f)
+    axis = vectors[:, -1]
+    aligned = f * np.where(f @ axis < 0, -1.0, 1.0)[:, None]
+    common = np.median(aligned, axis=0)
+    for _ in range(2):  # reweight: windows whose peak is another rhythm (a harmonic, the other threads) drop out
+        d2 = np.sum((aligned - common) ** 2, axis=1) / max(float(common @ common), 1e-300)
+        weight = 1.0 / (1.0 + d2 / FREQ_SCALE**2)
+        common = (aligned * weight[:, None]).sum(axis=0) / weight.sum()
+    return np.sum((aligned - common) ** 2, axis=1) / max(float(common @ common), 1e-300)
+
+
+def frequency_spread(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> float:
+    """How unlike the windows' plane frequencies are on the plane `normal`: the mean Cauchy loss of their relative
+    deviations at the scale FREQ_SCALE (windows whose peak is another rhythm cost a bounded amount instead of
+    dragging the plane); inf when the plane is behind a window."""
+    f = plane_frequencies(peaks, normal, intrinsics)
+    if f is None:
+        return math.inf
+    return float(np.mean(np.log1p(frequency_deviation(f) / FREQ_SCALE**2)))
+
+
+def _frequency_cost(peaks: WindowPeaks, intrinsics: Intrinsics, normal: np.ndarray) -> float:
+    return frequency_spread(peaks, normal, intrinsics)
+
+
+def _agreement(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> float:
+    """The share of the windows whose plane frequency is within FREQ_INLIER of the common one on `normal`."""
+    f = plane_frequencies(peaks, normal, intrinsics)
+    return 0.0 if f is None else float(np.mean(frequency_deviation(f) < FREQ_INLIER**2))
+
+
+def peak_clusters(peaks: WindowPeaks) -> list[np.ndarray]:
+    """The windows grouped by the window-sized cell their centre falls in: the bootstrap's units (windows every
+    quarter window share most of their pixels, so one by one they would count the same texture many times)."""
+    if len(peaks.u) == 0:
+        return []
+    cell = np.floor(peaks.u / peaks.size).astype(int) * 100_000 + np.floor(peaks.v / peaks.size).astype(int)
+    return [np.flatnonzero(cell == c) for c in np.unique(cell)]
+
+
+def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+    """The plane on which the texture's strongest rhythm has one frequency everywhere (a weave's threads, any
+    periodic pattern too fine or too regular for edges and blobs), judged: most windows must agree on the plane
+    frequency (FREQ_AGREE within FREQ_INLIER), else the rhythm is not one periodic texture and the cue declines."""
+    peaks = window_peaks(image, mask)
+    if len(peaks.u) < FREQ_MIN_WINDOWS:
+        return PlaneEstimate(
+            False, f"too few windows to compare the texture's rhythm ({len(peaks.u)})", cue="frequency"
+        )
+    # first fitted on an even subsample of the windows: where even that finds no common rhythm (stone, grain) the
+    # cue declines at a third of the cost; else the fit is polished on all the windows from there
+    few = peaks.subset(np.linspace(0, len(peaks.u) - 1, min(len(peaks.u), FREQ_SCAN_WINDOWS)).astype(int))
+    normal = fit_normal(partial(_frequency_cost, few, intrinsics), None, xatol=FREQ_BOOT_XATOL, scan=FREQ_SCAN)
+    if _agreement(few, normal, intrinsics) >= FREQ_AGREE - FREQ_EARLY:
+        normal = fit_normal(partial(_frequency_cost, peaks, intrinsics), normal)
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="frequency")
+    agree = _agreement(peaks, normal, intrinsics)
+    if agree < FREQ_AGREE:  # stone, grain, joints: no single rhythm that is periodic on the plane
+        return replace(base, reason=f"the texture has no one periodic rhythm ({agree:.0%} of windows agree)")
+    if not line_outside_region(normal, pix, intrinsics):
+        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    rng = np.random.default_rng(SEED)
+    clusters = peak_clusters(peaks)
+    boot = []
+    for _ in range(FREQ_BOOTSTRAP):  # resample the clusters of windows, refit from the estimate
+        drawn = rng.choice(len(clusters), len(clusters))
+        sample = peaks.subset(np.concatenate([clusters[k] for k in drawn]))
+        # a thousandth in tan(tilt) is a few hundredths of a degree: far below any spread that matters
+        boot.append(fit_normal(partial(_frequency_cost, sample, intrinsics), normal, xatol=FREQ_BOOT_XATOL))
+    return _judged(base, boot, mask, pix, intrinsics, f"the rhythm of {len(peaks.u)} windows")

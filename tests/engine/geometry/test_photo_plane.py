@@ -14,6 +14,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     Segments,
     estimate_plane,
+    frequency_estimate,
     lines_estimate,
     merge_collinear,
     region_pixels,
@@ -215,3 +216,39 @@ def test_steep_bricks_are_recovered_from_one_family_and_its_courses() -> None:
     untouched = rectify_none(grid.image, mask)
     residual = lattice_residual(rectified.image, rectified.mask).rms
     assert residual < 0.3 * lattice_residual(untouched.image, untouched.mask).rms
+
+
+def fine_weave() -> np.ndarray:
+    """256x256x3 a plain weave, 24 threads a plane unit each way: rounded yarns, warp and weft over and under in
+    turn. In a 400x300 photo the threads are 2 to 4 pixels wide, too fine and too many for the edges cue's lines
+    and too alike in every direction for its blobs; what is left is the rhythm."""
+    n, threads = 256, 24
+    y, x = np.mgrid[0:n, 0:n] / n * threads
+    a, b = x % 1.0 - 0.5, y % 1.0 - 0.5
+    over = (np.floor(x) + np.floor(y)) % 2 == 0
+    warp = np.sqrt(np.clip(1 - (2.4 * a) ** 2, 0, None)) * np.where(over, 1.0, 0.6)
+    weft = np.sqrt(np.clip(1 - (2.4 * b) ** 2, 0, None)) * np.where(over, 0.6, 1.0)
+    img = 0.2 + 0.6 * np.maximum(warp, weft)
+    return np.repeat(img[:, :, None], 3, axis=2)
+
+
+def test_a_weave_is_recovered_from_its_rhythm() -> None:
+    # the threads' frequency, measured in windows across the region, is one frequency only on the true plane
+    photo = render_plane(*SIZE, image_texture(fine_weave(), 1.0), tilt_deg=55.0, yaw_deg=-20.0, fov_deg=55.0)
+    half, _, mask = region_of(photo)
+    est = frequency_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    error = np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2]))))
+    assert error < 1.0
+    grid = grid_like(photo, 55.0, -20.0, half)
+    rectified = rectify_plane(grid.image, mask, est.normal, grid.intrinsics)
+    assert lattice_residual(rectified.image, rectified.mask).rms < 0.05
+
+
+def test_the_rhythm_cue_declines_without_one_periodic_rhythm() -> None:
+    # smooth noise has a strongest frequency in every window, but it is a different one in each: no plane makes
+    # them alike, so the cue must decline rather than return the least bad plane
+    photo = render_plane(*SIZE, image_texture(smooth_noise(4.0), 1.0), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    est = frequency_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert not est.trusted and "no one periodic rhythm" in est.reason
