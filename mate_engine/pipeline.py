@@ -34,6 +34,7 @@ from mate_engine.options import check_options as check_contract
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
+from mate_engine.shading import divide_out_shading
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
@@ -128,6 +129,10 @@ class ExtractionPipeline:
         self.depth_provider = depth_provider
         inference = checkpoint.config.get("inference", {})
         self.reference_size = int(reference_size or inference.get("reference_size", 256))
+        # The blur of the shading divided out of the albedo, as a fraction of the output's edge; None: left as made.
+        # Calibrated per model on held-out photos (docs/TRAINING.md, "Albedo de-lighting").
+        sigma = inference.get("albedo_shading_sigma")
+        self.albedo_shading_sigma = None if sigma is None else float(sigma)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -233,6 +238,18 @@ class ExtractionPipeline:
             lambda z: decode_latents(self.codec, z, options.tileable, window, overlap=overlap, margin=margin),
         )
 
+    def delit_albedo(self, albedo: np.ndarray, rectified: Rectified, options: ExtractOptions) -> np.ndarray:
+        """HxWx3 albedo with the large-scale shading the model left in it divided out (mate_engine.shading), over
+        the region (all of it, wrapping around, when tileable); unchanged when the checkpoint sets no sigma."""
+        if self.albedo_shading_sigma is None:
+            return albedo
+        h, w = albedo.shape[:2]
+        mask = None
+        if not options.tileable:
+            _, square_mask = letterbox_square(rectified.image, rectified.mask)
+            mask = cv2.resize(square_mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
+        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * min(h, w), wrap=options.tileable)
+
     @torch.no_grad()
     def run(
         self,
@@ -273,6 +290,7 @@ class ExtractionPipeline:
             tensors = self.decode(latents, options)
         with clock.stage("packaging"):
             maps = _to_material_maps(tensors)
+            maps.albedo = self.delit_albedo(maps.albedo, rectified, options)
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,
@@ -286,6 +304,7 @@ class ExtractionPipeline:
                         "scheduler": options.scheduler,
                         "guidance": float(options.guidance),
                         "strength": self.strength(options),
+                        "albedo_shading_sigma": self.albedo_shading_sigma,
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,

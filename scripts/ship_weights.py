@@ -23,6 +23,12 @@ def main() -> None:
     parser.add_argument("destination", type=Path)
     parser.add_argument("--half", action="store_true", help="store floating-point weights as float16")
     parser.add_argument("--card", type=Path, default=None, help="Markdown appended to the model card")
+    parser.add_argument("--version", default=None, help="the shipped version (default: the checkpoint's)")
+    parser.add_argument(
+        "--albedo-shading-sigma", type=float, default=None,
+        help="diffusion: the blur (a fraction of the output edge) of the shading the pipeline divides out of the "
+        "albedo, recorded as inference.albedo_shading_sigma (docs/TRAINING.md, 'Albedo de-lighting')",
+    )  # fmt: skip
     args = parser.parse_args()
     info, weights = read_checkpoint(args.source)
     if args.half:
@@ -31,12 +37,16 @@ def main() -> None:
     extra = {k: v for k, v in config.items() if k not in {"format", "kind", "name", "version", "weights", "sha256",
                                                            "created", "model"}}  # fmt: skip
     extra["weights_dtype"] = "float16" if args.half else "float32"
+    if args.albedo_shading_sigma is not None:
+        if info.kind != "diffusion" or not 0 < args.albedo_shading_sigma <= 1:
+            parser.error("--albedo-shading-sigma needs a diffusion checkpoint and a value in (0, 1]")
+        extra["inference"] = {**extra.get("inference", {}), "albedo_shading_sigma": args.albedo_shading_sigma}
     card = args.card.read_text() if args.card else None
     tmp = args.destination.with_name(args.destination.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     write_checkpoint(
-        tmp, kind=info.kind, name=info.name, version=info.version, weights=weights, model_config=config["model"],
-        extra=extra, card=card,
+        tmp, kind=info.kind, name=info.name, version=args.version or info.version, weights=weights,
+        model_config=config["model"], extra=extra, card=card,
     )  # fmt: skip
     for side_file in ("scheduler_config.json",):
         if (args.source / side_file).is_file():

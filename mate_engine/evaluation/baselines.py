@@ -20,19 +20,17 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from scipy.ndimage import fourier_gaussian, gaussian_filter
 
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, linear_to_srgb, normal_from_height, srgb_to_linear
 from mate_engine.options import check_options
+from mate_engine.shading import LUMA, blur, masked_blur, shading_field
 
 if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
     from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
 
-# Luminance weights of linear Rec. 709 primaries.
-LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 IDENTITY_ROUGHNESS = 0.5
 ILLUMINATION_SIGMA = 0.125  # of the image's shorter side: what counts as "large-scale" lighting
 DETAIL_SIGMA = 0.03  # of the shorter side: the band-pass's upper cut, the scale of bumps that read as relief
@@ -57,23 +55,6 @@ def _fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     out = image.copy()
     out[~mask] = image[mask].mean(axis=0)
     return out
-
-
-def _blur(x: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
-    """Gaussian blur of HxW `x`: mirrored at the edges, or periodic (wrap) through the FFT, which is exact for a
-    tileable map and costs the same at any sigma (illumination sigmas reach hundreds of pixels at 4096 px)."""
-    if not wrap:
-        return np.asarray(gaussian_filter(x, sigma, mode="reflect"), np.float64)
-    spectrum = fourier_gaussian(np.fft.rfft2(x), sigma, n=x.shape[1])
-    return np.fft.irfft2(spectrum, s=x.shape)
-
-
-def _masked_blur(x: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
-    """Normalised convolution: a Gaussian blur of HxW `x` that only averages pixels inside the mask."""
-    w = mask.astype(np.float64)
-    num = _blur(x * w, sigma, wrap)
-    den = _blur(w, sigma, wrap)
-    return np.asarray(num / np.maximum(den, 1e-6), np.float64)
 
 
 def square_crop(image: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -136,25 +117,22 @@ def classical_maps(
         image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
     linear = srgb_to_linear(image).astype(np.float64)  # HxWx3
-    luminance = np.maximum(linear @ LUMA.astype(np.float64), 1e-4)  # HxW
-
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
-    shading = _masked_blur(luminance, mask, ILLUMINATION_SIGMA * side, tileable)
-    shading = shading / max(float(shading[mask].mean()), 1e-4)
+    shading = shading_field(linear, mask, ILLUMINATION_SIGMA * side, tileable)
     albedo_linear = np.clip(linear / shading[..., None], 0.0, 1.0)
     albedo = linear_to_srgb(albedo_linear.astype(np.float32))
 
     # Height: darker de-lit detail reads as deeper (cavities are shadowed); band-pass of log luminance.
     log_lum = np.log(np.maximum(albedo_linear @ LUMA.astype(np.float64), 1e-4))
-    detail = _blur(log_lum, 1.0, tileable) - _masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
+    detail = blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
     lo, hi = np.percentile(detail[mask], [1, 99])
     height = np.clip((detail - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
     normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
     sigma = max(CONTRAST_SIGMA * side, 1.0)
-    mean = _blur(log_lum, sigma, tileable)
-    local_std = np.sqrt(np.maximum(_blur(log_lum**2, sigma, tileable) - mean**2, 0.0))
+    mean = blur(log_lum, sigma, tileable)
+    local_std = np.sqrt(np.maximum(blur(log_lum**2, sigma, tileable) - mean**2, 0.0))
     contrast = local_std / max(float(np.percentile(local_std[mask], 95)), 1e-6)
     roughness = np.clip(0.35 + 0.55 * contrast, 0.05, 1.0).astype(np.float32)
 

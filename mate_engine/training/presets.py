@@ -103,12 +103,16 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
     # - the scale of inference: 512 px frames (the default output size), 96 px crops (24x24 latents); the reference
     #   U-Net reads the whole photo at 128 px, as at inference;
     # - a structure term beside the predictor's L1 (losses.structure_loss): under L1 alone the flat normal is a
-    #   strong minimum, and the normals came out flat.
+    #   strong minimum, and the normals came out flat;
+    # - each sample turned, mirrored and colour-swapped (augment.py): six real training materials are few; without
+    #   it a predictor-only fine-tune lost held-out albedo structure, with it albedo and height gained
+    #   (docs/TRAINING.md, "The shipped model on held-out data").
     ("diffusion", "tiny"): TrainPreset(
         target="diffusion", name="tiny", model_preset="cpu", resolution=512, batch_size=8,
         loop=_loop(steps=10_000, lr=4e-4, warmup_steps=200, ema_decay=0.999, sample_every=1000),
         codec="space_to_depth", latent_crop=24, reference_resolution=128,
         residual_warp=ResidualWarp(corner_fraction=0.005, bend_fraction=0.0025), structure_weight=0.5,
+        augment=MapAugment(dihedral=True, colour_swap=True),
     ),
     ("diffusion", "small"): TrainPreset(
         target="diffusion", name="small", model_preset="small", resolution=256, batch_size=16,

@@ -14,6 +14,7 @@ import torch
 from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import read_material_zip, write_material_zip
 from mate_engine.models.codec import encode_condition
 from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
@@ -185,3 +186,38 @@ def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
     z_ref, _ = encode_condition(pipe.codec, *pipe.condition_tensors(result.rectified, 32))  # 1x48x8x8
     upsampled = torch.nn.functional.interpolate(z_ref, size=(16, 16), mode="bilinear", align_corners=False)
     assert not torch.allclose(seen, upsampled, atol=1e-2)  # what the pipeline did before: a blurred condition
+
+
+def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path) -> None:
+    """inference.albedo_shading_sigma: the pipeline divides the albedo's large-scale shading out over the region
+    (mate_engine.shading), wrapping around when tileable; the other maps are untouched and the info records it."""
+    import shutil
+
+    from mate_engine.shading import divide_out_shading
+
+    folder = tmp_path / "delit"
+    shutil.copytree(checkpoint, folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["inference"]["albedo_shading_sigma"] = 0.25
+    (folder / "config.json").write_text(json.dumps(config))
+    plain, delit = ExtractionPipeline.load(checkpoint), ExtractionPipeline.load(folder)
+    for tileable in (False, True):
+        options = ExtractOptions(size=32, steps=2, seed=3, tileable=tileable)
+        a, b = plain.run(request(), options), delit.run(request(), options)
+        assert b.info.extra["engine"]["albedo_shading_sigma"] == 0.25
+        assert a.info.extra["engine"]["albedo_shading_sigma"] is None
+        mask = None if tileable else _output_mask(b.rectified, 32)
+        expected = divide_out_shading(a.maps.albedo, mask, 0.25 * 32, wrap=tileable)
+        np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
+        assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
+        np.testing.assert_array_equal(a.maps.height, b.maps.height)
+
+
+def _output_mask(rectified: Rectified, edge: int) -> np.ndarray:
+    """The region in the output's frame: letterboxed to a square, at `edge` pixels (edge x edge bool)."""
+    import cv2
+
+    from mate_engine.models.codec import letterbox_square
+
+    _, square = letterbox_square(rectified.image, rectified.mask)
+    return cv2.resize(square.astype(np.float32), (edge, edge), interpolation=cv2.INTER_AREA) > 0.5

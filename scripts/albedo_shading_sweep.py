@@ -1,0 +1,73 @@
+"""Choose a checkpoint's albedo de-lighting blur: albedo NCC and SSIM against the truth for several sigmas.
+
+    .venv/bin/python scripts/albedo_shading_sweep.py --checkpoint runs/pred512/checkpoint --data data/eval512 \\
+        --start 24 --count 24
+
+Each held-out photo (geometry known, as `mate eval --geometry exact`, strength 0, seed 0) runs through the pipeline
+once with the de-lighting off; then the pipeline's own `delit_albedo` divides the shading out at each sigma (a
+fraction of the output's edge). The classical and identity baselines are scored beside. Choose on photos the
+reported tables do not use (docs/TRAINING.md, "Albedo de-lighting"), then ship with
+`scripts/ship_weights.py --albedo-shading-sigma`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.evaluation.metrics import map_channels, resize_maps, ssim, structure_ncc
+from mate_engine.evaluation.report import letterbox, load_eval_samples
+from mate_engine.geometry.rectify import rectify_request
+from mate_engine.maps import MaterialMaps
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+
+
+def albedo_scores(maps: MaterialMaps, truth: MaterialMaps) -> tuple[float, float]:
+    """(NCC, SSIM) of the albedo of `maps`, resampled to the truth's size."""
+    pred = map_channels(resize_maps(maps, truth.albedo.shape[:2]), "albedo")
+    true = map_channels(truth, "albedo")
+    return structure_ncc(pred, true), ssim(pred, true)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--data", default="data/eval512")
+    parser.add_argument("--start", type=int, default=24, help="first held-out photo used")
+    parser.add_argument("--count", type=int, default=24)
+    parser.add_argument("--sigmas", default="0.125,0.09,0.06,0.04,0.03")
+    args = parser.parse_args()
+    sigmas = [float(v) for v in args.sigmas.split(",")]
+    samples = load_eval_samples(args.data, limit=args.start + args.count)[args.start :]
+    if not samples:
+        parser.error(f"no held-out samples from {args.start} in {args.data}")
+    pipeline = ExtractionPipeline.load(args.checkpoint)
+    pipeline.albedo_shading_sigma = None
+    rows: dict[str, list[tuple[float, float]]] = {}
+    for sample in samples:
+        request = sample.user_request("exact")
+        options = ExtractOptions(seed=0)
+        result = pipeline.run(request, options)
+        rows.setdefault("as made", []).append(albedo_scores(result.maps, sample.truth))
+        for sigma in sigmas:
+            pipeline.albedo_shading_sigma = sigma
+            albedo = pipeline.delit_albedo(result.maps.albedo, result.rectified, options)
+            pipeline.albedo_shading_sigma = None
+            delit = MaterialMaps(
+                albedo=albedo, normal=result.maps.normal, roughness=result.maps.roughness, height=result.maps.height
+            )
+            rows.setdefault(f"sigma {sigma:g}", []).append(albedo_scores(delit, sample.truth))
+        image, mask = letterbox(rectify_request(request))
+        rows.setdefault("classical", []).append(albedo_scores(classical_maps(image, mask), sample.truth))
+        rows.setdefault("identity", []).append(albedo_scores(identity_maps(image, mask), sample.truth))
+    print(f"{len(samples)} photos from {args.start} of {args.data}, checkpoint {args.checkpoint}\n")
+    print("| albedo | NCC | SSIM |\n|---|---|---|")
+    for name, scores in rows.items():
+        ncc, sim = np.mean(scores, axis=0)
+        print(f"| {name} | {ncc:.3f} | {sim:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
