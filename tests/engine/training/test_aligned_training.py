@@ -16,6 +16,7 @@ from mate_engine.models.codec import SpaceToDepthCodec, decode_maps
 from mate_engine.models.dual_unet import preset_config
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.synth.dataset import RenderedDataset
+from mate_engine.training.augment import NO_AUGMENT
 from mate_engine.training.data import TensorBank
 from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
 from mate_engine.training.loop import LoopConfig, train
@@ -77,9 +78,11 @@ def memorised(tmp_path_factory: pytest.TempPathFactory) -> tuple[DiffusionObject
     photo = (planes["albedo"] * (0.15 + 0.85 * shading) * 0.8).clamp(0, 1)
     pixels = TensorBank({**planes, "rectified": photo, "rectified_mask": planes["mask"]})
     codec = SpaceToDepthCodec(4)
+    # Memorising means fitting the samples as given: the preset's turns and colour swaps are left out.
     preset = get_preset(
-        "diffusion", "tiny", resolution=32, reference_resolution=32, batch_size=16, latent_crop=0, cond_dropout=0.0
-    )
+        "diffusion", "tiny", resolution=32, reference_resolution=32, batch_size=16, latent_crop=0, cond_dropout=0.0,
+        augment=NO_AUGMENT,
+    )  # fmt: skip
     config = preset_config("cpu", block_out_channels=(32, 32), predictor_channels=(32, 64))
     objective = DiffusionObjective(encode_bank(codec, pixels, 32), preset, config, codec, pixels, codec.reference())
     run = tmp_path_factory.mktemp("memorise")
