@@ -17,13 +17,20 @@ LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 MIN_LUMINANCE = 1e-4  # linear; keeps the division finite on black pixels
 
 
+FFT_BLUR_SIGMA = 8.0  # pixels: above this a direct convolution costs more than the FFT of the padded image
+
+
 def blur(x: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
-    """Gaussian blur of HxW `x` (float64): mirrored at the edges, or periodic (wrap) through the FFT, which is exact
-    for a tileable map and costs the same at any sigma (illumination sigmas reach hundreds of pixels at 4096 px)."""
-    if not wrap:
+    """Gaussian blur of HxW `x` (float64): mirrored at the edges, or periodic (wrap). Wide blurs go through the FFT,
+    which costs the same at any sigma (illumination sigmas reach hundreds of pixels at 2048 px): periodic as it is,
+    mirrored by padding with the mirror image 4 sigma wide (where scipy's direct filter truncates its kernel)."""
+    if not wrap and sigma <= FFT_BLUR_SIGMA:
         return np.asarray(gaussian_filter(x, sigma, mode="reflect"), np.float64)
-    spectrum = fourier_gaussian(np.fft.rfft2(x), sigma, n=x.shape[1])
-    return np.fft.irfft2(spectrum, s=x.shape)
+    pad = 0 if wrap else int(np.ceil(4 * sigma))
+    padded = np.pad(x.astype(np.float64), pad, mode="symmetric") if pad else x.astype(np.float64)
+    spectrum = fourier_gaussian(np.fft.rfft2(padded), sigma, n=padded.shape[1])
+    out = np.fft.irfft2(spectrum, s=padded.shape)
+    return out[pad : pad + x.shape[0], pad : pad + x.shape[1]] if pad else out
 
 
 def masked_blur(x: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:

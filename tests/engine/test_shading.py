@@ -6,7 +6,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from mate_engine.maps import linear_to_srgb, srgb_to_linear
-from mate_engine.shading import LUMA, divide_out_shading
+from mate_engine.shading import FFT_BLUR_SIGMA, LUMA, blur, divide_out_shading
 
 
 def texture(h: int = 96, w: int = 128, seed: int = 0) -> np.ndarray:
@@ -66,3 +66,10 @@ def test_wrap_keeps_a_tileable_map_tileable() -> None:
     assert seam(wrapped) < 1.5 * inner(wrapped)
     mirrored = divide_out_shading(photo, None, sigma=12.0, wrap=False)
     assert np.abs(wrapped - mirrored)[:, :4].mean() > 1e-3  # the two differ where the edges meet
+
+
+def test_a_wide_blur_through_the_fft_is_the_mirrored_gaussian() -> None:
+    """Above FFT_BLUR_SIGMA the blur runs through the FFT of a mirror-padded image: the same as the direct filter."""
+    x = np.random.default_rng(1).random((90, 130))
+    for sigma in (FFT_BLUR_SIGMA + 0.5, 30.0, 200.0):  # 200: the padding is wider than the image
+        np.testing.assert_allclose(blur(x, sigma), gaussian_filter(x, sigma, mode="reflect"), atol=1e-4)
