@@ -84,7 +84,7 @@ def train_command(
     # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
     with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
         signal.signal(signal.SIGTERM, signal.default_int_handler)
-    from mate_engine.training.augment import NO_AUGMENT, MapAugment
+    from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT
 
     overrides = {
         "batch_size": batch_size,
@@ -92,7 +92,7 @@ def train_command(
         "resolution": resolution,
         "concat_reference": concat_reference,
         "train_parts": parts,
-        "augment": None if augment is None else MapAugment(dihedral=True, colour_swap=True) if augment else NO_AUGMENT,
+        "augment": None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT,
     }
     summary = run_training(
         target,

@@ -39,6 +39,7 @@ class MapAugment:
 
 
 NO_AUGMENT = MapAugment()
+FULL_AUGMENT = MapAugment(dihedral=True, colour_swap=True)  # what `--augment` and the tiny preset draw
 
 
 def dihedral(x: torch.Tensor, code: int) -> torch.Tensor:

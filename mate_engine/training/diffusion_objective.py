@@ -132,7 +132,11 @@ class DiffusionObjective(Objective):
     def loss(self, model: nn.Module, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         x0 = batch["latents"]
         if self.predictor_only:
-            out = model(x0, x0, torch.zeros(x0.shape[0]), batch["ref"], None, batch["cond"], batch["cond_mask"], True)
+            # No noise is drawn and no U-Net of the dual branch runs: `noise` and `timesteps` are placeholders.
+            out = model(
+                x0, torch.zeros_like(x0), torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device), batch["ref"],
+                condition=batch["cond"], condition_mask=batch["cond_mask"], predictor_only=True,
+            )  # fmt: skip
             assert out.prediction is not None
             return self._predictor_loss(out.prediction, x0, torch.zeros((), device=x0.device), {})
         b = x0.shape[0]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
-from mate_engine.training.augment import NO_AUGMENT, MapAugment
+from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT, MapAugment
 from mate_engine.training.loop import LoopConfig
 from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
 
@@ -112,7 +112,7 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
         loop=_loop(steps=10_000, lr=4e-4, warmup_steps=200, ema_decay=0.999, sample_every=1000),
         codec="space_to_depth", latent_crop=24, reference_resolution=128,
         residual_warp=ResidualWarp(corner_fraction=0.005, bend_fraction=0.0025), structure_weight=0.5,
-        augment=MapAugment(dihedral=True, colour_swap=True),
+        augment=FULL_AUGMENT,
     ),
     ("diffusion", "small"): TrainPreset(
         target="diffusion", name="small", model_preset="small", resolution=256, batch_size=16,
