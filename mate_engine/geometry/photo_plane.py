@@ -120,8 +120,6 @@ FREQ_INLIER = 0.05  # a window agrees when its plane frequency is within this sh
 FREQ_AGREE = 0.7  # share of the windows that must agree: one periodic rhythm, not stone or grain
 FREQ_BOOTSTRAP = 12
 FREQ_SCAN_WINDOWS = 60  # windows the first fit of the plane is computed on
-# that fit's scan: tilts every 5 degrees, 24 directions, the best 4 refined (2 missed steep weaves' planes)
-FREQ_SCAN = (5.0, BLOB_AZIMUTHS, BLOB_STARTS)
 FREQ_EARLY = 0.2  # that fit's agreement may fall this far short of FREQ_AGREE before the cue gives up on it
 FREQ_BOOT_XATOL = 1e-3  # the bootstrap refits' tolerance in tan(tilt)
 
@@ -731,16 +729,9 @@ def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | Non
     return fit_normal(lambda n: blob_spread(blobs, n, intrinsics), start)
 
 
-def fit_normal(
-    spread: Callable[[np.ndarray], float],
-    start: np.ndarray | None,
-    xatol: float = 1e-5,
-    scan: tuple[float, int, int] = (5.0, BLOB_AZIMUTHS, BLOB_STARTS),
-) -> np.ndarray:
+def fit_normal(spread: Callable[[np.ndarray], float], start: np.ndarray | None, xatol: float = 1e-5) -> np.ndarray:
     """3: the unit normal minimising `spread` (of a unit normal): a coarse scan of tilt and direction (unless
-    `start`; `scan`: its tilt step in degrees, its directions, and how many of its best cells are refined), its
-    best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1), to `xatol` in p and q."""
-    tilt_step, azimuths, best_cells = scan
+    `start`), its BLOB_STARTS best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1), to `xatol` in p and q."""
 
     def cost(pq: np.ndarray) -> float:
         return spread(_normal_of(pq))
@@ -749,13 +740,13 @@ def fit_normal(
         starts = [start[:2] / start[2]]
     else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
         cells = [(cost(np.zeros(2)), np.zeros(2))]
-        for tilt in np.arange(tilt_step, 80.1, tilt_step):
-            for k in range(azimuths):
-                az = 2 * math.pi * k / azimuths
+        for tilt in np.arange(5.0, 80.1, 5.0):
+            for k in range(BLOB_AZIMUTHS):
+                az = 2 * math.pi * k / BLOB_AZIMUTHS
                 pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
                 cells.append((cost(pq), pq))
         cells.sort(key=lambda c: c[0])
-        starts = [pq for _, pq in cells[:best_cells]]
+        starts = [pq for _, pq in cells[:BLOB_STARTS]]
     options = {"xatol": xatol, "fatol": 1e-10, "maxiter": 300}
     res = min((minimize(cost, pq, method="Nelder-Mead", options=options) for pq in starts), key=lambda r: r.fun)
     return _normal_of(res.x)
@@ -1302,10 +1293,6 @@ def frequency_spread(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrins
     return float(np.mean(np.log1p(frequency_deviation(f) / FREQ_SCALE**2)))
 
 
-def _frequency_cost(peaks: WindowPeaks, intrinsics: Intrinsics, normal: np.ndarray) -> float:
-    return frequency_spread(peaks, normal, intrinsics)
-
-
 def _agreement(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> float:
     """The share of the windows whose plane frequency is within FREQ_INLIER of the common one on `normal`."""
     f = plane_frequencies(peaks, normal, intrinsics)
@@ -1333,9 +1320,9 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
     # first fitted on an even subsample of the windows: where even that finds no common rhythm (stone, grain) the
     # cue declines at a third of the cost; else the fit is polished on all the windows from there
     few = peaks.subset(np.linspace(0, len(peaks.u) - 1, min(len(peaks.u), FREQ_SCAN_WINDOWS)).astype(int))
-    normal = fit_normal(partial(_frequency_cost, few, intrinsics), None, xatol=FREQ_BOOT_XATOL, scan=FREQ_SCAN)
+    normal = fit_normal(lambda n: frequency_spread(few, n, intrinsics), None, xatol=FREQ_BOOT_XATOL)
     if _agreement(few, normal, intrinsics) >= FREQ_AGREE - FREQ_EARLY:
-        normal = fit_normal(partial(_frequency_cost, peaks, intrinsics), normal)
+        normal = fit_normal(lambda n: frequency_spread(peaks, n, intrinsics), normal)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="frequency")
     agree = _agreement(peaks, normal, intrinsics)
@@ -1350,5 +1337,5 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
         drawn = rng.choice(len(clusters), len(clusters))
         sample = peaks.subset(np.concatenate([clusters[k] for k in drawn]))
         # a thousandth in tan(tilt) is a few hundredths of a degree: far below any spread that matters
-        boot.append(fit_normal(partial(_frequency_cost, sample, intrinsics), normal, xatol=FREQ_BOOT_XATOL))
+        boot.append(fit_normal(partial(frequency_spread, sample, intrinsics=intrinsics), normal, xatol=FREQ_BOOT_XATOL))
     return _judged(base, boot, mask, pix, intrinsics, f"the rhythm of {len(peaks.u)} windows")
