@@ -243,12 +243,16 @@ class ExtractionPipeline:
         the region (all of it, wrapping around, when tileable); unchanged when the checkpoint sets no sigma."""
         if self.albedo_shading_sigma is None:
             return albedo
-        h, w = albedo.shape[:2]
-        mask = None
-        if not options.tileable:
-            _, square_mask = letterbox_square(rectified.image, rectified.mask)
-            mask = cv2.resize(square_mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
-        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * min(h, w), wrap=options.tileable)
+        edge = albedo.shape[0]
+        mask = None if options.tileable else self.region_in_output(rectified, edge)
+        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * edge, wrap=options.tileable)
+
+    @staticmethod
+    def region_in_output(rectified: Rectified, edge: int) -> np.ndarray:
+        """edge x edge bool: the region in the output's frame (the rectified mask letterboxed to a square, as the
+        condition is, at the output's edge)."""
+        _, square_mask = letterbox_square(rectified.image, rectified.mask)
+        return cv2.resize(square_mask.astype(np.float32), (edge, edge), interpolation=cv2.INTER_AREA) > 0.5
 
     @torch.no_grad()
     def run(

@@ -14,7 +14,6 @@ import torch
 from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import read_material_zip, write_material_zip
 from mate_engine.models.codec import encode_condition
 from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
@@ -206,18 +205,8 @@ def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path
         a, b = plain.run(request(), options), delit.run(request(), options)
         assert b.info.extra["engine"]["albedo_shading_sigma"] == 0.25
         assert a.info.extra["engine"]["albedo_shading_sigma"] is None
-        mask = None if tileable else _output_mask(b.rectified, 32)
+        mask = None if tileable else delit.region_in_output(b.rectified, 32)
         expected = divide_out_shading(a.maps.albedo, mask, 0.25 * 32, wrap=tileable)
         np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
         assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
         np.testing.assert_array_equal(a.maps.height, b.maps.height)
-
-
-def _output_mask(rectified: Rectified, edge: int) -> np.ndarray:
-    """The region in the output's frame: letterboxed to a square, at `edge` pixels (edge x edge bool)."""
-    import cv2
-
-    from mate_engine.models.codec import letterbox_square
-
-    _, square = letterbox_square(rectified.image, rectified.mask)
-    return cv2.resize(square.astype(np.float32), (edge, edge), interpolation=cv2.INTER_AREA) > 0.5
