@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.ndimage import fourier_gaussian, gaussian_filter
+from scipy.signal import fftconvolve
 
 from mate_engine.maps import linear_to_srgb, srgb_to_linear
 
@@ -17,20 +18,26 @@ LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 MIN_LUMINANCE = 1e-4  # linear; keeps the division finite on black pixels
 
 
-FFT_BLUR_SIGMA = 8.0  # pixels: above this a direct convolution costs more than the FFT of the padded image
+FFT_BLUR_SIGMA = 8.0  # pixels: above this a direct convolution costs more than one through the FFT
+TRUNCATE = 4.0  # the kernel's radius in sigmas, as scipy's gaussian_filter truncates it
 
 
 def blur(x: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:
-    """Gaussian blur of HxW `x` (float64): mirrored at the edges, or periodic (wrap). Wide blurs go through the FFT,
-    which costs the same at any sigma (illumination sigmas reach hundreds of pixels at 2048 px): periodic as it is,
-    mirrored by padding with the mirror image 4 sigma wide (where scipy's direct filter truncates its kernel)."""
-    if not wrap and sigma <= FFT_BLUR_SIGMA:
+    """Gaussian blur of HxW `x` (float64): mirrored at the edges (scipy's "reflect", its kernel truncated at
+    TRUNCATE sigmas), or periodic (wrap, the exact Gaussian through the FFT). Wide mirrored blurs convolve the same
+    truncated kernel through the FFT, which costs about the same at any sigma (illumination sigmas reach hundreds
+    of pixels at 2048 px)."""
+    if wrap:
+        spectrum = fourier_gaussian(np.fft.rfft2(x), sigma, n=x.shape[1])
+        return np.fft.irfft2(spectrum, s=x.shape)
+    if sigma <= FFT_BLUR_SIGMA:
         return np.asarray(gaussian_filter(x, sigma, mode="reflect"), np.float64)
-    pad = 0 if wrap else int(np.ceil(4 * sigma))
-    padded = np.pad(x.astype(np.float64), pad, mode="symmetric") if pad else x.astype(np.float64)
-    spectrum = fourier_gaussian(np.fft.rfft2(padded), sigma, n=padded.shape[1])
-    out = np.fft.irfft2(spectrum, s=padded.shape)
-    return out[pad : pad + x.shape[0], pad : pad + x.shape[1]] if pad else out
+    radius = int(TRUNCATE * sigma + 0.5)
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma) ** 2)
+    kernel /= kernel.sum()
+    out = np.pad(np.asarray(x, np.float64), radius, mode="symmetric")  # numpy's "symmetric" is scipy's "reflect"
+    out = fftconvolve(out, kernel[None, :], mode="valid", axes=1)
+    return np.asarray(fftconvolve(out, kernel[:, None], mode="valid", axes=0), np.float64)
 
 
 def masked_blur(x: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False) -> np.ndarray:

@@ -69,7 +69,7 @@ def test_wrap_keeps_a_tileable_map_tileable() -> None:
 
 
 def test_a_wide_blur_through_the_fft_is_the_mirrored_gaussian() -> None:
-    """Above FFT_BLUR_SIGMA the blur runs through the FFT of a mirror-padded image: the same as the direct filter."""
+    """Above FFT_BLUR_SIGMA the blur convolves through the FFT: the same as the direct filter."""
     x = np.random.default_rng(1).random((90, 130))
     for sigma in (FFT_BLUR_SIGMA + 0.5, 30.0, 200.0):  # 200: the padding is wider than the image
-        np.testing.assert_allclose(blur(x, sigma), gaussian_filter(x, sigma, mode="reflect"), atol=1e-4)
+        np.testing.assert_allclose(blur(x, sigma), gaussian_filter(x, sigma, mode="reflect"), atol=1e-9)
