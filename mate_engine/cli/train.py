@@ -44,8 +44,9 @@ from mate_engine.cli.common import handles_input_errors
     "the saved state wins.",
 )  # fmt: skip
 @click.option(
-    "--parts", type=click.Choice(["all", "predictor"]), default=None,
-    help="Diffusion: train every part, or the predictor alone with the rest frozen (default: the preset's).",
+    "--parts", type=click.Choice(["all", "predictor", "refiner"]), default=None,
+    help="Diffusion: train every part; the predictor alone with the rest frozen; or the refiner (both U-Nets) on "
+    "the frozen predictor's residual (default: the preset's).",
 )  # fmt: skip
 @click.option(
     "--augment/--no-augment", default=None,

@@ -112,11 +112,16 @@ class DiffusionObjective(Objective):
         self.preset = preset
         self.model = DualUNet(config)
         self.predictor_only = preset.train_parts == "predictor"
+        self.refiner_only = preset.train_parts == "refiner"
+        if preset.train_parts != "all" and not config.has_predictor:
+            raise ValueError(f"training parts {preset.train_parts!r} needs a layout with a predictor")
+        # Frozen parts stay as initialised (see --init-from); the loop skips frozen weights.
         if self.predictor_only:
-            if not config.has_predictor:
-                raise ValueError("training the predictor alone needs a layout with a predictor")
             for part in (self.model.main, self.model.reference):
-                part.requires_grad_(False)  # kept as initialised (see --init-from); the loop skips frozen weights
+                part.requires_grad_(False)
+        if self.refiner_only:
+            assert self.model.predictor is not None
+            self.model.predictor.requires_grad_(False)
         self.codec = codec.eval().requires_grad_(False)
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)
@@ -153,7 +158,7 @@ class DiffusionObjective(Objective):
         assert out.output is not None
         noise_loss = epsilon_loss(out.output, target)
         metrics = {"dropped": float(drop.float().mean()), "noise_loss": noise_loss.item()}
-        if out.prediction is None:
+        if out.prediction is None or self.refiner_only:
             return noise_loss, metrics
         return self._predictor_loss(out.prediction, x0, noise_loss, metrics)
 

@@ -17,7 +17,7 @@ from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
 
 Target = Literal["codec", "depth", "diffusion"]
 PresetName = Literal["tiny", "small", "paper"]
-TrainParts = Literal["all", "predictor"]
+TrainParts = Literal["all", "predictor", "refiner"]
 TARGETS: tuple[str, ...] = ("codec", "depth", "diffusion")
 PRESET_NAMES: tuple[str, ...] = ("tiny", "small", "paper")
 LOOP_FIELDS = frozenset(f.name for f in fields(LoopConfig))
@@ -43,7 +43,9 @@ class TrainPreset:
     structure_weight: float = 0.0  # diffusion with a predictor: weight of its structure loss (losses.structure_loss)
     augment: MapAugment = field(default=NO_AUGMENT)  # diffusion: flips/turns and colour swaps per sample (augment.py)
     # diffusion with a predictor: "all" trains every part; "predictor" only the predictor (the refining U-Nets are
-    # frozen and not run: about a fifth of the step's time), the shipped default path (strength 0) being its output.
+    # frozen and not run: about a fifth of the step's time), the shipped default path (strength 0) being its output;
+    # "refiner" the two refining U-Nets on a frozen predictor's residual (what `--strength` > 0 samples), with the
+    # noise loss alone.
     train_parts: TrainParts = "all"
 
     @property

@@ -218,3 +218,16 @@ def test_training_the_predictor_alone_leaves_the_rest_as_initialised(planes: Ten
         initialise_from(wider, str(tmp_path / "init"))
     with pytest.raises(InputError, match="not a MatE checkpoint"):
         initialise_from(objective.model, str(tmp_path / "missing"))
+
+
+def test_training_the_refiner_alone_leaves_the_predictor_as_initialised(planes: TensorBank, tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    objective = _predictor_objective(planes, train_parts="refiner")
+    start = {k: v.clone() for k, v in objective.model.state_dict().items()}
+    train(objective, LoopConfig(steps=3, log_every=1, lr=1e-3, warmup_steps=0), tmp_path / "run", progress=False)
+    after = objective.model.state_dict()
+    moved = {k for k in start if not torch.equal(start[k], after[k])}
+    assert any(k.startswith("main.") for k in moved) and any(k.startswith("reference.") for k in moved)
+    assert not any(k.startswith("predictor.") for k in moved)
+    last = read_metrics(tmp_path / "run")[-1]
+    assert "noise_loss" in last and "predictor_l1" not in last  # the noise loss alone
