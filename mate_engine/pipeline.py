@@ -26,7 +26,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
-from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition, letterbox_square
+from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition, output_square
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
@@ -188,10 +188,13 @@ class ExtractionPipeline:
 
     # -- stages -----------------------------------------------------------------------------------------------
 
-    def condition_tensors(self, rectified: Rectified, reference_size: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The rectified texture and mask, letterboxed to a centred square (as in training), resized so the edge is
+    def condition_tensors(
+        self, rectified: Rectified, reference_size: int, tileable: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The rectified texture and mask in the output's frame (`codec.output_square`: letterboxed to a centred
+        square as in training, or a filled region's centred square when tileable), resized so the edge is
         `reference_size` (a multiple of the codec's factor): (1x3xHxW [0, 1], 1x1xHxW [0, 1]) on the device."""
-        square_image, square_mask = letterbox_square(rectified.image, rectified.mask)
+        square_image, square_mask = output_square(rectified.image, rectified.mask, tileable)
         h, w = square_mask.shape
         f = int(self.codec.downsample_factor)
         scale = reference_size / max(h, w)
@@ -244,14 +247,14 @@ class ExtractionPipeline:
         if self.albedo_shading_sigma is None:
             return albedo
         edge = albedo.shape[0]
-        mask = None if options.tileable else self.region_in_output(rectified, edge)
+        mask = None if options.tileable else self.region_in_output(rectified, edge, tileable=False)
         return divide_out_shading(albedo, mask, self.albedo_shading_sigma * edge, wrap=options.tileable)
 
     @staticmethod
-    def region_in_output(rectified: Rectified, edge: int) -> np.ndarray:
-        """edge x edge bool: the region in the output's frame (the rectified mask letterboxed to a square, as the
-        condition is, at the output's edge)."""
-        _, square_mask = letterbox_square(rectified.image, rectified.mask)
+    def region_in_output(rectified: Rectified, edge: int, tileable: bool) -> np.ndarray:
+        """edge x edge bool: the region in the output's frame (`codec.output_square`, as the condition is) at the
+        output's edge."""
+        _, square_mask = output_square(rectified.image, rectified.mask, tileable)
         return cv2.resize(square_mask.astype(np.float32), (edge, edge), interpolation=cv2.INTER_AREA) > 0.5
 
     @torch.no_grad()
@@ -270,12 +273,14 @@ class ExtractionPipeline:
         with clock.stage("rectifying"):
             rectified = rectify_request(request, depth_provider=self.depth_provider)
         with clock.stage("encoding"):
-            image, mask = self.condition_tensors(rectified, options.reference_size or self.reference_size)
+            image, mask = self.condition_tensors(
+                rectified, options.reference_size or self.reference_size, options.tileable
+            )
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
             concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
-                out_image, out_mask = self.condition_tensors(rectified, options.size)
+                out_image, out_mask = self.condition_tensors(rectified, options.size, options.tileable)
                 concat_latent, concat_mask = encode_condition(self.codec, out_image, out_mask)
         with clock.stage("sampling", options.steps):
             latents = sample(

@@ -28,7 +28,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import estimate_plane
 from mate_engine.geometry.rectify import PHOTO_PLANE_PROVIDERS, Rectified, rectify_by_estimate, rectify_request
 from mate_engine.maps import MaterialMaps
-from mate_engine.models.codec import letterbox_square
+from mate_engine.models.codec import output_square
 
 FINE_PERIOD = 32.0  # photo pixels per turn of the fine coordinate code (its phase survives interpolation)
 FIT_GRID = 96  # output cells a side whose photo positions feed the homography fit
@@ -127,14 +127,15 @@ def view_rectifier(request: RectifyRequest, depth_provider: DepthProvider | None
     return lambda image: rectify_request(replace(request, image=image), depth_provider)
 
 
-def output_to_photo(request: RectifyRequest, depth_provider: DepthProvider | None) -> np.ndarray:
-    """3x3: the output's unit square (its letterboxed rectification) -> photo pixels, fitted over FIT_GRID^2 cells."""
+def output_to_photo(request: RectifyRequest, depth_provider: DepthProvider | None, tileable: bool) -> np.ndarray:
+    """3x3: the output's unit square (its rectification in the frame of codec.output_square) -> photo pixels, fitted
+    over FIT_GRID^2 cells."""
     shape = request.mask.shape
     rectify = view_rectifier(request, depth_provider)
     views = []
     for code in coordinate_codes(*shape):
         rect = rectify(code)
-        square, square_mask = letterbox_square(rect.image, rect.mask)
+        square, square_mask = output_square(rect.image, rect.mask, tileable)
         cells = cv2.resize(square, (FIT_GRID, FIT_GRID), interpolation=cv2.INTER_AREA) * 255
         inside = cv2.resize(square_mask.astype(np.float32), (FIT_GRID, FIT_GRID), interpolation=cv2.INTER_AREA)
         cells[inside < 0.999] = 0  # cells touching the padding mix in zeros
@@ -160,8 +161,8 @@ def register(
     """How an output made from `output_request` lies in the truth's frame, the letterboxed rectification of
     `truth_request` (the render's exact geometry, no provider) at (height, width) = `truth_size`."""
     h, w = truth_size
-    truth_unit = output_to_photo(truth_request, None)
-    output_unit = output_to_photo(output_request, depth_provider)
+    truth_unit = output_to_photo(truth_request, None, tileable=False)  # the letterbox
+    output_unit = output_to_photo(output_request, depth_provider, tileable=True)  # a default extraction's frame
     from_truth_pixels = np.array([[1 / w, 0, 0.5 / w], [0, 1 / h, 0.5 / h], [0, 0, 1]])
     truth_to_output = np.linalg.inv(output_unit) @ truth_unit @ from_truth_pixels
     return Registration(truth_to_output=truth_to_output, rotation=_local_rotation(truth_to_output, (h, w)))

@@ -38,7 +38,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_default, rectify_request
 from mate_engine.maps import MAP_NAMES, MaterialMaps
-from mate_engine.models.codec import letterbox_square
+from mate_engine.models.codec import letterbox_square, output_square
 from mate_engine.options import DepthMode
 
 NOT_AVAILABLE = "n/a (no weights)"
@@ -119,8 +119,19 @@ def load_eval_samples(
 
 
 def letterbox(rect: Rectified) -> tuple[np.ndarray, np.ndarray]:
-    """The rectified image (HxWx3) and mask padded to a centred square, as the pipeline conditions on it."""
+    """The rectified image (HxWx3) and mask padded to a centred square: the truth's frame with the exact geometry."""
     return letterbox_square(rect.image, rect.mask)
+
+
+def output_frame(rect: Rectified) -> tuple[np.ndarray, np.ndarray]:
+    """The rectified image (SxSx3) and mask in the frame of a default (tileable) extraction (codec.output_square),
+    what every engine here is given."""
+    return output_square(rect.image, rect.mask, tileable=True)
+
+
+def frame_is_cut(rect: Rectified) -> bool:
+    """Whether the output's frame is a cut-out of the truth's (a filled region's centred square), not the letterbox."""
+    return output_frame(rect)[1].shape != letterbox(rect)[1].shape
 
 
 def true_depth_as_relative(sample: EvalSample) -> np.ndarray:
@@ -136,7 +147,7 @@ Engine = Callable[[EvalSample, RectifyRequest, Rectified], MaterialMaps]
 
 def baseline_engine(method: Callable[[np.ndarray, np.ndarray | None], MaterialMaps]) -> Engine:
     def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
-        image, mask = letterbox(rect)
+        image, mask = output_frame(rect)
         return method(image, mask)
 
     return run
@@ -145,7 +156,7 @@ def baseline_engine(method: Callable[[np.ndarray, np.ndarray | None], MaterialMa
 def constant_engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
     """A reference, not a method: the region's mean colour, a flat normal, constant roughness and height. What a
     structure measure gives for no structure at all (NCC 0)."""
-    base = identity_maps(*letterbox(rect))
+    base = identity_maps(*output_frame(rect))
     mean = base.albedo.reshape(-1, 3).mean(0)
     return MaterialMaps(
         albedo=np.broadcast_to(mean, base.albedo.shape).astype(np.float32).copy(),
@@ -300,7 +311,7 @@ def evaluate(
         rect = rectify_request(request, depth_provider=depth_provider)
         record: dict[str, Any] = {"name": sample.name, "material": sample.material, "hdri": sample.hdri}
         registration = None
-        if geometry == "default":
+        if geometry == "default" or frame_is_cut(rect):
             registration = _registration(sample, request, depth_provider)
             record["registered"] = registration is not None
         shown: dict[str, MaterialMaps] = {}

@@ -294,6 +294,27 @@ def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, n
     return square, square_mask
 
 
+# A tileable output of a region that fills its bounding box's centred square to this share (a quad or a box, once
+# rectified) is that square: letterboxing it would leave a flat band that repeats as a stripe when tiled. An
+# irregular region keeps the letterbox (any square of it holds fill, and cropping would only lose texture).
+FILLED_SHARE = 0.97
+
+
+def output_square(image: np.ndarray, mask: np.ndarray, tileable: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The output's frame of a rectified hxwx3 image and hxw mask, as an sxsx3 image and sxs mask: the letterboxed
+    square (`letterbox_square`), or, for a tileable output of a region that fills the centred square of its bounding
+    box (FILLED_SHARE), that square cut out (the same frame `square_crop` gives the classical engine)."""
+    if tileable and mask.any():
+        ys, xs = np.nonzero(mask)
+        y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+        side = min(y1 - y0, x1 - x0)
+        cy, cx = (y0 + y1 - side) // 2, (x0 + x1 - side) // 2
+        square_mask = mask[cy : cy + side, cx : cx + side]
+        if float(square_mask.mean()) >= FILLED_SHARE:
+            return image[cy : cy + side, cx : cx + side].astype(np.float32), square_mask.astype(bool)
+    return letterbox_square(image, mask)
+
+
 def encode_condition(
     codec: Codec,
     image: torch.Tensor,  # Bx3xHxW sRGB in [0, 1]: the rectified photo

@@ -15,7 +15,7 @@ from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.maps import read_material_zip, write_material_zip
-from mate_engine.models.codec import encode_condition
+from mate_engine.models.codec import encode_condition, output_square
 from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
 from tests.engine.models.test_codec import tiny_vae_folder
 
@@ -178,11 +178,11 @@ def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
     finally:
         hook.remove()
     assert result.maps.size == (64, 64)
-    image, mask = pipe.condition_tensors(result.rectified, 64)  # 1x3x64x64, 1x1x64x64
+    image, mask = pipe.condition_tensors(result.rectified, 64, tileable=False)  # 1x3x64x64, 1x1x64x64
     expected, _ = encode_condition(pipe.codec, image, mask)  # 1x48x16x16
     seen = inputs[0][:, pipe.model.config.map_channels :]  # the concatenated condition
     assert seen.shape == expected.shape and torch.allclose(seen, expected)
-    z_ref, _ = encode_condition(pipe.codec, *pipe.condition_tensors(result.rectified, 32))  # 1x48x8x8
+    z_ref, _ = encode_condition(pipe.codec, *pipe.condition_tensors(result.rectified, 32, tileable=False))  # 1x48x8x8
     upsampled = torch.nn.functional.interpolate(z_ref, size=(16, 16), mode="bilinear", align_corners=False)
     assert not torch.allclose(seen, upsampled, atol=1e-2)  # what the pipeline did before: a blurred condition
 
@@ -205,8 +205,27 @@ def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path
         a, b = plain.run(request(), options), delit.run(request(), options)
         assert b.info.extra["engine"]["albedo_shading_sigma"] == 0.25
         assert a.info.extra["engine"]["albedo_shading_sigma"] is None
-        mask = None if tileable else delit.region_in_output(b.rectified, 32)
+        mask = None if tileable else delit.region_in_output(b.rectified, 32, tileable=False)
         expected = divide_out_shading(a.maps.albedo, mask, 0.25 * 32, wrap=tileable)
         np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
         assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
         np.testing.assert_array_equal(a.maps.height, b.maps.height)
+
+
+def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: ExtractionPipeline) -> None:
+    """A rectangle region (32x44 here): letterboxed, a tileable output would hold a flat band that repeats as a
+    stripe; so a tileable output is the region's centred 32 px square, and a non-tileable one keeps it whole."""
+    options = ExtractOptions(size=32, steps=1, tileable=True)
+    rect = pipeline.run(request(), options).rectified
+    assert rect.mask.shape == (32, 44) and rect.mask.all()
+    assert pipeline.region_in_output(rect, 32, tileable=True).all()
+    letterboxed = pipeline.region_in_output(rect, 32, tileable=False)
+    assert not letterboxed[:2].any() and letterboxed[12:20].all()
+    image, mask = pipeline.condition_tensors(rect, 32, tileable=True)
+    assert bool((mask > 0.999).all())
+    centre = torch.from_numpy(np.ascontiguousarray(rect.image[:, 6:38])).permute(2, 0, 1)[None].float()
+    assert torch.allclose(image, centre, atol=1e-5)  # the same pixels, not resized
+    blob = np.zeros((40, 40), bool)
+    blob[np.hypot(*np.mgrid[-20:20, -20:20]) < 18] = True  # a disc: any square of its box holds fill
+    _, disc = output_square(np.zeros((40, 40, 3), np.float32), blob, tileable=True)
+    assert disc.shape == (40, 40) and np.array_equal(disc, blob)

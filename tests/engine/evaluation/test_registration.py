@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -16,7 +17,8 @@ from mate_engine.evaluation.registration import (
     decode_positions,
     register,
 )
-from mate_engine.evaluation.report import letterbox, load_eval_samples
+from mate_engine.evaluation.report import frame_is_cut, letterbox, load_eval_samples, output_frame
+from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.maps import MaterialMaps
 from mate_engine.synth.dataset import write_dataset
@@ -53,13 +55,36 @@ def test_the_unrectified_photo_lines_up_once_registered(synth_dir: Path) -> None
     sample = load_eval_samples(synth_dir, real_only=False)[0]
     size = sample.truth.albedo.shape[:2]
     exact, plain = sample.user_request("exact"), sample.request(None)
-    unrectified = identity_maps(*letterbox(rectify_request(plain)))
+    unrectified = identity_maps(*output_frame(rectify_request(plain)))
     by_exact = compare_maps(identity_maps(*letterbox(rectify_request(exact))), sample.truth)["albedo"]["ncc"]
     raw = compare_maps(unrectified, sample.truth)["albedo"]["ncc"]
     registered, covered = register(plain, exact, None, size).to_truth(unrectified, size)
     ncc = compare_maps(registered, sample.truth)["albedo"]["ncc"]
     assert covered.mean() > 0.3
     assert ncc > raw + 0.2 and ncc > by_exact - 0.2, (raw, ncc, by_exact)
+
+
+def test_a_tileable_output_cut_from_a_filled_region_registers_into_the_letterbox() -> None:
+    """A 2:1 rectangle region: the truth's frame is its letterbox (80 px a side, bands above and below), a default
+    (tileable) output its centred 40 px square. Registered, the output covers that square of the truth's frame and
+    lines up with it."""
+    rng = np.random.default_rng(3)
+    image = cv2.GaussianBlur((rng.random((60, 90, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
+    mask = np.zeros((60, 90), bool)
+    mask[10:50, 5:85] = True
+    req = RectifyRequest(image=image, mask=mask, mode="none")
+    rect = rectify_request(req)
+    assert frame_is_cut(rect)
+    truth = identity_maps(*letterbox(rect))
+    size = truth.albedo.shape[:2]
+    assert size == (80, 80)
+    cut = identity_maps(*output_frame(rect))
+    assert cut.albedo.shape[:2] == (40, 40)
+    registered, covered = register(req, req, None, size).to_truth(cut, size)
+    assert abs(covered.mean() - 0.25) < 0.03
+    assert covered[20:60, 20:60].mean() > 0.95
+    ncc = structure_ncc(registered.albedo[22:58, 22:58], truth.albedo[22:58, 22:58])
+    assert ncc > 0.95, ncc
 
 
 def _normals_of(height: np.ndarray) -> np.ndarray:
