@@ -214,9 +214,22 @@ class EvalReport:
     info: dict[str, Any] = field(default_factory=dict)
     sheet: list[SheetRow] = field(default_factory=list)  # the first samples' maps, for the contact sheet
 
+    def per_material(self) -> dict[str, dict[str, dict[str, float]]]:
+        """material -> engine -> map -> mean NCC over that material's samples (a mean over a mixed set can hide a
+        material where an engine loses, or one whose truth has no structure to find, such as flat normals)."""
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        for material in sorted({str(r["material"]) for r in self.samples}):
+            rows = [r for r in self.samples if r["material"] == material]
+            out[material] = {
+                engine: {m: float(np.mean([r[engine][m]["ncc"] for r in rows])) for m in MAP_NAMES}
+                for engine in self.engines
+            }
+        return out
+
     def to_json(self) -> dict[str, Any]:
         return {
             "engines": self.engines,
+            "per_material_ncc": self.per_material(),
             "rectification": self.rectification,
             "depth_network": self.depth,
             "lpips": NOT_AVAILABLE,
@@ -412,6 +425,7 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
+    lines += _per_material_lines(report)
     if report.rectification:
         lines += [
             "Rectification (the rectified photo, letterboxed and filled as the identity baseline takes it, against the "
@@ -431,6 +445,28 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             "",
         ]
     return "\n".join(lines)
+
+
+def _per_material_lines(report: EvalReport) -> list[str]:
+    """NCC per material and map, one column per engine (the references left out)."""
+    per = report.per_material()
+    if len(per) < 2:
+        return []
+    engines = [e for e in report.engines if e not in REFERENCES]
+    counts = {m: sum(r["material"] == m for r in report.samples) for m in per}
+    lines = [
+        "NCC per material (each material's samples; the best method in bold):",
+        "",
+        "| material | map | " + " | ".join(engines) + " |",
+        "|---|---|" + "---|" * len(engines),
+    ]
+    for material, table in per.items():
+        for name in MAP_NAMES:
+            values = {e: table[e][name] for e in engines}
+            best = _best(values, True)
+            cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
+            lines.append(f"| {material} ({counts[material]}) | {name} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def default_engines(

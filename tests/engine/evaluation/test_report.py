@@ -89,3 +89,27 @@ def test_eval_cli_baselines_json(synth_dir: Path, depth_dir: Path, tmp_path: Pat
 def test_eval_cli_refuses_a_folder_without_held_out_samples(synth_dir: Path) -> None:
     result = CliRunner().invoke(engine, ["eval", "--data", str(synth_dir), "--engine", "identity"])
     assert result.exit_code == 2 and "--all-samples" in result.output
+
+
+def test_ncc_per_material_is_each_materials_mean() -> None:
+    from mate_engine.evaluation.report import EvalReport
+
+    def scores(ncc: float) -> dict[str, dict[str, float]]:
+        return {m: {"ncc": ncc} for m in ("albedo", "normal", "roughness", "height")}
+
+    samples = [
+        {"material": "stone", "diffusion": scores(0.8), "classical": scores(0.6), "constant": scores(0.0)},
+        {"material": "stone", "diffusion": scores(0.5), "classical": scores(0.6), "constant": scores(0.0)},
+        {"material": "marble", "diffusion": scores(0.1), "classical": scores(0.3), "constant": scores(0.0)},
+    ]
+    engines = {e: {m: {"ncc": 0.0} for m in ("albedo", "normal", "roughness", "height")} for e in samples[0]}
+    del engines["material"]
+    report = EvalReport(engines=engines, rectification={}, depth={}, samples=samples)
+    per = report.per_material()
+    assert list(per) == ["marble", "stone"]
+    assert per["stone"]["diffusion"]["albedo"] == pytest.approx(0.65)
+    assert per["marble"]["classical"]["height"] == pytest.approx(0.3)
+    text = markdown(report)
+    assert "| stone (2) | albedo | **0.650** | 0.600 |" in text
+    assert "| marble (1) | normal | 0.100 | **0.300** |" in text  # the reference (constant) is left out
+    assert report.to_json()["per_material_ncc"] == per
