@@ -34,7 +34,7 @@ from mate_engine.options import check_options as check_contract
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
-from mate_engine.shading import divide_out_shading
+from mate_engine.shading import divide_out_shading, masked_blur
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
@@ -133,6 +133,10 @@ class ExtractionPipeline:
         # Calibrated per model on held-out photos (docs/TRAINING.md, "Albedo de-lighting").
         sigma = inference.get("albedo_shading_sigma")
         self.albedo_shading_sigma = None if sigma is None else float(sigma)
+        # Pixels: the albedo's change of the photo is kept to scales above this Gaussian blur; finer detail is the
+        # photo's own (docs/TRAINING.md, "Photo detail"). None: the albedo as made.
+        detail = inference.get("albedo_detail_sigma_px")
+        self.albedo_detail_sigma_px = None if detail is None else float(detail)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -250,6 +254,24 @@ class ExtractionPipeline:
         mask = None if options.tileable else self.region_in_output(rectified, edge, tileable=False)
         return divide_out_shading(albedo, mask, self.albedo_shading_sigma * edge, wrap=options.tileable)
 
+    def photo_detail_albedo(self, albedo: np.ndarray, rectified: Rectified, options: ExtractOptions) -> np.ndarray:
+        """HxWx3 albedo whose change of the photo (both in the output's frame) is blurred at albedo_detail_sigma_px
+        over the region, so the finest detail is the photo's: the predictor's corrections at its latent cells' own
+        scale (4 px) are mostly block noise. Outside the region, and without the setting, the albedo as made."""
+        if self.albedo_detail_sigma_px is None:
+            return albedo
+        edge = albedo.shape[0]
+        image, mask = self.condition_tensors(rectified, edge, options.tileable)
+        photo = image[0].permute(1, 2, 0).cpu().numpy().astype(np.float64)
+        region = mask[0, 0].cpu().numpy() > 0.5
+        change = np.where(region[..., None], albedo - photo, 0.0)
+        smooth = np.stack(
+            [masked_blur(change[..., c], region, self.albedo_detail_sigma_px, options.tileable) for c in range(3)],
+            axis=-1,
+        )
+        out = np.where(region[..., None], np.clip(photo + smooth, 0.0, 1.0), albedo)
+        return out.astype(albedo.dtype)
+
     @staticmethod
     def region_in_output(rectified: Rectified, edge: int, tileable: bool) -> np.ndarray:
         """edge x edge bool: the region in the output's frame (`codec.output_square`, as the condition is) at the
@@ -299,7 +321,9 @@ class ExtractionPipeline:
             tensors = self.decode(latents, options)
         with clock.stage("packaging"):
             maps = _to_material_maps(tensors)
-            maps.albedo = self.delit_albedo(maps.albedo, rectified, options)
+            maps.albedo = self.delit_albedo(
+                self.photo_detail_albedo(maps.albedo, rectified, options), rectified, options
+            )
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,
@@ -314,6 +338,7 @@ class ExtractionPipeline:
                         "guidance": float(options.guidance),
                         "strength": self.strength(options),
                         "albedo_shading_sigma": self.albedo_shading_sigma,
+                        "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,

@@ -29,6 +29,11 @@ def main() -> None:
         help="diffusion: the blur (a fraction of the output edge) of the shading the pipeline divides out of the "
         "albedo, recorded as inference.albedo_shading_sigma (docs/TRAINING.md, 'Albedo de-lighting')",
     )  # fmt: skip
+    parser.add_argument(
+        "--albedo-detail-sigma-px", type=float, default=None,
+        help="diffusion: the blur (pixels) of the albedo's change of the photo, so finer detail is the photo's, "
+        "recorded as inference.albedo_detail_sigma_px (docs/TRAINING.md, 'Photo detail')",
+    )  # fmt: skip
     args = parser.parse_args()
     info, weights = read_checkpoint(args.source)
     if args.half:
@@ -41,6 +46,10 @@ def main() -> None:
         if info.kind != "diffusion" or not 0 < args.albedo_shading_sigma <= 1:
             parser.error("--albedo-shading-sigma needs a diffusion checkpoint and a value in (0, 1]")
         extra["inference"] = {**extra.get("inference", {}), "albedo_shading_sigma": args.albedo_shading_sigma}
+    if args.albedo_detail_sigma_px is not None:
+        if info.kind != "diffusion" or not 0 < args.albedo_detail_sigma_px <= 64:
+            parser.error("--albedo-detail-sigma-px needs a diffusion checkpoint and a value in (0, 64]")
+        extra["inference"] = {**extra.get("inference", {}), "albedo_detail_sigma_px": args.albedo_detail_sigma_px}
     card = args.card.read_text() if args.card else None
     tmp = args.destination.with_name(args.destination.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)

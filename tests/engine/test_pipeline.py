@@ -229,3 +229,38 @@ def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: Ex
     blob[np.hypot(*np.mgrid[-20:20, -20:20]) < 18] = True  # a disc: any square of its box holds fill
     _, disc = output_square(np.zeros((40, 40, 3), np.float32), blob, tileable=True)
     assert disc.shape == (40, 40) and np.array_equal(disc, blob)
+
+
+def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_path: Path) -> None:
+    """inference.albedo_detail_sigma_px: the albedo's change of the photo (in the output's frame) is blurred over
+    the region, so the finest detail is the photo's; outside the region the albedo is as made."""
+    import shutil
+
+    from mate_engine.shading import masked_blur
+
+    folder = tmp_path / "detail"
+    shutil.copytree(checkpoint, folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["inference"]["albedo_detail_sigma_px"] = 2.0
+    (folder / "config.json").write_text(json.dumps(config))
+    plain, detail = ExtractionPipeline.load(checkpoint), ExtractionPipeline.load(folder)
+    options = ExtractOptions(size=32, steps=2, seed=3, tileable=False)
+    a, b = plain.run(request(), options), detail.run(request(), options)
+    assert b.info.extra["engine"]["albedo_detail_sigma_px"] == 2.0
+    assert a.info.extra["engine"]["albedo_detail_sigma_px"] is None
+    image, mask = detail.condition_tensors(b.rectified, 32, tileable=False)
+    photo = image[0].permute(1, 2, 0).numpy().astype(np.float64)
+    region = mask[0, 0].numpy() > 0.5
+    assert region.any() and not region.all()
+    change = np.where(region[..., None], a.maps.albedo - photo, 0.0)
+    smooth = np.stack([masked_blur(change[..., c], region, 2.0) for c in range(3)], axis=-1)
+    expected = np.where(region[..., None], np.clip(photo + smooth, 0, 1), a.maps.albedo)
+    np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
+
+    # the finest detail is the photo's: the albedo's residual from the photo is smoother than the plain one's
+    def roughness_of_change(albedo: np.ndarray) -> float:
+        steps = np.abs(np.diff(np.where(region[..., None], albedo - photo, 0.0), axis=1))
+        return float(steps[region[:, 1:] & region[:, :-1]].mean())
+
+    assert roughness_of_change(b.maps.albedo) < 0.7 * roughness_of_change(a.maps.albedo)
+    np.testing.assert_array_equal(a.maps.height, b.maps.height)
