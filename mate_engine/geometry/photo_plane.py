@@ -48,7 +48,8 @@ residual it would leave on a grid regular on the estimated plane, must be clearl
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
 near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
 Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
-with the reason.
+with the reason. A trusted edges or blobs estimate looser than SHARPEN_ABOVE_DEG also asks the rhythm, then the
+courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`).
 The texture gradient's bootstrap resamples window-sized clusters of its overlapping windows; it cannot see
 unevenness of the texture itself at the region's scale, so it can be overconfident (on the benchmark its 90th
 percentile is below the error in 2 of 9 cases; docs/RECTIFY.md). The courses' stated uncertainty was above the
@@ -93,6 +94,10 @@ BLOB_STARTS = 4  # refined starts from the coarse scan
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
+SHARPEN_ABOVE_DEG = 1.0  # a trusted edges or blobs estimate less certain than this asks the rhythm and the courses
+# the courses replace it only when they predict under this share of its residual: at shallow tilts their stated
+# uncertainty is below the edges' while their error is not (docs/RECTIFY.md); the rhythm's is its error's measure
+SHARPEN_COURSES_SHARE = 0.5
 TEXTURE_EDGE = 640  # the texture windows are cut from a copy whose longest edge is at most this
 TEXTURE_WINDOW = 32  # work pixels a side (windows every half of this): small enough for steep, narrow regions
 TEXTURE_BLOCKS = 6  # blocks across the region's longer side, each pooling the windows in it
@@ -587,10 +592,11 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
                 reason=f"the straight edges and the texture elements disagree by {apart:.1f} degrees",
             )
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
-        return replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees")
+        return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
+                         image, mask, pix, intrinsics)  # fmt: skip
     for cue in (lines, blobs):
         if cue.trusted:
-            return cue
+            return sharpened(cue, image, mask, pix, intrinsics)
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = course_estimate(image, mask, pix, intrinsics)
     if courses.trusted:
@@ -606,6 +612,26 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         return texture
     # none: the one that got further tells the user more
     return lines if lines.normal is not None or blobs.normal is None else blobs
+
+
+def sharpened(
+    estimate: PlaneEstimate, image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics
+) -> PlaneEstimate:
+    """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses when it is less
+    certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
+    uncertainties) and predicts a smaller residual (the courses: under SHARPEN_COURSES_SHARE of it). Weaves and
+    tiles seen steeply give the rhythm a sharper measure than their short or fine edges give the vanishing points."""
+    if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
+        return estimate
+    for measure, share in ((frequency_estimate, 1.0), (course_estimate, SHARPEN_COURSES_SHARE)):
+        other = measure(image, mask, pix, intrinsics)
+        if not other.trusted or other.normal is None:
+            continue
+        apart = _angle_deg(other.normal, estimate.normal)
+        allowed = AGREEMENT_DEG + (estimate.uncertainty_deg or 0.0) + (other.uncertainty_deg or 0.0)
+        if apart <= allowed and (other.predicted_residual or 0.0) < share * (estimate.predicted_residual or 0.0):
+            return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
+    return estimate
 
 
 # ---------------------------------------------------------------------------------------------------------------

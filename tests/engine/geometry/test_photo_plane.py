@@ -252,3 +252,25 @@ def test_the_rhythm_cue_declines_without_one_periodic_rhythm() -> None:
     _, _, mask = region_of(photo)
     est = frequency_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
     assert not est.trusted and "no one periodic rhythm" in est.reason
+
+
+def test_an_uncertain_edges_estimate_is_sharpened_by_the_rhythm() -> None:
+    # a procedural weave at 45 degrees through a 40 degree lens (bench/rectify.py's case): its edges give a trusted
+    # but loose plane (several degrees off); the threads' rhythm, asked because of that looseness, agrees and is
+    # sharper, so it decides, and the reason names both
+    from mate_engine.synth.materials import procedural_material
+    from mate_engine.synth.random import SampleRng
+
+    material = procedural_material(SampleRng(9001, sum(map(ord, "weave"))), 512, "weave")
+    texture = image_texture(material.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    photo = render_plane(640, 480, texture, tilt_deg=45.0, yaw_deg=0.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(photo)
+    truth = photo.rotation[:, 2]
+    edges = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert edges.trusted and edges.normal is not None and (edges.uncertainty_deg or 0.0) > 1.0, edges.reason
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "frequency" and "the lines cue agrees" in est.reason, est.reason
+    assert est.normal is not None
+    error = np.degrees(np.arccos(abs(float(est.normal @ truth))))
+    edges_error = np.degrees(np.arccos(abs(float(edges.normal @ truth))))
+    assert error < 0.5 < 2.0 < edges_error, (error, edges_error)
