@@ -46,7 +46,8 @@ Five cues, each judged on its own evidence:
 Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs or windows), turned into the
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
-near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must agree.
+near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must
+agree, or a third trusted cue (the rhythm, else the courses) must side with exactly one of them (`arbitrated`).
 Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
 with the reason. A trusted edges or blobs estimate looser than SHARPEN_ABOVE_DEG also asks the rhythm, then the
 courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`).
@@ -586,11 +587,8 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         apart = _angle_deg(lines.normal, blobs.normal)
         allowed = AGREEMENT_DEG + (lines.uncertainty_deg or 0.0) + (blobs.uncertainty_deg or 0.0)
         if apart > allowed:
-            return replace(
-                lines,
-                trusted=False,
-                reason=f"the straight edges and the texture elements disagree by {apart:.1f} degrees",
-            )
+            disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
+            return arbitrated(lines, blobs, disagreement, image, mask, pix, intrinsics)
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
         return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
                          image, mask, pix, intrinsics)  # fmt: skip
@@ -614,6 +612,36 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     return lines if lines.normal is not None or blobs.normal is None else blobs
 
 
+def _agree(a: PlaneEstimate, b: PlaneEstimate) -> bool:
+    """Whether two estimates with normals agree: within AGREEMENT_DEG plus both uncertainties."""
+    assert a.normal is not None and b.normal is not None
+    allowed = AGREEMENT_DEG + (a.uncertainty_deg or 0.0) + (b.uncertainty_deg or 0.0)
+    return _angle_deg(a.normal, b.normal) <= allowed
+
+
+def arbitrated(
+    lines: PlaneEstimate,
+    blobs: PlaneEstimate,
+    disagreement: str,
+    image: np.ndarray,
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+) -> PlaneEstimate:
+    """Two trusted cues that disagree: the one a third trusted cue (the rhythm, else the courses) agrees with, and it
+    alone; when none or both do, neither is trusted (`disagreement` says why)."""
+    for measure, third_name in ((frequency_estimate, "rhythm"), (course_estimate, "courses")):
+        third = measure(image, mask, pix, intrinsics)
+        if not third.trusted or third.normal is None:
+            continue
+        sides = [cue for cue in (lines, blobs) if _agree(cue, third)]
+        if len(sides) == 1:
+            side = "edges" if sides[0] is lines else "texture elements"
+            verdict = f"{disagreement}, and the {third_name} side with the {side}"
+            return replace(sides[0], reason=f"{sides[0].reason}; {verdict}")
+    return replace(lines, trusted=False, reason=disagreement)
+
+
 def sharpened(
     estimate: PlaneEstimate, image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics
 ) -> PlaneEstimate:
@@ -628,8 +656,7 @@ def sharpened(
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
-        allowed = AGREEMENT_DEG + (estimate.uncertainty_deg or 0.0) + (other.uncertainty_deg or 0.0)
-        if apart <= allowed and (other.predicted_residual or 0.0) < share * (estimate.predicted_residual or 0.0):
+        if _agree(other, estimate) and (other.predicted_residual or 0.0) < share * (estimate.predicted_residual or 0.0):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
     return estimate
 

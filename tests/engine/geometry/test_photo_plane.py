@@ -13,6 +13,7 @@ from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     Segments,
+    blobs_estimate,
     estimate_plane,
     frequency_estimate,
     lines_estimate,
@@ -254,17 +255,23 @@ def test_the_rhythm_cue_declines_without_one_periodic_rhythm() -> None:
     assert not est.trusted and "no one periodic rhythm" in est.reason
 
 
-def test_an_uncertain_edges_estimate_is_sharpened_by_the_rhythm() -> None:
-    # a procedural weave at 45 degrees through a 40 degree lens (bench/rectify.py's case): its edges give a trusted
-    # but loose plane (several degrees off); the threads' rhythm, asked because of that looseness, agrees and is
-    # sharper, so it decides, and the reason names both
+def bench_photo(material: str, tilt: float, yaw: float, fov: float) -> tuple[PlaneScene, np.ndarray]:
+    """One of bench/rectify.py's default-path photos: its procedural material (seed 9001) on a plane, 640x480,
+    and the framed patch's mask."""
     from mate_engine.synth.materials import procedural_material
     from mate_engine.synth.random import SampleRng
 
-    material = procedural_material(SampleRng(9001, sum(map(ord, "weave"))), 512, "weave")
-    texture = image_texture(material.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
-    photo = render_plane(640, 480, texture, tilt_deg=45.0, yaw_deg=0.0, fov_deg=40.0, distance=3.0)
-    _, _, mask = region_of(photo)
+    maps = procedural_material(SampleRng(9001, sum(map(ord, material))), 512, material)
+    texture = image_texture(maps.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    photo = render_plane(640, 480, texture, tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
+    return photo, region_of(photo)[2]
+
+
+def test_an_uncertain_edges_estimate_is_sharpened_by_the_rhythm() -> None:
+    # a procedural weave at 45 degrees through a 40 degree lens: its edges give a trusted but loose plane (several
+    # degrees off); the threads' rhythm, asked because of that looseness, agrees and is sharper, so it decides, and
+    # the reason names both
+    photo, mask = bench_photo("weave", 45.0, 0.0, 40.0)
     truth = photo.rotation[:, 2]
     edges = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
     assert edges.trusted and edges.normal is not None and (edges.uncertainty_deg or 0.0) > 1.0, edges.reason
@@ -274,3 +281,20 @@ def test_an_uncertain_edges_estimate_is_sharpened_by_the_rhythm() -> None:
     error = np.degrees(np.arccos(abs(float(est.normal @ truth))))
     edges_error = np.degrees(np.arccos(abs(float(edges.normal @ truth))))
     assert error < 0.5 < 2.0 < edges_error, (error, edges_error)
+
+
+def test_disagreeing_edges_and_elements_are_arbitrated_by_a_third_cue() -> None:
+    # procedural tiles at 15 degrees through a 40 degree lens: the edges (right) and the tiles as elements (6 degrees
+    # off, overconfident) are both trusted and disagree; the courses side with the edges, so the edges decide
+    photo, mask = bench_photo("tiles", 15.0, 10.0, 40.0)
+    pix = region_pixels(mask)
+    edges = lines_estimate(photo.image, mask, pix, photo.intrinsics)
+    elements = blobs_estimate(photo.image, mask, pix, photo.intrinsics)
+    assert edges.trusted and elements.trusted and edges.normal is not None and elements.normal is not None
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "lines" and "the courses side with the edges" in est.reason, est.reason
+    assert est.normal is not None
+    truth = photo.rotation[:, 2]
+    error = np.degrees(np.arccos(min(1.0, abs(float(est.normal @ truth)))))
+    elements_error = np.degrees(np.arccos(min(1.0, abs(float(elements.normal @ truth)))))
+    assert error < 0.5 < 3.0 < elements_error, (error, elements_error)
