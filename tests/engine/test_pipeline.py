@@ -187,18 +187,23 @@ def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
     assert not torch.allclose(seen, upsampled, atol=1e-2)  # what the pipeline did before: a blurred condition
 
 
+def with_inference_setting(checkpoint: Path, folder: Path, key: str, value: float) -> Path:
+    """A copy of `checkpoint` in `folder` whose config.json sets inference[key] = value."""
+    import shutil
+
+    shutil.copytree(checkpoint, folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["inference"][key] = value
+    (folder / "config.json").write_text(json.dumps(config))
+    return folder
+
+
 def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path) -> None:
     """inference.albedo_shading_sigma: the pipeline divides the albedo's large-scale shading out over the region
     (mate_engine.shading), wrapping around when tileable; the other maps are untouched and the info records it."""
-    import shutil
-
     from mate_engine.shading import divide_out_shading
 
-    folder = tmp_path / "delit"
-    shutil.copytree(checkpoint, folder)
-    config = json.loads((folder / "config.json").read_text())
-    config["inference"]["albedo_shading_sigma"] = 0.25
-    (folder / "config.json").write_text(json.dumps(config))
+    folder = with_inference_setting(checkpoint, tmp_path / "delit", "albedo_shading_sigma", 0.25)
     plain, delit = ExtractionPipeline.load(checkpoint), ExtractionPipeline.load(folder)
     for tileable in (False, True):
         options = ExtractOptions(size=32, steps=2, seed=3, tileable=tileable)
@@ -234,15 +239,9 @@ def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: Ex
 def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_path: Path) -> None:
     """inference.albedo_detail_sigma_px: the albedo's change of the photo (in the output's frame) is blurred over
     the region, so the finest detail is the photo's; outside the region the albedo is as made."""
-    import shutil
-
     from mate_engine.shading import masked_blur
 
-    folder = tmp_path / "detail"
-    shutil.copytree(checkpoint, folder)
-    config = json.loads((folder / "config.json").read_text())
-    config["inference"]["albedo_detail_sigma_px"] = 2.0
-    (folder / "config.json").write_text(json.dumps(config))
+    folder = with_inference_setting(checkpoint, tmp_path / "detail", "albedo_detail_sigma_px", 2.0)
     plain, detail = ExtractionPipeline.load(checkpoint), ExtractionPipeline.load(folder)
     options = ExtractOptions(size=32, steps=2, seed=3, tileable=False)
     a, b = plain.run(request(), options), detail.run(request(), options)
