@@ -585,8 +585,7 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     if lines.trusted and blobs.trusted:
         assert lines.normal is not None and blobs.normal is not None
         apart = _angle_deg(lines.normal, blobs.normal)
-        allowed = AGREEMENT_DEG + (lines.uncertainty_deg or 0.0) + (blobs.uncertainty_deg or 0.0)
-        if apart > allowed:
+        if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
             return arbitrated(lines, blobs, disagreement, image, mask, pix, intrinsics)
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
