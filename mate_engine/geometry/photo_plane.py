@@ -368,17 +368,21 @@ def normal_from_vps(vp1: np.ndarray, vp2: np.ndarray, intrinsics: Intrinsics) ->
 # Plane -> homography, predicted residual
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs tens of microseconds on small arrays; the fits call this thousands
+    of times)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """In-plane unit axes following the image's right and down (as `planarity.fit_plane` chooses them)."""
-    ex = np.array([1.0, 0.0, 0.0])
-    x_axis = ex - (ex @ normal) * normal
-    if np.linalg.norm(x_axis) < 0.1:  # seen edge-on along X: use the camera's Y instead
-        ey = np.array([0.0, 1.0, 0.0])
-        y_axis = ey - (ey @ normal) * normal
-        y_axis /= np.linalg.norm(y_axis)
-        x_axis = np.cross(y_axis, normal)
-    x_axis /= np.linalg.norm(x_axis)
-    return x_axis, np.cross(normal, x_axis)
+    x_axis = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
+    if math.hypot(*x_axis) < 0.1:  # seen edge-on along X: use the camera's Y instead
+        y_axis = np.array([0.0, 1.0, 0.0]) - normal[1] * normal
+        y_axis /= math.hypot(*y_axis)
+        x_axis = _cross(y_axis, normal)
+    x_axis /= math.hypot(*x_axis)
+    return x_axis, _cross(normal, x_axis)
 
 
 def plane_homography(normal: np.ndarray, intrinsics: Intrinsics, along: np.ndarray | None = None) -> np.ndarray:
@@ -391,7 +395,7 @@ def plane_homography(normal: np.ndarray, intrinsics: Intrinsics, along: np.ndarr
         if np.linalg.norm(x_dir) > 1e-9:
             x_dir = x_dir / np.linalg.norm(x_dir)
             x_axis = x_dir if x_dir @ x_axis >= 0 else -x_dir
-            y_axis = np.cross(normal, x_axis)
+            y_axis = _cross(normal, x_axis)
     return np.stack([x_axis, y_axis, normal]) @ np.linalg.inv(intrinsics.K)
 
 
@@ -714,16 +718,14 @@ def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
 
 def plane_jacobians(normal: np.ndarray, intrinsics: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Nx2x2: d(plane a, b) / d(u, v) at the pixels (u, v), for the plane n . P = 1 along `plane_axes`."""
-    x_axis, y_axis = plane_axes(normal)
+    axes = np.stack(plane_axes(normal))  # 2x3
     r = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=1)
-    w = r @ normal
-    dr = np.array([[1.0 / intrinsics.fx, 0.0, 0.0], [0.0, 1.0 / intrinsics.fy, 0.0]])
-    jac = np.empty((len(u), 2, 2))
-    for row, axis in enumerate((x_axis, y_axis)):
-        num = r @ axis
-        for col in range(2):
-            jac[:, row, col] = (dr[col] @ axis * w - num * (dr[col] @ normal)) / w**2
-    return jac
+    w = r @ normal  # N
+    num = r @ axes.T  # Nx2: the plane coordinates times w
+    focal = np.array([intrinsics.fx, intrinsics.fy])
+    # d(num / w) / d(u, v), with d r / d(u, v) = e_x / fx, e_y / fy
+    jac = axes[None, :, :2] / focal * w[:, None, None] - num[:, :, None] * (normal[:2] / focal)[None, None, :]
+    return jac / (w**2)[:, None, None]
 
 
 def congruence2(g: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -753,6 +755,13 @@ def log_spd2(m: np.ndarray) -> np.ndarray:
     )
 
 
+def _trim_level(d2: np.ndarray, share: float) -> float:
+    """The value at or below which `share` of `d2` lies: the lower order statistic of np.quantile's position, so
+    `d2 <= level` keeps the same values as `d2 <= np.quantile(d2, share)` (ties aside) at a partition's cost."""
+    k = math.floor(share * (len(d2) - 1))
+    return float(np.partition(d2, k)[k])
+
+
 def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> float:
     """How unlike the blobs' shapes are on the plane `normal`: the trimmed mean squared log-Euclidean distance of
     their plane second moments G C G^T to the centre (inf when the plane is behind a blob)."""
@@ -765,7 +774,7 @@ def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> flo
     g = plane_jacobians(normal, intrinsics, blobs.u, blobs.v)
     logs = log_spd2(congruence2(g, blobs.cov))
     d2 = np.sum((logs - np.median(logs, axis=0)) ** 2, axis=1)
-    keep = d2 <= np.quantile(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
+    keep = d2 <= _trim_level(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
     core = logs[keep]
     return float(np.mean(np.sum((core - core.mean(axis=0)) ** 2, axis=1)))
 
@@ -1038,9 +1047,9 @@ def _autocorrelation(patches: np.ndarray, size: int) -> np.ndarray:
     """Nxsxs -> Nx(size+1)x(size+1): circular-free autocorrelation (zero padded FFT) at lags -size/2..size/2,
     centred (lag 0 at [size/2, size/2])."""
     spectrum = np.fft.rfft2(patches, s=(2 * size, 2 * size))
-    corr = np.fft.fftshift(np.fft.irfft2(np.abs(spectrum) ** 2, s=(2 * size, 2 * size)), axes=(1, 2))
-    half = size // 2
-    return corr[:, size - half : size + half + 1, size - half : size + half + 1]
+    corr = np.fft.irfft2(spectrum.real**2 + spectrum.imag**2, s=(2 * size, 2 * size))
+    lags = np.arange(-(size // 2), size // 2 + 1) % (2 * size)  # circular index of each lag: no shift of it all
+    return corr[:, lags[:, None], lags[None, :]]
 
 
 def lobe_moments(rho: np.ndarray) -> np.ndarray | None:
@@ -1162,7 +1171,7 @@ def texture_spread(windows: TextureWindows, normal: np.ndarray, intrinsics: Intr
     full = np.stack([plane[:, 0], plane[:, 1], plane[:, 1], plane[:, 2]], axis=1).reshape(-1, 2, 2)
     logs = log_spd2(congruence2(np.broadcast_to(whiten, g.shape), full))
     d2 = np.sum(logs**2, axis=1)
-    keep = d2 <= np.quantile(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
+    keep = d2 <= _trim_level(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
     return float(np.mean(d2[keep]))
 
 
@@ -1244,8 +1253,8 @@ def _half_spectra(patches: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, 
     """(N x n x (n/2 + 2) power, fx, fy in bins): the power spectra of the patches zero padded to n x n, for the
     frequencies fx >= -1 (a real patch's spectrum is symmetric, so half of it is all of it; the column fx = -1,
     mirrored from fx = 1, is there for the peaks' parabolas), fy centred (row n / 2 is fy = 0)."""
-    spectrum = np.fft.fftshift(np.fft.rfft2(patches, s=(n, n)), axes=1)
-    power = spectrum.real**2 + spectrum.imag**2
+    spectrum = np.fft.rfft2(patches, s=(n, n))
+    power = (spectrum.real**2 + spectrum.imag**2)[:, (np.arange(n) + n // 2) % n]  # rows fy = -n/2 .. n/2 - 1
     mirror = power[:, (n - np.arange(n)) % n, 1]  # P(fy, -1) = P(-fy, 1)
     power = np.concatenate([mirror[:, :, None], power], axis=2)
     fy, fx = np.meshgrid(np.arange(n) - n // 2, np.arange(-1, n // 2 + 1), indexing="ij")
