@@ -52,6 +52,11 @@ from mate_engine.cli.common import handles_input_errors
     "--augment/--no-augment", default=None,
     help="Diffusion: flips, turns and colour swaps of each training sample (default: the preset's).",
 )  # fmt: skip
+@click.option(
+    "--residual-warp", type=str, default=None, metavar="CORNER,BEND",
+    help="Diffusion: the bounds of each condition's residual distortion, as fractions of the edge (corners, "
+    "smooth bend); 0,0 for none (default: the preset's; tiny: 0.005,0.0025).",
+)  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda (torchrun: one GPU a rank).")
 @handles_input_errors
@@ -72,6 +77,7 @@ def train_command(
     init_from: str | None,
     parts: str | None,
     augment: bool | None,
+    residual_warp: str | None,
     seed: int,
     device: str,
 ) -> None:
@@ -85,7 +91,12 @@ def train_command(
     # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
     with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
         signal.signal(signal.SIGTERM, signal.default_int_handler)
+    from mate_engine.errors import InputError
     from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT
+    from mate_engine.training.residual_warp import parse_residual_warp
+
+    if residual_warp is not None and target != "diffusion":
+        raise InputError("the condition's residual warp applies to --target diffusion only", "residual_warp")
 
     overrides = {
         "batch_size": batch_size,
@@ -94,6 +105,7 @@ def train_command(
         "concat_reference": concat_reference,
         "train_parts": parts,
         "augment": None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT,
+        "residual_warp": None if residual_warp is None else parse_residual_warp(residual_warp),
     }
     summary = run_training(
         target,

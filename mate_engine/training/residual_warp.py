@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mate_engine.errors import InputError
+
 
 @dataclass(frozen=True)
 class ResidualWarp:
@@ -52,3 +54,20 @@ class ResidualWarp:
 
 
 NO_WARP = ResidualWarp(corner_fraction=0.0, bend_fraction=0.0)
+
+MAX_FRACTION = 0.1  # a residual of a tenth of the edge is a wrong geometry, not what a good estimate leaves
+
+
+def parse_residual_warp(text: str) -> ResidualWarp:
+    """ "CORNER,BEND" (fractions of the edge, each in [0, MAX_FRACTION]) -> the ResidualWarp; InputError otherwise."""
+    parts = text.split(",")
+    try:
+        corner, bend = (float(p) for p in parts)
+    except ValueError:
+        raise InputError(
+            f"expected two numbers CORNER,BEND (fractions of the edge), got {text!r}", "residual_warp"
+        ) from None
+    for name, value in (("corner", corner), ("bend", bend)):
+        if not 0.0 <= value <= MAX_FRACTION:
+            raise InputError(f"the {name} fraction must be in [0, {MAX_FRACTION}], got {value:g}", "residual_warp")
+    return ResidualWarp(corner_fraction=corner, bend_fraction=bend)

@@ -21,7 +21,7 @@ from mate_engine.training.data import TensorBank
 from mate_engine.training.diffusion_objective import DiffusionObjective, encode_bank
 from mate_engine.training.loop import LoopConfig, train
 from mate_engine.training.presets import get_preset
-from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
+from mate_engine.training.residual_warp import NO_WARP, ResidualWarp, parse_residual_warp
 from mate_engine.training.runner import aligned_rectifier, rectified_condition, sample_generator
 
 MEMORISE_STEPS = 300
@@ -46,6 +46,14 @@ def test_the_residual_warp_is_bounded_and_none_is_the_identity() -> None:
         assert moved.max() > 0.1  # and it does move
     map_x, map_y = NO_WARP.displacement((h, w), np.random.default_rng(0))
     assert np.allclose(map_x, xs, atol=1e-3) and np.allclose(map_y, ys, atol=1e-3)
+
+
+def test_the_residual_warp_of_a_run_can_be_chosen() -> None:
+    """`mate train --residual-warp CORNER,BEND` reaches the preset: 0,0 is no warp at all."""
+    assert parse_residual_warp("0,0") == NO_WARP
+    chosen = get_preset("diffusion", "tiny", residual_warp=parse_residual_warp("0.01,0.002")).residual_warp
+    assert chosen == ResidualWarp(corner_fraction=0.01, bend_fraction=0.002)
+    assert get_preset("diffusion", "tiny", residual_warp=None).residual_warp == ResidualWarp(0.005, 0.0025)
 
 
 def test_training_conditions_line_up_with_their_targets() -> None:

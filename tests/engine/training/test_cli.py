@@ -56,3 +56,13 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
                      "--init-from", str(tmp_path / "nothing"), "--steps", "1", "--resolution", "32")  # fmt: skip
     assert code == 2 and "--init-from: " in out and "not a MatE checkpoint" in out and "encode" not in out
+    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--residual-warp", "0.01")  # fmt: skip
+    assert code == 2 and out.startswith("error: --residual-warp: ") and "CORNER,BEND" in out
+    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--residual-warp", "0.01,0.5")  # fmt: skip
+    assert code == 2 and "--residual-warp: the bend fraction must be in [0, 0.1], got 0.5" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--residual-warp", "0,0")  # fmt: skip
+    assert code == 2 and "--target diffusion only" in out
+    assert not (tmp_path / "r").exists()  # nothing was started
