@@ -9,7 +9,8 @@ Five cues, each judged on its own evidence:
   measure is the non-affine residual). That homography does not depend on the intrinsics, so a wrong field of view
   changes only the output's aspect, not its residual (measured in docs/RECTIFY.md). The points: RANSAC over
   hypotheses of two directions orthogonal on the plane (a pair of segments gives the first point, one more segment on
-  the first point's orthogonal image line the second), scored by the length of the segments that point at them;
+  the first point's orthogonal image line the second, neither inside the region's bounding box: parallel lines on
+  a plane meet on its horizon, outside its image), scored by the length of the segments that point at them;
   collinear pieces are merged into lines (a grout line broken at every tile is one long, precise line); each point
   is refined on its own lines without the orthogonality (geometric error, robust loss).
 - Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
@@ -271,12 +272,31 @@ def _gather(segments: Segments, left: np.ndarray, vp: np.ndarray) -> np.ndarray:
     return left & (vp_support(segments, vp) < VP_ANGLE_TOL)
 
 
+def region_box(mask: np.ndarray) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1): the bounding box of the region's pixels."""
+    ys, xs = np.nonzero(mask)
+    return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
+
+
+def _in_box(vp: np.ndarray, box: tuple[float, float, float, float] | None) -> bool:
+    """Whether the homogeneous point `vp` lies in `box` (never, for a point at infinity)."""
+    if box is None or abs(vp[2]) <= 1e-9 * float(np.abs(vp[:2]).max()):
+        return False
+    x, y = vp[0] / vp[2], vp[1] / vp[2]
+    return box[0] <= x <= box[2] and box[1] <= y <= box[3]
+
+
 def find_vps(
-    segments: Segments, intrinsics: Intrinsics, rng: np.random.Generator
+    segments: Segments,
+    intrinsics: Intrinsics,
+    rng: np.random.Generator,
+    box: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """Two vanishing points of directions orthogonal on the plane (bricks, tiles, planks, weave have them): RANSAC
     over (a pair of segments for the first, one segment on the first's orthogonal line for the second), scored by
-    the inlier length of both families, then each refined by least squares on its own inliers.
+    the inlier length of both families, then each refined by least squares on its own inliers. A hypothesis with a
+    point inside `box` (the region's bounding box) is skipped: lines parallel on a plane meet on its horizon, which
+    lies outside the plane's image, so such a point is the meeting of unrelated edges (the wavy grain of wood).
 
     -> (vp1 3, vp2 3, inliers1 N bool, inliers2 N bool) in pixels, or None. The orthogonality only picks the
     hypothesis; the refinement drops it, so a wrong field of view does not bend the vanishing line."""
@@ -297,7 +317,7 @@ def find_vps(
         d1 = k_inv @ vp1
         ortho = k_inv.T @ d1  # the image line of vanishing points orthogonal to d1
         vp2 = np.cross(ortho, lines[k])
-        if not np.any(vp2):
+        if not np.any(vp2) or _in_box(vp1, box) or _in_box(vp2, box):
             continue
         in1 = _gather(segments, everything, vp1)
         in2 = _gather(segments, ~in1, vp2)
@@ -321,10 +341,14 @@ def find_vps(
 
 
 def find_one_vp(
-    segments: Segments, intrinsics: Intrinsics, rng: np.random.Generator
+    segments: Segments,
+    intrinsics: Intrinsics,
+    rng: np.random.Generator,
+    box: tuple[float, float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """The one vanishing point with the most segment length pointing at it (RANSAC over pairs of segments), refined
-    on its inliers: for a steep view where the second family is too short for `find_vps`.
+    """The one vanishing point with the most segment length pointing at it (RANSAC over pairs of segments, none
+    inside `box`, as in `find_vps`), refined on its inliers: for a steep view where the second family is too short
+    for `find_vps`.
     -> (vp 3, inliers N bool) in pixels, or None."""
     n = len(segments.p)
     if n < MIN_FAMILY:
@@ -336,7 +360,7 @@ def find_one_vp(
     for _ in range(RANSAC_TRIALS):
         i, j = rng.choice(n, size=2, replace=False, p=probs)
         vp = np.cross(lines[i], lines[j])
-        if not np.any(vp):
+        if not np.any(vp) or _in_box(vp, box):
             continue
         score = float(length[_gather(segments, everything, vp)].sum())
         if best is None or score > best[0]:
@@ -536,7 +560,7 @@ def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
     """The plane from the vanishing points of the region's straight edges, judged."""
     segments = region_segments(image, mask)
     rng = np.random.default_rng(SEED)
-    found = find_vps(segments, intrinsics, rng)
+    found = find_vps(segments, intrinsics, rng, region_box(mask))
     if found is None:
         return PlaneEstimate(False, f"too few straight edges for two vanishing points ({len(segments.p)} segments)")
     vp1, vp2, in1, in2 = found
@@ -971,11 +995,12 @@ def course_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrin
     rng = np.random.default_rng(SEED)
     h, w = mask.shape
     tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))
-    found = find_vps(segments, intrinsics, rng)
+    box = region_box(mask)
+    found = find_vps(segments, intrinsics, rng, box)
     if found is not None:
         families = [(found[0], found[2]), (found[1], found[3])]
     else:  # the second family is too short even to be found: the strongest point alone
-        one = find_one_vp(segments, intrinsics, rng)
+        one = find_one_vp(segments, intrinsics, rng, box)
         if one is None:
             return PlaneEstimate(False, "too few straight edges for a vanishing point", cue="courses")
         families = [one]

@@ -12,13 +12,18 @@ from scipy.ndimage import gaussian_filter
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
+    SEED,
     Segments,
+    _in_box,
     blobs_estimate,
     estimate_plane,
+    find_vps,
     frequency_estimate,
     lines_estimate,
     merge_collinear,
+    region_box,
     region_pixels,
+    region_segments,
     texture_estimate,
 )
 from mate_engine.geometry.plane_scene import (
@@ -298,3 +303,19 @@ def test_disagreeing_edges_and_elements_are_arbitrated_by_a_third_cue() -> None:
     error = np.degrees(np.arccos(min(1.0, abs(float(est.normal @ truth)))))
     elements_error = np.degrees(np.arccos(min(1.0, abs(float(elements.normal @ truth)))))
     assert error < 0.5 < 3.0 < elements_error, (error, elements_error)
+
+
+def test_edges_meeting_inside_the_region_are_no_vanishing_point() -> None:
+    # procedural planks at 60 degrees through a 55 degree lens: the wood grain's many short, wavy edges meet at a
+    # point inside the region, which outweighs the few plank ends; parallel lines on a plane meet on its horizon,
+    # outside its image, so such a point is ruled out and the plank ends' point is found
+    photo, mask = bench_photo("planks", 60.0, 10.0, 55.0)
+    segments, box = region_segments(photo.image, mask), region_box(mask)
+    unconstrained = find_vps(segments, photo.intrinsics, np.random.default_rng(SEED))
+    assert unconstrained is not None and any(_in_box(vp, box) for vp in unconstrained[:2])
+    found = find_vps(segments, photo.intrinsics, np.random.default_rng(SEED), box)
+    assert found is not None and not any(_in_box(vp, box) for vp in found[:2])
+    est = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    error = np.degrees(np.arccos(min(1.0, abs(float(est.normal @ photo.rotation[:, 2])))))
+    assert error < 3.0, error
