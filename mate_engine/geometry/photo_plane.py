@@ -9,8 +9,9 @@ Five cues, each judged on its own evidence:
   measure is the non-affine residual). That homography does not depend on the intrinsics, so a wrong field of view
   changes only the output's aspect, not its residual (measured in docs/RECTIFY.md). The points: RANSAC over
   hypotheses of two directions orthogonal on the plane (a pair of segments gives the first point, one more segment on
-  the first point's orthogonal image line the second, neither inside the region's bounding box: parallel lines on
-  a plane meet on its horizon, outside its image), scored by the length of the segments that point at them;
+  the first point's orthogonal image line the second; the line through them must miss the region, as a plane's
+  horizon does, so edges of wavy grain that meet inside the region cannot win), scored by the length of the
+  segments that point at them; the two families must hold MIN_FAMILY_SHARE of the region's edges;
   collinear pieces are merged into lines (a grout line broken at every tile is one long, precise line); each point
   is refined on its own lines without the orthogonality (geometric error, robust loss).
 - Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
@@ -77,6 +78,7 @@ VP_ANGLE_TOL = math.radians(3.0)  # a segment supports a vanishing point when it
 RANSAC_TRIALS = 400
 MIN_FAMILY = 12  # segments per family before a vanishing point counts
 MIN_LINES = 4  # distinct straight lines per family (collinear segments merged)
+MIN_FAMILY_SHARE = 0.3  # of the region's edge length the two families must hold: else its edges run every way
 MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
 ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (loose: the FOV is a guess)
 BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
@@ -286,17 +288,29 @@ def _in_box(vp: np.ndarray, box: tuple[float, float, float, float] | None) -> bo
     return box[0] <= x <= box[2] and box[1] <= y <= box[3]
 
 
+def _horizon_misses(line: np.ndarray, region_h: np.ndarray) -> bool:
+    """Whether the image line `line` (homogeneous 3) misses the region (`region_h`, Mx3 homogeneous pixels) as a
+    plane's vanishing line must: the region on one side, its depth ratio (p . l, up to scale) under 20:1."""
+    side = region_h @ line
+    lo, hi = float(side.min()), float(side.max())
+    if hi <= 0.0:
+        lo, hi = -hi, -lo
+    return lo > 0.05 * hi
+
+
 def find_vps(
     segments: Segments,
     intrinsics: Intrinsics,
     rng: np.random.Generator,
     box: tuple[float, float, float, float] | None = None,
+    pix: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """Two vanishing points of directions orthogonal on the plane (bricks, tiles, planks, weave have them): RANSAC
     over (a pair of segments for the first, one segment on the first's orthogonal line for the second), scored by
     the inlier length of both families, then each refined by least squares on its own inliers. A hypothesis with a
-    point inside `box` (the region's bounding box) is skipped: lines parallel on a plane meet on its horizon, which
-    lies outside the plane's image, so such a point is the meeting of unrelated edges (the wavy grain of wood).
+    point inside `box` (the region's bounding box), or whose vanishing line crosses or grazes the region (`pix`,
+    Mx2 region pixels; `_horizon_misses`), is skipped: lines parallel on a plane meet on its horizon, which lies
+    outside the plane's image, so such points are the meeting of unrelated edges (the wavy grain of wood).
 
     -> (vp1 3, vp2 3, inliers1 N bool, inliers2 N bool) in pixels, or None. The orthogonality only picks the
     hypothesis; the refinement drops it, so a wrong field of view does not bend the vanishing line."""
@@ -309,6 +323,7 @@ def find_vps(
     probs = length / length.sum()
     everything = np.ones(n, bool)
     best: tuple[float, np.ndarray, np.ndarray] | None = None
+    region_h = None if pix is None else np.c_[pix, np.ones(len(pix))]
     for _ in range(RANSAC_TRIALS):
         i, j, k = rng.choice(n, size=3, replace=False, p=probs)
         vp1 = np.cross(lines[i], lines[j])
@@ -318,6 +333,8 @@ def find_vps(
         ortho = k_inv.T @ d1  # the image line of vanishing points orthogonal to d1
         vp2 = np.cross(ortho, lines[k])
         if not np.any(vp2) or _in_box(vp1, box) or _in_box(vp2, box):
+            continue
+        if region_h is not None and not _horizon_misses(np.cross(vp1, vp2), region_h):
             continue
         in1 = _gather(segments, everything, vp1)
         in2 = _gather(segments, ~in1, vp2)
@@ -560,11 +577,17 @@ def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
     """The plane from the vanishing points of the region's straight edges, judged."""
     segments = region_segments(image, mask)
     rng = np.random.default_rng(SEED)
-    found = find_vps(segments, intrinsics, rng, region_box(mask))
+    found = find_vps(segments, intrinsics, rng, region_box(mask), pix)
     if found is None:
         return PlaneEstimate(False, f"too few straight edges for two vanishing points ({len(segments.p)} segments)")
     vp1, vp2, in1, in2 = found
     counts = (int(in1.sum()), int(in2.sum()))
+    share = float(segments.length[in1 | in2].sum() / segments.length.sum())
+    if share < MIN_FAMILY_SHARE:  # chips, stone: two "families" of unrelated edges that happen to pass the checks
+        return PlaneEstimate(
+            False, f"the two edge families hold only {share:.0%} of the region's edges: they run every way",
+            segments=counts,
+        )  # fmt: skip
     h, w = mask.shape
     tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))  # work pixels -> full-image pixels
     lines1, lines2 = merge_collinear(segments.subset(in1), tol), merge_collinear(segments.subset(in2), tol)
@@ -996,7 +1019,7 @@ def course_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrin
     h, w = mask.shape
     tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))
     box = region_box(mask)
-    found = find_vps(segments, intrinsics, rng, box)
+    found = find_vps(segments, intrinsics, rng, box, pix)
     if found is not None:
         families = [(found[0], found[2]), (found[1], found[3])]
     else:  # the second family is too short even to be found: the strongest point alone

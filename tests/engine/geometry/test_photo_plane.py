@@ -319,3 +319,23 @@ def test_edges_meeting_inside_the_region_are_no_vanishing_point() -> None:
     assert est.trusted and est.normal is not None, est.reason
     error = np.degrees(np.arccos(min(1.0, abs(float(est.normal @ photo.rotation[:, 2])))))
     assert error < 3.0, error
+
+
+def test_a_vanishing_line_across_the_region_is_no_hypothesis() -> None:
+    # procedural planks at 45 degrees through a 40 degree lens: the grain splits into two near-level "families" whose
+    # points lie beside the region and whose line crosses it; ruled out in the search, the plank ends are found
+    photo, mask = bench_photo("planks", 45.0, 0.0, 40.0)
+    est = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    error = np.degrees(np.arccos(min(1.0, abs(float(est.normal @ photo.rotation[:, 2])))))
+    assert error < 1.0, error
+
+
+def test_edges_that_run_every_way_are_not_two_families() -> None:
+    # procedural terrazzo at 30 degrees through a 40 degree lens: two "families" of chip edges pass every geometric
+    # check but hold under a fifth of the region's edges; the edges cue declines instead of rectifying 36 degrees off
+    photo, mask = bench_photo("terrazzo", 30.0, -20.0, 40.0)
+    est = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert not est.trusted and "run every way" in est.reason, est.reason
+    chosen = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert not chosen.trusted or chosen.cue != "lines", chosen.reason
