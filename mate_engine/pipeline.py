@@ -110,6 +110,21 @@ class _StageClock:
             self.progress(stage, step, total)
 
 
+@dataclass(frozen=True)
+class OutputFrame:
+    """The rectified photo in the output's frame at the output's edge (`ExtractionPipeline.condition_tensors`), what
+    the albedo's post-processing compares against: computed once per extraction."""
+
+    photo: np.ndarray  # SxSx3 float64 in [0, 1]
+    region: np.ndarray  # SxS bool: the region (the whole square for a filled tileable output)
+
+    @classmethod
+    def of(cls, image: torch.Tensor, mask: torch.Tensor) -> OutputFrame:
+        """From `condition_tensors`' (1x3xSxS, 1x1xSxS)."""
+        photo = image[0].permute(1, 2, 0).cpu().numpy().astype(np.float64)
+        return cls(photo=photo, region=mask[0, 0].cpu().numpy() > 0.5)
+
+
 class ExtractionPipeline:
     """Loads a checkpoint once; `run` serves many extractions (not concurrently: one pipeline per worker)."""
 
@@ -245,25 +260,27 @@ class ExtractionPipeline:
             lambda z: decode_latents(self.codec, z, options.tileable, window, overlap=overlap, margin=margin),
         )
 
-    def delit_albedo(self, albedo: np.ndarray, rectified: Rectified, options: ExtractOptions) -> np.ndarray:
+    def output_frame(self, rectified: Rectified, options: ExtractOptions) -> OutputFrame:
+        """The rectified photo and its region in the output's frame, at the output's size."""
+        return OutputFrame.of(*self.condition_tensors(rectified, options.size, options.tileable))
+
+    def delit_albedo(self, albedo: np.ndarray, frame: OutputFrame, options: ExtractOptions) -> np.ndarray:
         """HxWx3 albedo with the large-scale shading the model left in it divided out (mate_engine.shading), over
-        the region (all of it, wrapping around, when tileable); unchanged when the checkpoint sets no sigma."""
+        the region (`frame`'s; all of it, wrapping around, when tileable); unchanged when the checkpoint sets no
+        sigma."""
         if self.albedo_shading_sigma is None:
             return albedo
-        edge = albedo.shape[0]
-        mask = None if options.tileable else self.region_in_output(rectified, edge, tileable=False)
-        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * edge, wrap=options.tileable)
+        mask = None if options.tileable else frame.region
+        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * albedo.shape[0], wrap=options.tileable)
 
-    def photo_detail_albedo(self, albedo: np.ndarray, rectified: Rectified, options: ExtractOptions) -> np.ndarray:
-        """HxWx3 albedo whose change of the photo (both in the output's frame) is blurred at albedo_detail_sigma_px
-        over the region, so the finest detail is the photo's: the predictor's corrections at its latent cells' own
-        scale (4 px) are mostly block noise. Outside the region, and without the setting, the albedo as made."""
+    def photo_detail_albedo(self, albedo: np.ndarray, frame: OutputFrame, options: ExtractOptions) -> np.ndarray:
+        """HxWx3 albedo whose change of the photo (`frame`, in the output's frame) is blurred at
+        albedo_detail_sigma_px over the region, so the finest detail is the photo's: the predictor's corrections at
+        its latent cells' own scale (4 px) are mostly block noise. Outside the region, and without the setting, the
+        albedo as made."""
         if self.albedo_detail_sigma_px is None:
             return albedo
-        edge = albedo.shape[0]
-        image, mask = self.condition_tensors(rectified, edge, options.tileable)
-        photo = image[0].permute(1, 2, 0).cpu().numpy().astype(np.float64)
-        region = mask[0, 0].cpu().numpy() > 0.5
+        photo, region = frame.photo, frame.region
         change = np.where(region[..., None], albedo - photo, 0.0)
         smooth = np.stack(
             [masked_blur(change[..., c], region, self.albedo_detail_sigma_px, options.tileable) for c in range(3)],
@@ -271,13 +288,6 @@ class ExtractionPipeline:
         )
         out = np.where(region[..., None], np.clip(photo + smooth, 0.0, 1.0), albedo)
         return out.astype(albedo.dtype)
-
-    @staticmethod
-    def region_in_output(rectified: Rectified, edge: int, tileable: bool) -> np.ndarray:
-        """edge x edge bool: the region in the output's frame (`codec.output_square`, as the condition is) at the
-        output's edge."""
-        _, square_mask = output_square(rectified.image, rectified.mask, tileable)
-        return cv2.resize(square_mask.astype(np.float32), (edge, edge), interpolation=cv2.INTER_AREA) > 0.5
 
     @torch.no_grad()
     def run(
@@ -300,9 +310,10 @@ class ExtractionPipeline:
             )
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
+            out_image, out_mask = self.condition_tensors(rectified, options.size, options.tileable)
+            frame = OutputFrame.of(out_image, out_mask)  # also what the albedo's post-processing compares against
             concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
-                out_image, out_mask = self.condition_tensors(rectified, options.size, options.tileable)
                 concat_latent, concat_mask = encode_condition(self.codec, out_image, out_mask)
         with clock.stage("sampling", options.steps):
             latents = sample(
@@ -321,9 +332,7 @@ class ExtractionPipeline:
             tensors = self.decode(latents, options)
         with clock.stage("packaging"):
             maps = _to_material_maps(tensors)
-            maps.albedo = self.delit_albedo(
-                self.photo_detail_albedo(maps.albedo, rectified, options), rectified, options
-            )
+            maps.albedo = self.delit_albedo(self.photo_detail_albedo(maps.albedo, frame, options), frame, options)
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,

@@ -55,10 +55,11 @@ def main() -> None:
         request = sample.user_request("exact")
         options = ExtractOptions(seed=0)
         result = pipeline.run(request, options)
+        frame = pipeline.output_frame(result.rectified, options)
         rows.setdefault("as made", []).append(albedo_scores(result.maps, sample.truth))
         for sigma in sigmas:
             pipeline.albedo_shading_sigma = sigma
-            albedo = pipeline.delit_albedo(result.maps.albedo, result.rectified, options)
+            albedo = pipeline.delit_albedo(result.maps.albedo, frame, options)
             pipeline.albedo_shading_sigma = None
             delit = MaterialMaps(
                 albedo=albedo, normal=result.maps.normal, roughness=result.maps.roughness, height=result.maps.height
@@ -66,8 +67,8 @@ def main() -> None:
             rows.setdefault(f"sigma {sigma:g}", []).append(albedo_scores(delit, sample.truth))
         for detail in details:
             pipeline.albedo_detail_sigma_px, pipeline.albedo_shading_sigma = detail, args.detail_shading_sigma
-            albedo = pipeline.photo_detail_albedo(result.maps.albedo, result.rectified, options)
-            albedo = pipeline.delit_albedo(albedo, result.rectified, options)
+            albedo = pipeline.photo_detail_albedo(result.maps.albedo, frame, options)
+            albedo = pipeline.delit_albedo(albedo, frame, options)
             pipeline.albedo_detail_sigma_px, pipeline.albedo_shading_sigma = None, None
             kept = MaterialMaps(
                 albedo=albedo, normal=result.maps.normal, roughness=result.maps.roughness, height=result.maps.height

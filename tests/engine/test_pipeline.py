@@ -210,7 +210,7 @@ def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path
         a, b = plain.run(request(), options), delit.run(request(), options)
         assert b.info.extra["engine"]["albedo_shading_sigma"] == 0.25
         assert a.info.extra["engine"]["albedo_shading_sigma"] is None
-        mask = None if tileable else delit.region_in_output(b.rectified, 32, tileable=False)
+        mask = None if tileable else delit.output_frame(b.rectified, options).region
         expected = divide_out_shading(a.maps.albedo, mask, 0.25 * 32, wrap=tileable)
         np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
         assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
@@ -223,8 +223,8 @@ def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: Ex
     options = ExtractOptions(size=32, steps=1, tileable=True)
     rect = pipeline.run(request(), options).rectified
     assert rect.mask.shape == (32, 44) and rect.mask.all()
-    assert pipeline.region_in_output(rect, 32, tileable=True).all()
-    letterboxed = pipeline.region_in_output(rect, 32, tileable=False)
+    assert pipeline.output_frame(rect, options).region.all()
+    letterboxed = pipeline.output_frame(rect, ExtractOptions(size=32, tileable=False)).region
     assert not letterboxed[:2].any() and letterboxed[12:20].all()
     image, mask = pipeline.condition_tensors(rect, 32, tileable=True)
     assert bool((mask > 0.999).all())
