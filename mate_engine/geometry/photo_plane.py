@@ -62,9 +62,10 @@ error in all 7 benchmark cases they decided (errors 0.8 to 3.7 degrees).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from functools import partial
+from typing import Any
 
 import cv2
 import numpy as np
@@ -78,6 +79,7 @@ VP_ANGLE_TOL = math.radians(3.0)  # a segment supports a vanishing point when it
 RANSAC_TRIALS = 400
 MIN_FAMILY = 12  # segments per family before a vanishing point counts
 MIN_LINES = 4  # distinct straight lines per family (collinear segments merged)
+GRAZING = 0.05  # the region's nearest depth over its farthest, at least (20:1): farther is a grazing view
 MIN_FAMILY_SHARE = 0.3  # of the region's edge length the two families must hold: else its edges run every way
 MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
 ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (loose: the FOV is a guess)
@@ -290,12 +292,12 @@ def _in_box(vp: np.ndarray, box: tuple[float, float, float, float] | None) -> bo
 
 def _horizon_misses(line: np.ndarray, region_h: np.ndarray) -> bool:
     """Whether the image line `line` (homogeneous 3) misses the region (`region_h`, Mx3 homogeneous pixels) as a
-    plane's vanishing line must: the region on one side, its depth ratio (p . l, up to scale) under 20:1."""
+    plane's vanishing line must: the region on one side, its depth ratio (p . l, up to scale) within GRAZING."""
     side = region_h @ line
     lo, hi = float(side.min()), float(side.max())
     if hi <= 0.0:
         lo, hi = -hi, -lo
-    return lo > 0.05 * hi
+    return lo > GRAZING * hi
 
 
 def find_vps(
@@ -540,7 +542,7 @@ def line_outside_region(normal: np.ndarray, pix: np.ndarray, intrinsics: Intrins
     xs, ys = pix[:, 0], pix[:, 1]
     r = np.stack([(xs - intrinsics.cx) / intrinsics.fx, (ys - intrinsics.cy) / intrinsics.fy, np.ones(len(xs))], axis=1)
     depth = r @ normal
-    return bool(depth.min() > 0.05 * depth.max())  # 20:1 depth ratio at most: farther is a grazing view
+    return bool(depth.min() > GRAZING * depth.max())
 
 
 def _judged(
@@ -573,11 +575,38 @@ def _judged(
     return replace(est, trusted=True, reason=f"plane from {evidence}: tilt {tilt:.1f} +- {unc:.1f} degrees")
 
 
-def lines_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
-    """The plane from the vanishing points of the region's straight edges, judged."""
+@dataclass(frozen=True)
+class EdgeFamilies:
+    """The region's straight edges and the two-point search over them (`find_vps`): what the edges and the courses
+    cues both start from, found once per photo."""
+
+    segments: Segments
+    box: tuple[float, float, float, float]  # the region's bounding box
+    found: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None  # find_vps' result
+    after_search: Mapping[str, Any]  # the seeded generator's state after the search; each cue's draws continue it
+
+    def generator(self) -> np.random.Generator:
+        """A generator in the state the search left (the bootstraps draw from it)."""
+        rng = np.random.default_rng(SEED)
+        rng.bit_generator.state = self.after_search
+        return rng
+
+
+def edge_families(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> EdgeFamilies:
+    """The region's segments and the two vanishing points found among them. image: HxWx3 uint8; mask: HxW bool."""
     segments = region_segments(image, mask)
     rng = np.random.default_rng(SEED)
-    found = find_vps(segments, intrinsics, rng, region_box(mask), pix)
+    box = region_box(mask)
+    found = find_vps(segments, intrinsics, rng, box, pix)
+    return EdgeFamilies(segments, box, found, rng.bit_generator.state)
+
+
+def lines_estimate(
+    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies | None = None
+) -> PlaneEstimate:
+    """The plane from the vanishing points of the region's straight edges (`edges`, found here when None), judged."""
+    edges = edges or edge_families(image, mask, pix, intrinsics)
+    segments, found, rng = edges.segments, edges.found, edges.generator()
     if found is None:
         return PlaneEstimate(False, f"too few straight edges for two vanishing points ({len(segments.p)} segments)")
     vp1, vp2, in1, in2 = found
@@ -631,22 +660,23 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
 
     image: HxWx3 uint8; mask: HxW bool."""
     pix = region_pixels(mask)
-    lines = lines_estimate(image, mask, pix, intrinsics)
+    edges = edge_families(image, mask, pix, intrinsics)  # the edges and the courses cues share the search
+    lines = lines_estimate(image, mask, pix, intrinsics, edges)
     blobs = blobs_estimate(image, mask, pix, intrinsics)
     if lines.trusted and blobs.trusted:
         assert lines.normal is not None and blobs.normal is not None
         apart = _angle_deg(lines.normal, blobs.normal)
         if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
-            return arbitrated(lines, blobs, disagreement, image, mask, pix, intrinsics)
+            return arbitrated(lines, blobs, disagreement, image, mask, pix, intrinsics, edges)
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
         return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
-                         image, mask, pix, intrinsics)  # fmt: skip
+                         image, mask, pix, intrinsics, edges)  # fmt: skip
     for cue in (lines, blobs):
         if cue.trusted:
-            return sharpened(cue, image, mask, pix, intrinsics)
+            return sharpened(cue, image, mask, pix, intrinsics, edges)
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
-    courses = course_estimate(image, mask, pix, intrinsics)
+    courses = course_estimate(image, mask, pix, intrinsics, edges)
     if courses.trusted:
         return courses
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
@@ -677,11 +707,16 @@ def arbitrated(
     mask: np.ndarray,
     pix: np.ndarray,
     intrinsics: Intrinsics,
+    edges: EdgeFamilies,
 ) -> PlaneEstimate:
     """Two trusted cues that disagree: the one a third trusted cue (the rhythm, else the courses) agrees with, and it
     alone; when none or both do, neither is trusted (`disagreement` says why)."""
-    for measure, third_name in ((frequency_estimate, "rhythm"), (course_estimate, "courses")):
-        third = measure(image, mask, pix, intrinsics)
+    thirds = (
+        ("rhythm", partial(frequency_estimate, image, mask, pix, intrinsics)),
+        ("courses", partial(course_estimate, image, mask, pix, intrinsics, edges)),
+    )
+    for third_name, measure in thirds:
+        third = measure()
         if not third.trusted or third.normal is None:
             continue
         sides = [cue for cue in (lines, blobs) if _agree(cue, third)]
@@ -693,7 +728,12 @@ def arbitrated(
 
 
 def sharpened(
-    estimate: PlaneEstimate, image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics
+    estimate: PlaneEstimate,
+    image: np.ndarray,
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+    edges: EdgeFamilies,
 ) -> PlaneEstimate:
     """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses when it is less
     certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
@@ -701,8 +741,12 @@ def sharpened(
     tiles seen steeply give the rhythm a sharper measure than their short or fine edges give the vanishing points."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
-    for measure, share in ((frequency_estimate, 1.0), (course_estimate, SHARPEN_COURSES_SHARE)):
-        other = measure(image, mask, pix, intrinsics)
+    others = (
+        (partial(frequency_estimate, image, mask, pix, intrinsics), 1.0),
+        (partial(course_estimate, image, mask, pix, intrinsics, edges), SHARPEN_COURSES_SHARE),
+    )
+    for measure, share in others:
+        other = measure()
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
@@ -1010,20 +1054,20 @@ def normal_from_course(course: CourseProfile, vp: np.ndarray, c: float, intrinsi
     return normal if normal[2] >= 0 else -normal
 
 
-def course_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+def course_estimate(
+    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies | None = None
+) -> PlaneEstimate:
     """The plane from one strong family of lines (its vanishing point) and the even spacing of those lines on the
     plane (the courses of bricks), judged: for steep views where the other family (head joints, plank ends) is
-    too short to give its point."""
-    segments = region_segments(image, mask)
-    rng = np.random.default_rng(SEED)
+    too short to give its point. `edges`: the region's edge search, done here when None."""
+    edges = edges or edge_families(image, mask, pix, intrinsics)
+    segments, found, rng = edges.segments, edges.found, edges.generator()
     h, w = mask.shape
     tol = MERGE_TOL / min(1.0, WORK_EDGE / max(h, w))
-    box = region_box(mask)
-    found = find_vps(segments, intrinsics, rng, box, pix)
     if found is not None:
         families = [(found[0], found[2]), (found[1], found[3])]
     else:  # the second family is too short even to be found: the strongest point alone
-        one = find_one_vp(segments, intrinsics, rng, box)
+        one = find_one_vp(segments, intrinsics, rng, edges.box)
         if one is None:
             return PlaneEstimate(False, "too few straight edges for a vanishing point", cue="courses")
         families = [one]
@@ -1051,8 +1095,8 @@ def course_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrin
     # the bootstrap resamples both measurements: the family's segments (its point) and chunks of the region along
     # the lines (the profile); neighbouring pixels are not independent, chunks of a course's length nearly are
     scale = float(max(w, h))
-    edges = np.quantile(course.along, np.linspace(0, 1, COURSE_CHUNKS + 1)[1:-1])
-    chunk = np.searchsorted(edges, course.along)
+    chunk_edges = np.quantile(course.along, np.linspace(0, 1, COURSE_CHUNKS + 1)[1:-1])
+    chunk = np.searchsorted(chunk_edges, course.along)
     members = [np.flatnonzero(chunk == k) for k in range(COURSE_CHUNKS)]
     boot = []
     for _ in range(COURSE_BOOTSTRAP):
