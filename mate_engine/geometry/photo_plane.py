@@ -663,18 +663,19 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
     edges = edge_families(image, mask, pix, intrinsics)  # the edges and the courses cues share the search
     lines = lines_estimate(image, mask, pix, intrinsics, edges)
     blobs = blobs_estimate(image, mask, pix, intrinsics)
+    thirds = third_cues(image, mask, pix, intrinsics, edges)  # estimated only when asked
     if lines.trusted and blobs.trusted:
         assert lines.normal is not None and blobs.normal is not None
         apart = _angle_deg(lines.normal, blobs.normal)
         if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
-            return arbitrated(lines, blobs, disagreement, image, mask, pix, intrinsics, edges)
+            return arbitrated(lines, blobs, disagreement, thirds)
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
         return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
-                         image, mask, pix, intrinsics, edges)  # fmt: skip
+                         thirds)  # fmt: skip
     for cue in (lines, blobs):
         if cue.trusted:
-            return sharpened(cue, image, mask, pix, intrinsics, edges)
+            return sharpened(cue, thirds)
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = course_estimate(image, mask, pix, intrinsics, edges)
     if courses.trusted:
@@ -699,22 +700,23 @@ def _agree(a: PlaneEstimate, b: PlaneEstimate) -> bool:
     return _angle_deg(a.normal, b.normal) <= allowed
 
 
-def arbitrated(
-    lines: PlaneEstimate,
-    blobs: PlaneEstimate,
-    disagreement: str,
-    image: np.ndarray,
-    mask: np.ndarray,
-    pix: np.ndarray,
-    intrinsics: Intrinsics,
-    edges: EdgeFamilies,
-) -> PlaneEstimate:
-    """Two trusted cues that disagree: the one a third trusted cue (the rhythm, else the courses) agrees with, and it
-    alone; when none or both do, neither is trusted (`disagreement` says why)."""
-    thirds = (
+ThirdCues = tuple[tuple[str, Callable[[], PlaneEstimate]], ...]
+
+
+def third_cues(
+    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies
+) -> ThirdCues:
+    """The cues asked to arbitrate or sharpen, in order, as (name, estimate on demand): the rhythm, then the
+    courses (from the shared edge search)."""
+    return (
         ("rhythm", partial(frequency_estimate, image, mask, pix, intrinsics)),
         ("courses", partial(course_estimate, image, mask, pix, intrinsics, edges)),
     )
+
+
+def arbitrated(lines: PlaneEstimate, blobs: PlaneEstimate, disagreement: str, thirds: ThirdCues) -> PlaneEstimate:
+    """Two trusted cues that disagree: the one a third trusted cue (`thirds`: the rhythm, else the courses) agrees
+    with, and it alone; when none or both do, neither is trusted (`disagreement` says why)."""
     for third_name, measure in thirds:
         third = measure()
         if not third.trusted or third.normal is None:
@@ -727,25 +729,15 @@ def arbitrated(
     return replace(lines, trusted=False, reason=disagreement)
 
 
-def sharpened(
-    estimate: PlaneEstimate,
-    image: np.ndarray,
-    mask: np.ndarray,
-    pix: np.ndarray,
-    intrinsics: Intrinsics,
-    edges: EdgeFamilies,
-) -> PlaneEstimate:
-    """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses when it is less
-    certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
+def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
+    """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses (`thirds`) when it
+    is less certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
     uncertainties) and predicts a smaller residual (the courses: under SHARPEN_COURSES_SHARE of it). Weaves and
     tiles seen steeply give the rhythm a sharper measure than their short or fine edges give the vanishing points."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
-    others = (
-        (partial(frequency_estimate, image, mask, pix, intrinsics), 1.0),
-        (partial(course_estimate, image, mask, pix, intrinsics, edges), SHARPEN_COURSES_SHARE),
-    )
-    for measure, share in others:
+    for name, measure in thirds:
+        share = SHARPEN_COURSES_SHARE if name == "courses" else 1.0
         other = measure()
         if not other.trusted or other.normal is None:
             continue
