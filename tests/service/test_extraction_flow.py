@@ -155,8 +155,12 @@ def test_a_job_whose_worker_process_dies_is_delivered_again(client: httpx.Client
     worker = json.loads(deployment.redis.hget(key, "extra"))["worker"]
     pid = int(worker.rsplit(":", 1)[1])
     assert pid != deployment.workers[0].popen.pid  # a pool child, not the Celery parent
+    first_start = deployment.redis.hget(key, "started_at")
     os.kill(pid, signal.SIGKILL)
     wait_for(lambda: deployment.redis.hget(key, "deliveries") == "2", 60, "the job to be delivered again")
+    # the counter goes up before the new delivery records its start (and its worker): wait for that record, since
+    # the status reads "running" from the first delivery all along
+    wait_for(lambda: deployment.redis.hget(key, "started_at") != first_start, 30, "the second delivery to start")
     wait_for(lambda: deployment.redis.hget(key, "status") == "running", 30, "the job to run again")
     new_pid = int(json.loads(deployment.redis.hget(key, "extra"))["worker"].rsplit(":", 1)[1])
     assert new_pid != pid
