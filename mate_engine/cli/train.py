@@ -57,6 +57,11 @@ from mate_engine.cli.common import handles_input_errors
     help="Diffusion: the bounds of each condition's residual distortion, as fractions of the edge (corners, "
     "smooth bend); 0,0 for none (default: the preset's; tiny: 0.005,0.0025).",
 )  # fmt: skip
+@click.option(
+    "--predictor-context", type=click.IntRange(min=0), default=None, metavar="WIDTH",
+    help="Diffusion: give the predictor a context of the whole photo, a small CNN of this width over the "
+    "reference (0: none; default: the preset's, none).",
+)  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda (torchrun: one GPU a rank).")
 @handles_input_errors
@@ -78,6 +83,7 @@ def train_command(
     parts: str | None,
     augment: bool | None,
     residual_warp: str | None,
+    predictor_context: int | None,
     seed: int,
     device: str,
 ) -> None:
@@ -97,6 +103,8 @@ def train_command(
 
     if residual_warp is not None and target != "diffusion":
         raise InputError("the condition's residual warp applies to --target diffusion only", "residual_warp")
+    if predictor_context and target != "diffusion":
+        raise InputError("the predictor's context applies to --target diffusion only", "predictor_context")
 
     overrides = {
         "batch_size": batch_size,
@@ -106,6 +114,7 @@ def train_command(
         "train_parts": parts,
         "augment": None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT,
         "residual_warp": None if residual_warp is None else parse_residual_warp(residual_warp),
+        "predictor_context": predictor_context,
     }
     summary = run_training(
         target,

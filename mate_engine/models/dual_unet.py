@@ -92,11 +92,17 @@ class DualUNetConfig:
     # of this size: its GroupNorm statistics are then those of a training crop, not of a whole letterboxed frame with
     # its masked-out border (on 8 held-out photos at step 3000 of the tiny run: albedo NCC 0.41 against 0.37).
     predictor_window: int = 0
+    # Width of a context the predictor reads beside its window (0: none): a small CNN over the whole photo's
+    # reference latent (the photo at `reference_size`), pooled to one vector and added to the predictor's
+    # timestep embedding, so each window sees the light and layout of the whole photo (`DualUNet.predictor_context`).
+    predictor_context: int = 0
     schedule: NoiseScheduleConfig = field(default_factory=NoiseScheduleConfig)
 
     def __post_init__(self) -> None:
         self.block_out_channels = tuple(int(c) for c in self.block_out_channels)
         self.predictor_channels = tuple(int(c) for c in self.predictor_channels)
+        if self.predictor_context and not self.predictor_channels:
+            raise ValueError("predictor_context needs a predictor (predictor_channels)")
         if self.predictor_channels and not self.concat_reference:
             raise ValueError("a predictor needs concat_reference (it reads the condition at the output's grid)")
         if isinstance(self.schedule, dict):
@@ -410,6 +416,29 @@ def _predictor(config: DualUNetConfig) -> Any:
         layers_per_block=config.layers_per_block,
         norm_num_groups=config.norm_num_groups,
         add_attention=False,
+        # the context vector (DualUNet.predictor_context) is added to the timestep embedding as it is
+        class_embed_type="identity" if config.predictor_context else None,
+    )
+
+
+def _context_encoder(config: DualUNetConfig) -> nn.Sequential:
+    """Reference latent + its mask, Bx(C + 1)xh'xw' -> Bx(4 * first predictor width): three convolutions (two
+    halving the grid), a global mean, and a linear map into the predictor's timestep embedding. The last layer
+    starts at zero, so a predictor given a context starts as the same predictor without one."""
+    width = config.predictor_context
+    project = nn.Linear(width, 4 * config.predictor_channels[0])  # UNet2DModel's time_embed_dim
+    nn.init.zeros_(project.weight)
+    nn.init.zeros_(project.bias)
+    return nn.Sequential(
+        nn.Conv2d(config.latent_channels + 1, width, 3, padding=1),
+        nn.SiLU(),
+        nn.Conv2d(width, width, 3, stride=2, padding=1),
+        nn.SiLU(),
+        nn.Conv2d(width, width, 3, stride=2, padding=1),
+        nn.SiLU(),
+        nn.AdaptiveAvgPool2d(1),
+        nn.Flatten(),
+        project,
     )
 
 
@@ -448,6 +477,7 @@ class DualUNet(nn.Module):
         self.main: Any = _unet(config, config.map_channels + config.concat_channels, config.map_channels)
         # The deterministic branch of predict-and-refine (a diffusers UNet2DModel), or None.
         self.predictor: Any = _predictor(config) if config.has_predictor else None
+        self.context_encoder = _context_encoder(config) if config.predictor_context else None
         self.reference: Any = _unet(config, config.latent_channels, config.latent_channels)
         # Transformer blocks by module path, in execution order: down, mid, up (diffusers registers mid last).
         order = {"down_blocks": 0, "mid_block": 1, "up_blocks": 2}
@@ -552,17 +582,33 @@ class DualUNet(nn.Module):
 
     # -- the deterministic branch (predict-and-refine) ----------------------------------------------------------
 
+    def predictor_context(
+        self,
+        reference: torch.Tensor,  # BxCxh'xw': the whole photo's condition latent (what the reference U-Net reads)
+        ref_mask: torch.Tensor | None,  # Bx1xh'xw' in [0, 1], or None (all ones)
+    ) -> torch.Tensor | None:
+        """The whole photo's context for the predictor, Bx(time_embed_dim); None for a model without one."""
+        if self.context_encoder is None:
+            return None
+        mask = torch.ones_like(reference[:, :1]) if ref_mask is None else ref_mask.to(reference.dtype)
+        out: torch.Tensor = self.context_encoder(torch.cat([reference, mask], dim=1))
+        return out
+
     def predict(
         self,
         condition: torch.Tensor,  # BxCxhxw: the condition encoded at the output's grid
         condition_mask: torch.Tensor,  # Bx1xhxw in [0, 1]: its mask pooled to that grid
+        context: torch.Tensor | None = None,  # Bx(time_embed_dim) or 1x(...): `predictor_context` of the photo
     ) -> torch.Tensor:
         """The predictor's maps latents, Bx(num_maps*C)xhxw: the deterministic estimate the diffusion refines."""
         if self.predictor is None:
             raise RuntimeError("this model has no predictor (config.predictor_channels is empty)")
+        if (context is None) != (self.context_encoder is None):
+            raise ValueError("the predictor's context must be given exactly when the model has a context encoder")
         x = torch.cat([condition, condition_mask.to(condition.dtype)], dim=1)
         t = torch.zeros(condition.shape[0], device=condition.device)
-        out: torch.Tensor = self.predictor(x, t).sample
+        labels = None if context is None else context.to(x.dtype).expand(x.shape[0], -1)
+        out: torch.Tensor = self.predictor(x, t, class_labels=labels).sample
         if not self.config.predictor_skip:
             return out
         c = self.config.latent_channels
@@ -573,6 +619,7 @@ class DualUNet(nn.Module):
         condition: torch.Tensor,  # BxCxhxw: the condition encoded at the output's grid
         condition_mask: torch.Tensor,  # Bx1xhxw
         prediction: torch.Tensor | None = None,  # Bx(4C)xhxw when already computed
+        context: torch.Tensor | None = None,  # the predictor's context (`predictor_context`), when it has one
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """What the main U-Net reads beside its noisy input, Bx(concat_channels)xhxw, and the prediction
         (Bx(4C)xhxw, None without a predictor). The prediction enters detached: the predictor learns from its
@@ -580,7 +627,7 @@ class DualUNet(nn.Module):
         if not self.config.has_predictor:
             return condition, None
         if prediction is None:
-            prediction = self.predict(condition, condition_mask)
+            prediction = self.predict(condition, condition_mask, context)
         return torch.cat([condition, prediction.detach().to(condition.dtype)], dim=1), prediction
 
     # -- the main branch ---------------------------------------------------------------------------------------
@@ -650,7 +697,8 @@ class DualUNet(nn.Module):
         concat, prediction = None, None
         if self.config.concat_reference and condition is not None:
             mask = condition_mask if condition_mask is not None else torch.ones_like(condition[:, :1])
-            concat, prediction = self.aligned_condition(condition, mask)
+            context = self.predictor_context(reference, ref_mask)
+            concat, prediction = self.aligned_condition(condition, mask, context=context)
         residual = clean if prediction is None else clean - prediction.detach()
         if predictor_only:
             if prediction is None:

@@ -165,7 +165,8 @@ def sample(
         condition = concat_latent.to(device=device, dtype=dtype)
         mask = torch.ones_like(condition[:, :1]) if concat_mask is None else concat_mask.to(device, dtype)
         if model.config.has_predictor:
-            prediction = predict_maps(model, condition, mask, settings, circular)
+            context = model.predictor_context(reference, ref_mask)  # the whole photo's, shared by every window
+            prediction = predict_maps(model, condition, mask, settings, circular, context)
         aligned, _ = model.aligned_condition(condition, mask, prediction)
         if guided:  # the unconditional row loses the condition, not the prediction it is refined from
             blank = aligned.clone()
@@ -214,6 +215,7 @@ def predict_maps(
     mask: torch.Tensor,  # 1x1xhxw
     settings: SamplerSettings,
     circular: bool,
+    context: torch.Tensor | None = None,  # 1x(time_embed_dim): the predictor's context of the whole photo, if any
 ) -> torch.Tensor:
     """The predictor's maps, 1x(4C)xhxw. A predictor trained on crops (`predictor_window`) runs over windows of that
     size, laid on the torus when tileable (seamless); otherwise in one window, circularly padded when tileable, or
@@ -225,7 +227,7 @@ def predict_maps(
     h, w = both.shape[-2:]
 
     def predict(xw: torch.Tensor) -> torch.Tensor:
-        return model.predict(xw[:, :c], xw[:, c:])
+        return model.predict(xw[:, :c], xw[:, c:], context)
 
     if trained and trained < h and trained < w:  # over windows of its training crops (DualUNetConfig)
         overlap = max(align, trained // PREDICTOR_OVERLAP_DIVISOR // align * align)

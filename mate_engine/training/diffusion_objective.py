@@ -122,6 +122,8 @@ class DiffusionObjective(Objective):
         if self.refiner_only:
             assert self.model.predictor is not None
             self.model.predictor.requires_grad_(False)
+            if self.model.context_encoder is not None:
+                self.model.context_encoder.requires_grad_(False)
         self.codec = codec.eval().requires_grad_(False)
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)
@@ -140,7 +142,7 @@ class DiffusionObjective(Objective):
             # No noise is drawn and no U-Net of the dual branch runs: `noise` and `timesteps` are placeholders.
             out = model(
                 x0, torch.zeros_like(x0), torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device), batch["ref"],
-                condition=batch["cond"], condition_mask=batch["cond_mask"], predictor_only=True,
+                batch["ref_mask"], condition=batch["cond"], condition_mask=batch["cond_mask"], predictor_only=True,
             )  # fmt: skip
             assert out.prediction is not None
             return self._predictor_loss(out.prediction, x0, torch.zeros((), device=x0.device), {})
@@ -201,7 +203,8 @@ class DiffusionObjective(Objective):
             rows.append([cond, *[to_rgb_uint8(x) for x in true]])
             rows.append([cond, *self._decoded(sampled)])
             if model.config.has_predictor:
-                rows.append([cond, *self._decoded(model.predict(one["cond"], one["cond_mask"]))])
+                context = model.predictor_context(one["ref"], one["ref_mask"])
+                rows.append([cond, *self._decoded(model.predict(one["cond"], one["cond_mask"], context))])
         return grid(rows)
 
     def _decoded(self, latents: torch.Tensor) -> list[np.ndarray]:

@@ -47,6 +47,7 @@ class TrainPreset:
     # "refiner" the two refining U-Nets on a frozen predictor's residual (what `--strength` > 0 samples), with the
     # noise loss alone.
     train_parts: TrainParts = "all"
+    predictor_context: int = 0  # diffusion with a predictor: width of its whole-photo context (DualUNetConfig)
 
     @property
     def steps(self) -> int:

@@ -226,6 +226,12 @@ def diffusion_objective(
     config = preset_config(preset.model_preset, **layout)  # type: ignore[arg-type]
     if config.has_predictor and preset.latent_crop:
         config.predictor_window = preset.latent_crop  # inference runs the predictor over windows of its crops
+    if preset.predictor_context:
+        if not config.has_predictor:
+            raise InputError(
+                f"--predictor-context needs a layout with a predictor ({preset.name} has none)", "predictor_context"
+            )
+        config.predictor_context = preset.predictor_context
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
     rectify = aligned_rectifier(preset.residual_warp)
     key = _cache_key(
@@ -243,17 +249,23 @@ def diffusion_objective(
 def initialise_from(model: Any, folder: str) -> None:
     """Load the weights of the diffusion checkpoint in `folder` into `model` (a DualUNet), which must have its
     layout: a fine-tune starts from a trained model with a fresh optimiser. The window the predictor runs over at
-    inference is the new run's to set, so it may differ."""
+    inference is the new run's to set, so it may differ; so may the predictor's context: a context encoder the
+    checkpoint lacks starts as built (its output zero, so the predictor starts as trained)."""
     try:
         trained, _ = checkpoint.load_diffusion_model(folder)
     except (InputError, FileNotFoundError, ValueError) as err:
         raise InputError(str(err), field="init_from") from err
-    mine = {**model.config.to_dict(), "predictor_window": 0}
-    theirs = {**trained.config.to_dict(), "predictor_window": 0}
+    free = {"predictor_window": 0}
+    if not trained.config.predictor_context:
+        free["predictor_context"] = 0
+    mine = {**model.config.to_dict(), **free}
+    theirs = {**trained.config.to_dict(), **free}
     if mine != theirs:
         changed = sorted(k for k in mine if mine.get(k) != theirs.get(k))
         raise InputError(f"{folder!r} has another layout ({', '.join(changed)} differ)", field="init_from")
-    model.load_state_dict(trained.state_dict())
+    missing, unexpected = model.load_state_dict(trained.state_dict(), strict=False)
+    if unexpected or any(not key.startswith("context_encoder.") for key in missing):
+        raise InputError(f"{folder!r} does not hold this model's weights", field="init_from")
 
 
 def diffusion_codec(codec_dir: str | None, preset: TrainPreset) -> tuple[Any, dict[str, Any], str]:

@@ -252,3 +252,35 @@ def test_predictor_predicts_the_maps_and_the_diffusion_sees_only_the_residual() 
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.predictor.parameters())
     with pytest.raises(ValueError, match="concat_reference"):
         preset_config("tiny", predictor_channels=(16, 32))
+
+
+def test_the_predictors_context_starts_silent_then_carries_the_whole_photo() -> None:
+    """A context encoder starts at zero (a fine-tune from a model without one starts as that model); once trained
+    away from zero, the prediction depends on the whole photo's reference, and the loss reaches the encoder."""
+    layout = {"concat_reference": True, "predictor_channels": (16, 32)}
+    plain = tiny_model(**layout)
+    torch.manual_seed(1)
+    model = DualUNet(preset_config("tiny", predictor_context=8, **layout)).eval()
+    missing, unexpected = model.load_state_dict(plain.state_dict(), strict=False)
+    assert unexpected == [] and missing and all(key.startswith("context_encoder.") for key in missing)
+    cond, cond_mask = torch.randn(2, 4, 16, 16), torch.ones(2, 1, 16, 16)
+    ref_a, ref_b = torch.randn(2, 4, 8, 8), torch.randn(2, 4, 8, 8)
+    context = model.predictor_context(ref_a, None)
+    assert context is not None and context.shape == (2, 4 * 16)
+    assert torch.equal(model.predict(cond, cond_mask, context), plain.predict(cond, cond_mask))
+    with torch.no_grad():
+        for p in model.context_encoder.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    a = model.predict(cond, cond_mask, model.predictor_context(ref_a, None))
+    b = model.predict(cond, cond_mask, model.predictor_context(ref_b, None))
+    assert not torch.allclose(a, b, atol=1e-4)
+    with pytest.raises(ValueError, match="context"):
+        model.predict(cond, cond_mask)
+    with pytest.raises(ValueError, match="context"):
+        plain.predict(cond, cond_mask, context)
+    out = model.train()(torch.randn(2, 16, 16, 16), torch.randn(2, 16, 16, 16), torch.tensor([0, 0]), ref_a, None,
+                        cond, cond_mask, predictor_only=True)  # fmt: skip
+    out.prediction.abs().mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.context_encoder.parameters())
+    with pytest.raises(ValueError, match="predictor_context needs a predictor"):
+        preset_config("tiny", predictor_context=8)

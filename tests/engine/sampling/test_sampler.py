@@ -221,3 +221,29 @@ def test_a_crop_trained_predictor_runs_over_windows_of_its_crops() -> None:
         predict_maps(model, condition[..., :8, :8], mask[..., :8, :8], SamplerSettings(), circular=True)
     assert sizes == [(8, 8)]
     assert DualUNetConfig.from_dict(model.config.to_dict()).predictor_window == 8
+
+
+def test_every_predictor_window_reads_the_whole_photos_context() -> None:
+    """predictor_context: the sampler computes the context once from the whole reference and gives it to every
+    window, so the prediction is the windows' blend with that one context, and it changes with the reference."""
+    model = tiny(concat_reference=True, predictor_channels=(16, 32), predictor_window=8, predictor_context=8)
+    with torch.no_grad():
+        for p in model.context_encoder.parameters():  # away from its silent start
+            p.add_(torch.randn_like(p) * 0.05)
+    contexts: list[torch.Tensor] = []
+    model.predictor.register_forward_pre_hook(lambda m, args, kwargs: contexts.append(kwargs["class_labels"]),
+                                              with_kwargs=True)  # fmt: skip
+    generator = torch.Generator().manual_seed(3)
+    condition, mask = torch.randn(1, 4, 24, 24, generator=generator), torch.ones(1, 1, 24, 24)
+    ref_a, ref_b = torch.randn(1, 4, 8, 8, generator=generator), torch.randn(1, 4, 8, 8, generator=generator)
+
+    def predicted(reference: torch.Tensor) -> torch.Tensor:
+        return sample(
+            model, reference, None, (24, 24), SamplerSettings(steps=4, tileable=False, strength=0.0),
+            torch.Generator().manual_seed(1), concat_latent=condition, concat_mask=mask,
+        )  # fmt: skip
+
+    a = predicted(ref_a)
+    whole = model.predictor_context(ref_a, None)
+    assert contexts and all(torch.allclose(c, whole.expand(c.shape[0], -1)) for c in contexts)
+    assert not torch.allclose(a, predicted(ref_b), atol=1e-4)

@@ -65,4 +65,10 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
                      "--residual-warp", "0,0")  # fmt: skip
     assert code == 2 and "--target diffusion only" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--predictor-context", "32")  # fmt: skip
+    assert code == 2 and out.startswith("error: --predictor-context: ") and "--target diffusion only" in out
+    code, out = mate("train", "--target", "diffusion", "--preset", "small", "--data", "render:2",
+                     "--out", str(tmp_path / "r"), "--predictor-context", "32")  # fmt: skip
+    assert code == 2 and out.startswith("error: --predictor-context: ") and "has none" in out
     assert not (tmp_path / "r").exists()  # nothing was started
