@@ -28,6 +28,7 @@ from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.photo_plane import estimate_plane, predicted_residual, region_grid, region_pixels
 
 RESULTS = Path(__file__).parent / "results" / "rectify_real.json"
+DEFAULT_DATA = "data/eval512"  # the held-out renders of docs/TRAINING.md
 
 
 def true_normal(sample: EvalSample, intrinsics: Intrinsics) -> tuple[np.ndarray, float]:
@@ -94,10 +95,19 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="data/eval512", help="a mate synth folder")
+    parser.add_argument(
+        "--data", default=None, help=f"a mate synth folder (default: {DEFAULT_DATA}; skipped when absent)"
+    )
     parser.add_argument("--limit", type=int, default=48, help="its first photos of real materials under HDRIs")
     parser.add_argument("--json", type=Path, default=RESULTS, help="where the rows and summary go")
     args = parser.parse_args()
+    if args.data is None:
+        if not Path(DEFAULT_DATA).is_dir():  # `make bench` on a machine without the renders
+            print(f"skipped: no {DEFAULT_DATA} (render it as docs/TRAINING.md says, or give --data)")
+            return
+        args.data = DEFAULT_DATA
+    if not Path(args.data).is_dir():
+        parser.error(f"--data: {args.data} is not a folder")
     rows = [measure(sample) for sample in load_eval_samples(args.data, limit=args.limit)]
     print(f"{'sample':>7} {'material':>20} {'tilt':>5} {'bend':>6} {'cue':>8} {'rect':>5} {'err':>5} "
           f"{'none':>6} {'default':>7}")  # fmt: skip
