@@ -83,6 +83,10 @@ GRAZING = 0.05  # the region's nearest depth over its farthest, at least (20:1):
 MIN_FAMILY_SHARE = 0.3  # of the region's edge length the two families must hold: else its edges run every way
 MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
 ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (loose: the FOV is a guess)
+# Two directions square on a plane seen at tilt t are at least 2 atan(cos t) apart in the image (a grid at 45 degrees
+# to the tilt is the closest case): families closer than that at the region's centre would need the plane seen past
+# 75 degrees there; on real photos they are one texture's streaks (docs/RECTIFY.md), not a grid.
+MIN_FAMILIES_APART_DEG = 2.0 * math.degrees(math.atan(math.cos(math.radians(75.0))))
 BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
@@ -533,6 +537,14 @@ class PlaneEstimate:
         return out
 
 
+def _image_angle_deg(vp1: np.ndarray, vp2: np.ndarray, at: np.ndarray) -> float:
+    """Degrees in [0, 90] between the directions toward two vanishing points (homogeneous pixels) from the pixel
+    `at`: the two families' directions there."""
+    d1, d2 = vp1[:2] - at * vp1[2], vp2[:2] - at * vp2[2]
+    cos = abs(float(d1 @ d2)) / max(float(np.linalg.norm(d1) * np.linalg.norm(d2)), 1e-300)
+    return math.degrees(math.acos(min(1.0, cos)))
+
+
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
 
@@ -631,6 +643,7 @@ def lines_estimate(
         return PlaneEstimate(False, "the two edge families meet at one point", segments=counts)
     k_inv = np.linalg.inv(intrinsics.K)
     skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
+    apart = _image_angle_deg(vp1, vp2, pix.mean(axis=0))
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     x_axis, _ = plane_axes(normal)
     d1, d2 = k_inv @ vp1, k_inv @ vp2
@@ -639,6 +652,12 @@ def lines_estimate(
     if skew > ORTHOGONAL_TOL_DEG:
         return replace(
             base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
+        )
+    if apart < MIN_FAMILIES_APART_DEG:
+        return replace(
+            base,
+            reason=f"the two edge families are only {apart:.0f} degrees apart in the photo: square only on a plane "
+            "seen past 75 degrees",
         )
     if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")

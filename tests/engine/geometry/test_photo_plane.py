@@ -163,6 +163,27 @@ def test_broken_line_is_merged_into_one() -> None:
     assert sorted(np.round(merged.length).tolist()) == [200.0, 230.0]
 
 
+def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> None:
+    """A square grid at 45 degrees to the tilt brings its two families closest in the photo, 2 atan(cos tilt) apart:
+    at 72 degrees (32 apart) it is rectified; at 78 (25 apart) the pair is declined, since on real photos families
+    that close were one texture's streaks (a bark photo read as a grid at 77 degrees, docs/RECTIFY.md); the plane
+    there was right, the price of the rule beyond 75 degrees."""
+    tiles = tile_texture(0.2)
+
+    def diagonal(alpha: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return tiles((alpha + beta) / np.sqrt(2.0), (beta - alpha) / np.sqrt(2.0))
+
+    for tilt, rectified in ((72.0, True), (78.0, False)):
+        photo = render_plane(*SIZE, diagonal, tilt_deg=tilt, yaw_deg=0.0, fov_deg=55.0)
+        _, _, mask = region_of(photo)
+        est = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+        assert est.trusted is rectified, est.reason
+        if rectified:
+            assert est.normal is not None and abs(float(est.normal @ photo.rotation[:, 2])) > np.cos(np.radians(2.0))
+        else:
+            assert "apart in the photo" in est.reason
+
+
 def smooth_noise(sigma: float) -> np.ndarray:
     """256x256x3 grey random field in [0, 1], blurred by `sigma` texels (wrapped: it tiles): a stochastic texture
     with no straight edges and no alike elements."""
