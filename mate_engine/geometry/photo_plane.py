@@ -122,6 +122,10 @@ COURSE_PIXELS = 60_000  # region pixels binned into the course profile (an even 
 COURSE_BINS = 384  # bins across the courses at most (the non-uniform DFT's cost grows with their square)
 COURSE_C = 0.6  # the 1-D perspective searched: scale across the region changing at most (1.6 / 0.4)^2 = 16 fold
 COURSE_HARMONIC = 0.18  # the second harmonic's power over the fundamental's, at least: sharp joints, not grain
+# ... or the family's own lines on the rhythm's lattice, this concentrated (length-weighted, 1 = every line on it):
+# evenly spaced seams whose grey profile is soft (denim's quilting, 0.93 to 0.96; wood grain at most 0.37, marble's
+# veins 0.67 in docs/RECTIFY.md)
+COURSE_LATTICE = 0.85
 COURSE_EDGE = 0.05  # a fit this near the end of the search is the search's edge, not a measurement
 COURSE_CHUNKS = 8  # chunks of the region along the lines, the bootstrap's units
 COURSE_BOOTSTRAP = 12
@@ -1031,16 +1035,44 @@ def rhythm(t: np.ndarray, profile: np.ndarray, c: float, step: float) -> float:
     return float(power.max()) / max(float(profile @ profile) * len(t), 1e-12)
 
 
+def dominant_frequency(t: np.ndarray, profile: np.ndarray, c: float) -> tuple[float, float]:
+    """(cycles across s in [0, 1], its |DFT|^2): the profile's strongest frequency at the plane `c`, on the grid
+    `rhythm` searches."""
+    k = np.arange(4.0, max(len(t) / 6.0, 5.0), 0.25)
+    power = _dft_power(_even_s(t, c), profile, k)
+    best = int(np.argmax(power))
+    return float(k[best]), float(power[best])
+
+
 def harmonic_share(t: np.ndarray, profile: np.ndarray, c: float) -> float:
     """The power at twice the dominant frequency over the dominant's, at the plane `c`: courses are sharp joints
     repeated (bricks' mortar: strong harmonics); wood grain is near sinusoidal and not periodic on the plane, so
     its best rhythm has almost none (measured in docs/RECTIFY.md)."""
-    s = _even_s(t, c)
-    k = np.arange(4.0, max(len(t) / 6.0, 5.0), 0.25)
-    power = _dft_power(s, profile, k)
-    top = float(k[int(np.argmax(power))])
-    second = _dft_power(s, profile, np.arange(2 * top - 0.5, 2 * top + 0.51, 0.25))
-    return float(second.max()) / max(float(power.max()), 1e-12)
+    top, power = dominant_frequency(t, profile, c)
+    second = _dft_power(_even_s(t, c), profile, np.arange(2 * top - 0.5, 2 * top + 0.51, 0.25))
+    return float(second.max()) / max(power, 1e-12)
+
+
+def lattice_concentration(
+    course: CourseProfile, lines: Segments, t: np.ndarray, profile: np.ndarray, c: float
+) -> float:
+    """How closely the family's lines (merged, each weighted by its length) sit on the lattice of the profile's
+    dominant frequency at the plane `c`: |sum w exp(2 pi i k s)| / sum w over the lines crossing the transversal
+    within the region, s each line's place as the bins' s (`_even_s`); 1 when every line is on it, about 0 for
+    lines placed at random. The profile can be soft where its lines are not (seams between faded patches)."""
+    top, _ = dominant_frequency(t, profile, c)
+    transversal = np.cross(np.r_[course.centre, 1.0], np.r_[course.centre + course.across, 1.0])
+    ends_p, ends_q = np.c_[lines.p, np.ones(len(lines.p))], np.c_[lines.q, np.ones(len(lines.q))]
+    meet = np.cross(np.cross(ends_p, ends_q), transversal[None, :])
+    crossing = ((meet[:, :2] / meet[:, 2:3] - course.centre) @ course.across) / course.half
+    inside = np.abs(crossing) <= 1.0
+    if not inside.any():
+        return 0.0
+    bins_s = t / (1 + c * t)
+    lo, span = float(bins_s.min()), max(float(bins_s.max() - bins_s.min()), 1e-12)
+    s = (crossing[inside] / (1 + c * crossing[inside]) - lo) / span
+    weight = lines.length[inside]
+    return float(abs(np.sum(weight * np.exp(2j * np.pi * top * s))) / weight.sum())
 
 
 def fit_rhythm(t: np.ndarray, profile: np.ndarray) -> float:
@@ -1085,7 +1117,8 @@ def course_estimate(
     lengths = [float(merge_collinear(segments.subset(inl), tol).length.sum()) for _, inl in families]
     vp, inliers = families[int(np.argmax(lengths))]
     family = segments.subset(inliers)
-    count = len(merge_collinear(family, tol).p)
+    lines = merge_collinear(family, tol)
+    count = len(lines.p)
     if count < COURSE_LINES:
         return PlaneEstimate(False, f"no strong family of straight lines ({count} lines)", cue="courses")
     course = course_profile(image, mask, vp)
@@ -1100,7 +1133,13 @@ def course_estimate(
         return replace(base, reason="the lines' spacing shows no even courses")
     harmonic = harmonic_share(t, profile, c)
     if harmonic < COURSE_HARMONIC:
-        return replace(base, reason=f"the lines' rhythm is not sharp joints ({harmonic:.2f} second harmonic)")
+        on_lattice = lattice_concentration(course, lines, t, profile, c)
+        if on_lattice < COURSE_LATTICE:
+            return replace(
+                base,
+                reason=f"the lines' rhythm is not sharp joints ({harmonic:.2f} second harmonic) and the lines are "
+                f"not on it ({on_lattice:.2f})",
+            )
     if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")
     # the bootstrap resamples both measurements: the family's segments (its point) and chunks of the region along

@@ -13,12 +13,14 @@ from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     SEED,
+    CourseProfile,
     Segments,
     _in_box,
     blobs_estimate,
     estimate_plane,
     find_vps,
     frequency_estimate,
+    lattice_concentration,
     lines_estimate,
     merge_collinear,
     region_box,
@@ -182,6 +184,26 @@ def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> N
             assert est.normal is not None and abs(float(est.normal @ photo.rotation[:, 2])) > np.cos(np.radians(2.0))
         else:
             assert "apart in the photo" in est.reason
+
+
+def test_lines_on_the_courses_lattice_are_told_from_lines_anywhere() -> None:
+    """The courses cue's second test: seams evenly spaced sit on the rhythm's lattice even where the grey profile
+    between them is soft (no second harmonic); a family of lines placed anywhere does not."""
+    centres = (np.arange(200) + 0.5) / 200 * 2 - 1  # the bins' t across the region, no perspective (c = 0)
+    profile = np.cos(2 * np.pi * 10 * (centres + 1) / 2)  # ten courses across the region, soft
+    course = CourseProfile(
+        t=centres, bins=np.zeros(0, int), gray=np.zeros(0), along=np.zeros(0),
+        centre=np.array([100.0, 100.0]), across=np.array([0.0, 1.0]), half=100.0,
+    )  # fmt: skip
+
+    def horizontal(ts: np.ndarray) -> Segments:  # lines crossing the transversal (x = 100) at t
+        y = 100.0 + 100.0 * ts
+        return Segments(np.c_[np.full(len(ts), 20.0), y], np.c_[np.full(len(ts), 180.0), y])
+
+    seams = (np.arange(10) / 10.0) * 2 - 1 + 0.0025  # on the lattice: t = 2 s - 1, s = j / 10
+    assert lattice_concentration(course, horizontal(seams), centres, profile, 0.0) > 0.95
+    anywhere = np.random.default_rng(0).uniform(-0.95, 0.95, 10)
+    assert lattice_concentration(course, horizontal(anywhere), centres, profile, 0.0) < 0.5
 
 
 def smooth_noise(sigma: float) -> np.ndarray:
