@@ -79,6 +79,9 @@ VP_ANGLE_TOL = math.radians(3.0)  # a segment supports a vanishing point when it
 RANSAC_TRIALS = 400
 MIN_FAMILY = 12  # segments per family before a vanishing point counts
 MIN_LINES = 4  # distinct straight lines per family (collinear segments merged)
+# the weaker family's segments over the stronger's, at least: a dozen beside hundreds are as likely a chance
+# alignment among the strong family's clutter (real facades, docs/RECTIFY.md); the courses cue then decides alone
+MIN_FAMILY_BALANCE = 0.05
 GRAZING = 0.05  # the region's nearest depth over its farthest, at least (20:1): farther is a grazing view
 MIN_FAMILY_SHARE = 0.3  # of the region's edge length the two families must hold: else its edges run every way
 MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
@@ -631,6 +634,11 @@ def lines_estimate(
     if share < MIN_FAMILY_SHARE:  # chips, stone: two "families" of unrelated edges that happen to pass the checks
         return PlaneEstimate(
             False, f"the two edge families hold only {share:.0%} of the region's edges: they run every way",
+            segments=counts,
+        )  # fmt: skip
+    if min(counts) < MIN_FAMILY_BALANCE * max(counts):
+        return PlaneEstimate(
+            False, f"one edge family is too weak beside the other ({counts[0]} and {counts[1]} segments)",
             segments=counts,
         )  # fmt: skip
     h, w = mask.shape

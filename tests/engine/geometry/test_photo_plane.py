@@ -12,11 +12,14 @@ from scipy.ndimage import gaussian_filter
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
+    MIN_FAMILY_BALANCE,
     SEED,
     CourseProfile,
+    EdgeFamilies,
     Segments,
     _in_box,
     blobs_estimate,
+    edge_families,
     estimate_plane,
     find_vps,
     frequency_estimate,
@@ -204,6 +207,24 @@ def test_lines_on_the_courses_lattice_are_told_from_lines_anywhere() -> None:
     assert lattice_concentration(course, horizontal(seams), centres, profile, 0.0) > 0.95
     anywhere = np.random.default_rng(0).uniform(-0.95, 0.95, 10)
     assert lattice_concentration(course, horizontal(anywhere), centres, profile, 0.0) < 0.5
+
+
+def test_a_family_of_a_few_segments_beside_hundreds_is_not_a_grid(
+    tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray],
+) -> None:
+    """The second family must hold at least MIN_FAMILY_BALANCE of the first's segments: a dozen beside hundreds were,
+    on real facades, chance alignments (docs/RECTIFY.md). The tiles' own families pass; thinned to a few, not."""
+    photo, _, mask = tiles_50
+    pix = region_pixels(mask)
+    edges = edge_families(photo.image, mask, pix, photo.intrinsics)
+    assert edges.found is not None
+    assert lines_estimate(photo.image, mask, pix, photo.intrinsics, edges).trusted
+    vp1, vp2, in1, in2 = edges.found
+    weak = np.zeros_like(in2)
+    weak[np.flatnonzero(in2)[: max(1, int(MIN_FAMILY_BALANCE * in1.sum()) - 1)]] = True
+    thinned = EdgeFamilies(edges.segments, edges.box, (vp1, vp2, in1, weak), edges.after_search)
+    est = lines_estimate(photo.image, mask, pix, photo.intrinsics, thinned)
+    assert not est.trusted and "too weak beside the other" in est.reason
 
 
 def smooth_noise(sigma: float) -> np.ndarray:
