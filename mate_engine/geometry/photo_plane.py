@@ -544,14 +544,6 @@ class PlaneEstimate:
         return out
 
 
-def _image_angle_deg(vp1: np.ndarray, vp2: np.ndarray, at: np.ndarray) -> float:
-    """Degrees in [0, 90] between the directions toward two vanishing points (homogeneous pixels) from the pixel
-    `at`: the two families' directions there."""
-    d1, d2 = vp1[:2] - at * vp1[2], vp2[:2] - at * vp2[2]
-    cos = abs(float(d1 @ d2)) / max(float(np.linalg.norm(d1) * np.linalg.norm(d2)), 1e-300)
-    return math.degrees(math.acos(min(1.0, cos)))
-
-
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
 
@@ -655,7 +647,8 @@ def lines_estimate(
         return PlaneEstimate(False, "the two edge families meet at one point", segments=counts)
     k_inv = np.linalg.inv(intrinsics.K)
     skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
-    apart = _image_angle_deg(vp1, vp2, pix.mean(axis=0))
+    centre = pix.mean(axis=0)
+    apart = _angle_deg(vp1[:2] - centre * vp1[2], vp2[:2] - centre * vp2[2])  # the families' directions there
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     x_axis, _ = plane_axes(normal)
     d1, d2 = k_inv @ vp1, k_inv @ vp2
@@ -989,15 +982,21 @@ def course_profile(image: np.ndarray, mask: np.ndarray, vp: np.ndarray) -> Cours
     toward = vp[:2] - centre * vp[2]
     toward = toward / np.linalg.norm(toward)
     across = np.array([-toward[1], toward[0]])
-    transversal = np.cross(np.r_[centre, 1.0], np.r_[centre + across, 1.0])
-    meet = np.cross(np.cross(np.c_[pts, np.ones(len(pts))], vp[None, :]), transversal[None, :])
-    t = (meet[:, :2] / meet[:, 2:3] - centre) @ across
+    t = _transversal_t(np.cross(np.c_[pts, np.ones(len(pts))], vp[None, :]), centre, across)
     half = float(np.abs(t).max())
     count = int(min(COURSE_BINS, max(16, 2 * half)))  # about two bins a pixel across the courses
     bins = np.clip(((t / half + 1) / 2 * count).astype(int), 0, count - 1)
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[ys, xs].astype(np.float64)
     centres = (np.arange(count) + 0.5) / count * 2 - 1
     return CourseProfile(centres, bins, gray, (pts - centre) @ toward, centre, across, half)
+
+
+def _transversal_t(lines: np.ndarray, centre: np.ndarray, across: np.ndarray) -> np.ndarray:
+    """N: where each homogeneous line (Nx3) meets the transversal through `centre` along `across` (pixels from the
+    centre)."""
+    transversal = np.cross(np.r_[centre, 1.0], np.r_[centre + across, 1.0])
+    meet = np.cross(lines, transversal[None, :])
+    return (meet[:, :2] / meet[:, 2:3] - centre) @ across
 
 
 def profile_of(course: CourseProfile, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -1028,9 +1027,12 @@ def _dft_power(s: np.ndarray, profile: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.abs((rows * profile).sum(axis=1)) ** 2
 
 
-def _even_s(t: np.ndarray, c: float) -> np.ndarray:
+def _even_s(t: np.ndarray, c: float, at: np.ndarray | None = None) -> np.ndarray:
+    """s = t / (1 + c t) of the bins `t`, or of other places `at` on the same transversal, scaled so that the bins
+    span [0, 1]."""
     s = t / (1 + c * t)
-    return (s - s.min()) / max(float(s.max() - s.min()), 1e-12)
+    lo, span = float(s.min()), max(float(s.max() - s.min()), 1e-12)
+    return ((s if at is None else at / (1 + c * at)) - lo) / span
 
 
 def rhythm(t: np.ndarray, profile: np.ndarray, c: float, step: float) -> float:
@@ -1069,16 +1071,11 @@ def lattice_concentration(
     within the region, s each line's place as the bins' s (`_even_s`); 1 when every line is on it, about 0 for
     lines placed at random. The profile can be soft where its lines are not (seams between faded patches)."""
     top, _ = dominant_frequency(t, profile, c)
-    transversal = np.cross(np.r_[course.centre, 1.0], np.r_[course.centre + course.across, 1.0])
-    ends_p, ends_q = np.c_[lines.p, np.ones(len(lines.p))], np.c_[lines.q, np.ones(len(lines.q))]
-    meet = np.cross(np.cross(ends_p, ends_q), transversal[None, :])
-    crossing = ((meet[:, :2] / meet[:, 2:3] - course.centre) @ course.across) / course.half
+    crossing = _transversal_t(lines.lines, course.centre, course.across) / course.half
     inside = np.abs(crossing) <= 1.0
     if not inside.any():
         return 0.0
-    bins_s = t / (1 + c * t)
-    lo, span = float(bins_s.min()), max(float(bins_s.max() - bins_s.min()), 1e-12)
-    s = (crossing[inside] / (1 + c * crossing[inside]) - lo) / span
+    s = _even_s(t, c, crossing[inside])
     weight = lines.length[inside]
     return float(abs(np.sum(weight * np.exp(2j * np.pi * top * s))) / weight.sum())
 
