@@ -26,21 +26,24 @@ import numpy as np
 from mate_engine.evaluation.report import EvalSample, load_eval_samples
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.photo_plane import estimate_plane, predicted_residual, region_grid, region_pixels
+from mate_engine.geometry.planarity import cloud, fit_plane, subsample
 
 RESULTS = Path(__file__).parent / "results" / "rectify_real.json"
 DEFAULT_DATA = "data/eval512"  # the held-out renders of docs/TRAINING.md
 
 
 def true_normal(sample: EvalSample, intrinsics: Intrinsics) -> tuple[np.ndarray, float]:
-    """The region's best plane through the rendered depth: (unit normal facing away from the camera, the surface's
-    bend as the RMS distance to that plane over the RMS extent of the region's points)."""
+    """The region's best plane through the rendered depth (`planarity.fit_plane` of its unprojected points): (unit
+    normal facing away from the camera, the surface's bend as the RMS distance to that plane over the RMS distance
+    of the points from their centroid)."""
     ys, xs = np.nonzero(sample.mask & (sample.depth > 0))
-    z = sample.depth[ys, xs].astype(np.float64)
-    points = np.stack([(xs - intrinsics.cx) / intrinsics.fx * z, (ys - intrinsics.cy) / intrinsics.fy * z, z], 1)
-    centred = points - points.mean(axis=0)
-    _, spread, axes = np.linalg.svd(centred[:: max(1, len(centred) // 20000)], full_matrices=False)
-    normal = axes[2] if axes[2][2] > 0 else -axes[2]
-    return normal, float(spread[2] / spread[0])
+    pick = subsample(len(xs))
+    xn, yn = (xs[pick] - intrinsics.cx) / intrinsics.fx, (ys[pick] - intrinsics.cy) / intrinsics.fy
+    points = cloud(sample.depth[ys[pick], xs[pick]].astype(np.float64), xn, yn, "metric", 0.0)
+    plane = fit_plane(points)
+    offsets = points - plane.origin
+    bend = math.sqrt(float(np.mean((offsets @ plane.normal) ** 2)) / float(np.mean(np.sum(offsets**2, axis=1))))
+    return plane.normal, bend
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
