@@ -53,6 +53,11 @@ from mate_engine.cli.common import handles_input_errors
     help="Diffusion: flips, turns and colour swaps of each training sample (default: the preset's).",
 )  # fmt: skip
 @click.option(
+    "--albedo-variation", type=click.FloatRange(min=0, max=1), default=None, metavar="SPREAD",
+    help="Diffusion: vary half the samples' albedo and photo alike by a smooth random field, this std of log "
+    "gain (0: none; default: the preset's).",
+)  # fmt: skip
+@click.option(
     "--residual-warp", type=str, default=None, metavar="CORNER,BEND",
     help="Diffusion: the bounds of each condition's residual distortion, as fractions of the edge (corners, "
     "smooth bend); 0,0 for none (default: the preset's; tiny: 0.005,0.0025).",
@@ -82,6 +87,7 @@ def train_command(
     init_from: str | None,
     parts: str | None,
     augment: bool | None,
+    albedo_variation: float | None,
     residual_warp: str | None,
     predictor_context: int | None,
     seed: int,
@@ -97,8 +103,11 @@ def train_command(
     # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
     with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
         signal.signal(signal.SIGTERM, signal.default_int_handler)
+    from dataclasses import replace
+
     from mate_engine.errors import InputError
     from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT
+    from mate_engine.training.presets import get_preset
     from mate_engine.training.residual_warp import parse_residual_warp
 
     if residual_warp is not None and target != "diffusion":
@@ -106,13 +115,19 @@ def train_command(
     if predictor_context and target != "diffusion":
         raise InputError("the predictor's context applies to --target diffusion only", "predictor_context")
 
+    if albedo_variation is not None and target != "diffusion":
+        raise InputError("the albedo variation applies to --target diffusion only", "albedo_variation")
+    augmentation = None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT
+    if albedo_variation is not None:
+        base = augmentation if augmentation is not None else get_preset(target, preset).augment
+        augmentation = replace(base, albedo_variation=albedo_variation)
     overrides = {
         "batch_size": batch_size,
         "lr": lr,
         "resolution": resolution,
         "concat_reference": concat_reference,
         "train_parts": parts,
-        "augment": None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT,
+        "augment": augmentation,
         "residual_warp": None if residual_warp is None else parse_residual_warp(residual_warp),
         "predictor_context": predictor_context,
     }

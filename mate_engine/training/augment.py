@@ -1,10 +1,17 @@
-"""Augmentation of a diffusion training batch: the eight symmetries of the square and a swap of colour channels.
+"""Augmentation of a diffusion training batch: the eight symmetries of the square, a swap of colour channels, and a
+smooth variation of the albedo.
 
 Each is a valid scene of its own, so the pair (photo, maps) stays a true pair: turning or mirroring the surface with
 its lighting turns the photo and every map alike (the normals' tangent X/Y turned with them), and a permutation of
 R, G, B applied to the photo and the albedo is the same material and light in permuted colours. The training set
 holds few real materials (six in the shipped recipe); these multiply what the predictor sees of their layouts and
 colours without a new render.
+
+The albedo variation multiplies the albedo and the photo alike, in linear light, by one smooth random field over the
+sample's whole frame (the crop's window of it for the crop, all of it for the reference): faded patches, stains and
+weathering, which the real training materials barely have. That is exact for the diffusely reflected light and
+scales a highlight with the albedo beneath it, so a bright patch in the photo is no longer always a highlight to
+remove: without it the predictor darkens the held-out denim's faded patches (docs/TRAINING.md, "Albedo variation").
 
 Works on the codec's images: each latent is decoded, transformed and encoded again, exact for the lossless
 space-to-depth codec (a reshuffle of its pixels), two codec passes a step for a learned one.
@@ -16,14 +23,23 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 
 from mate_engine.models.codec import Codec
+from mate_engine.synth.film import linear_to_srgb, srgb_to_linear
 
 # Batch keys holding codec latents of a photo (condition, reference) and of the four maps, and the masks beside them.
 PHOTO_KEYS = ("cond", "ref")
 MASK_KEYS = ("cond_mask", "ref_mask")
 MAPS_KEY = "latents"
 COLOUR_PERMUTATIONS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+CROP_ORIGIN_KEY = "crop_origin"  # Bx2 (y, x) of each crop in its frame, latent cells (diffusion_objective.draw_crops)
+FRAME_KEY = "frame_cells"  # Bx2 (h, w): the frame's edges in latent cells, where the crops were cut
+# The albedo variation: the share of samples that get one, the field's knots across the frame (drawn per sample:
+# patches from a third to a twelfth of the frame) and its colour's spread beside its brightness's.
+ALBEDO_VARIATION_SHARE = 0.5
+ALBEDO_VARIATION_KNOTS = (3, 12)
+ALBEDO_VARIATION_CHROMA = 0.25
 
 
 @dataclass(frozen=True)
@@ -32,10 +48,11 @@ class MapAugment:
 
     dihedral: bool = False  # one of the 8 flips/turns of the square, uniformly
     colour_swap: bool = False  # one of the 6 orders of R, G, B for photo and albedo, uniformly
+    albedo_variation: float = 0.0  # spread (std of the log gain) of a smooth field on albedo and photo; 0: none
 
     @property
     def active(self) -> bool:
-        return self.dihedral or self.colour_swap
+        return self.dihedral or self.colour_swap or self.albedo_variation > 0
 
 
 NO_AUGMENT = MapAugment()
@@ -78,12 +95,73 @@ def _permute_colours(image: torch.Tensor, orders: list[tuple[int, int, int]]) ->
     return torch.cat([image[i : i + 1, list(order)] for i, order in enumerate(orders)])
 
 
+def variation_field(edge_px: int, spread: float, generator: torch.Generator, knots: int | None = None) -> torch.Tensor:
+    """A smooth positive 3 x edge_px x edge_px gain field: log gains at knots x knots points over the frame (a
+    shared brightness of std `spread`, each channel's colour of std `spread * ALBEDO_VARIATION_CHROMA`),
+    interpolated bicubically. Draws from `generator` only."""
+    if knots is None:
+        low, high = ALBEDO_VARIATION_KNOTS
+        knots = int(torch.randint(low, high + 1, (1,), generator=generator))
+    brightness = torch.randn(1, 1, knots, knots, generator=generator) * spread
+    colour = torch.randn(1, 3, knots, knots, generator=generator) * spread * ALBEDO_VARIATION_CHROMA
+    log_gain = F.interpolate(brightness + colour, size=(edge_px, edge_px), mode="bicubic", align_corners=True)
+    return log_gain[0].exp()
+
+
+def _with_gain(image: torch.Tensor, gain: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """A 3xHxW codec image ([-1, 1], sRGB) times `gain` (3xHxW) in linear light; with a 1xHxW pixel mask only where
+    it is set (the masked-out condition is zero and stays so)."""
+    lit = linear_to_srgb(srgb_to_linear((image + 1) / 2) * gain) * 2 - 1
+    return lit if mask is None else torch.where(mask > 0, lit, image)
+
+
+def _pixel_mask(image: torch.Tensor, cell_mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """1xHxW: the pixels of a masked condition (image * mask) that lie in its region: in a latent cell the mask
+    touches, and not exactly zero, the value a masked-out pixel holds."""
+    cells = F.interpolate(cell_mask[None], scale_factor=factor, mode="nearest")[0]
+    return ((cells > 0) & (image != 0).any(dim=0, keepdim=True)).float()
+
+
+def _vary_albedo(
+    batch: dict[str, torch.Tensor], codec: Codec, albedo: torch.Tensor, spread: float, generator: torch.Generator
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The albedo variation on a batch in its drawn orientation: the new albedo (Bx3xHxW codec images) and the
+    photos' new latents. Each sample's field spans its frame (FRAME_KEY); the crop (CROP_ORIGIN_KEY) takes its
+    window, the reference (whole frame, any edge) all of it resized."""
+    f = codec.downsample_factor
+    frame_h, frame_w = (int(v) for v in batch[FRAME_KEY][0])
+    if frame_h != frame_w:
+        raise ValueError("the albedo variation needs square frames")
+    edge_px = frame_h * f
+    b = albedo.shape[0]
+    picked = (torch.rand(b, generator=generator) < ALBEDO_VARIATION_SHARE).tolist()
+    photos = {key: codec.decode(batch[key]) for key in PHOTO_KEYS if key in batch}
+    new_albedo = albedo.clone()
+    for i in range(b):
+        if not picked[i]:
+            continue
+        field = variation_field(edge_px, spread, generator)
+        y, x = (int(v) * f for v in batch[CROP_ORIGIN_KEY][i])
+        h, w = albedo.shape[-2:]
+        new_albedo[i] = _with_gain(albedo[i], field[:, y : y + h, x : x + w])
+        if "cond" in photos:
+            cond = photos["cond"][i]
+            mask = _pixel_mask(cond, batch["cond_mask"][i], f)
+            photos["cond"][i] = _with_gain(cond, field[:, y : y + h, x : x + w], mask)
+        if "ref" in photos:
+            ref = photos["ref"][i]
+            whole = F.interpolate(field[None], size=ref.shape[-2:], mode="area")[0]
+            photos["ref"][i] = _with_gain(ref, whole, _pixel_mask(ref, batch["ref_mask"][i], f))
+    return new_albedo, {key: codec.encode(image) for key, image in photos.items()}
+
+
 def augment_batch(
     batch: dict[str, torch.Tensor], codec: Codec, augment: MapAugment, generator: torch.Generator
 ) -> dict[str, torch.Tensor]:
-    """The batch with each sample turned/mirrored and its colours swapped as `augment` asks (new tensors; keys
-    other than the latents, photos and masks pass through). Draws from `generator` only, so a resumed run draws the
-    same. Latents BxCxhxw as `diffusion_objective.draw_crops` gives them; square crops only."""
+    """The batch with each sample's albedo varied, then turned/mirrored and its colours swapped as `augment` asks
+    (new tensors; keys other than the latents, photos and masks pass through). Draws from `generator` only, so a
+    resumed run draws the same. Latents BxCxhxw as `diffusion_objective.draw_crops` gives them (the albedo
+    variation needs its crop origins); square crops only."""
     if not augment.active:
         return batch
     b = batch[MAPS_KEY].shape[0]
@@ -93,6 +171,9 @@ def augment_batch(
     c = codec.latent_channels
     out = dict(batch)
     albedo, normal, roughness, height = (codec.decode(z) for z in torch.split(batch[MAPS_KEY], c, dim=1))
+    if augment.albedo_variation > 0:
+        albedo, varied = _vary_albedo(batch, codec, albedo, augment.albedo_variation, generator)
+        batch = {**batch, **varied}
     albedo = _permute_colours(_per_sample(albedo, codes, dihedral), orders)
     normal = _per_sample(normal, codes, dihedral_normals)
     roughness, height = (_per_sample(m, codes, dihedral) for m in (roughness, height))

@@ -20,7 +20,7 @@ from torch import nn
 
 from mate_engine.models.codec import Codec, MapTensors, decode_maps, encode_condition, encode_maps
 from mate_engine.models.dual_unet import DualUNet, DualUNetConfig
-from mate_engine.training.augment import augment_batch
+from mate_engine.training.augment import CROP_ORIGIN_KEY, FRAME_KEY, augment_batch
 from mate_engine.training.data import TensorBank
 from mate_engine.training.loop import Batch, Objective
 from mate_engine.training.losses import epsilon_loss, structure_loss
@@ -71,7 +71,8 @@ def draw_crops(bank: TensorBank, batch_size: int, size: int, generator: torch.Ge
     """A batch of `batch_size` samples drawn uniformly (with replacement), each cut to one random size x size
     window shared by its CROPPED_KEYS tensors (maps, condition, mask stay aligned); the reference's keys whole.
     size 0 or at least the latent's edge: whole frames. Cut before the copy to float32, so a step touches only its
-    windows of a large half-precision bank. Tensors BxCxhxw float32 on `device`."""
+    windows of a large half-precision bank. Tensors BxCxhxw float32 on `device`, and where each window lies
+    (augment.CROP_ORIGIN_KEY: Bx2 its top-left cell; augment.FRAME_KEY: Bx2 the frame's cells)."""
     t = bank.tensors
     n, _, h, w = t["latents"].shape
     index = torch.randint(n, (batch_size,), generator=generator)
@@ -87,6 +88,8 @@ def draw_crops(bank: TensorBank, batch_size: int, size: int, generator: torch.Ge
             out[key] = torch.stack(windows).to(device).float()
         else:
             out[key] = x[index].to(device).float()
+    out[CROP_ORIGIN_KEY] = torch.tensor(list(zip(ys, xs, strict=True)), dtype=torch.long, device=device)
+    out[FRAME_KEY] = torch.tensor([[h, w]] * batch_size, dtype=torch.long, device=device)
     return out
 
 

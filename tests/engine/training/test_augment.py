@@ -8,7 +8,14 @@ import torch
 
 from mate_engine.maps import normal_from_height
 from mate_engine.models.codec import SpaceToDepthCodec
-from mate_engine.training.augment import MapAugment, augment_batch, dihedral, dihedral_normals
+from mate_engine.training.augment import (
+    CROP_ORIGIN_KEY,
+    FRAME_KEY,
+    MapAugment,
+    augment_batch,
+    dihedral,
+    dihedral_normals,
+)
 
 
 def _normals(height: torch.Tensor) -> torch.Tensor:
@@ -65,3 +72,68 @@ def test_augment_batch_moves_photo_and_maps_together() -> None:
         height_i = codec.decode(out["latents"][i : i + 1, 3 * c :])
         code = next(k for k in range(8) if torch.allclose(dihedral(height[i : i + 1], k), height_i, atol=1e-6))
         assert torch.equal(out["cond_mask"][i : i + 1], dihedral(mask[i : i + 1], code))
+
+
+def _varied_frame_batch(spread: float) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+    """Crops of 8 cells cut at known places from 16-cell frames whose photo is its albedo times a shading, in
+    linear light; the reference the whole frame. Returns the batch, the frames' shading and the crops' origins."""
+    from mate_engine.synth.film import linear_to_srgb
+
+    codec = SpaceToDepthCodec(4)
+    gen = torch.Generator().manual_seed(1)
+    b, frame, crop = 8, 64, 32
+    albedo = torch.rand(b, 3, frame, frame, generator=gen) * 0.3 + 0.1  # linear, far from clipping
+    shading = torch.rand(b, 1, frame, frame, generator=gen) * 0.5 + 0.5
+    mask = torch.ones(b, 1, frame // 4, frame // 4)
+    mask[:, :, :, :3] = 0  # a masked-out strip, zero in the condition
+    pixel_mask = torch.nn.functional.interpolate(mask, scale_factor=4)
+    photo = (linear_to_srgb(albedo * shading) * 2 - 1) * pixel_mask
+    origins = torch.tensor([[(i * 3) % 9, (i * 5) % 9] for i in range(b)])
+    maps = [linear_to_srgb(albedo) * 2 - 1] + [torch.zeros(b, 3, frame, frame)] * 3
+    latents, cond, cond_mask = [], [], []
+    for i, (y, x) in enumerate(origins.tolist()):
+        px = (slice(i, i + 1), slice(None), slice(4 * y, 4 * y + crop), slice(4 * x, 4 * x + crop))
+        latents.append(torch.cat([codec.encode(m[px]) for m in maps], dim=1))
+        cond.append(codec.encode(photo[px]))
+        cond_mask.append(mask[i : i + 1, :, y : y + crop // 4, x : x + crop // 4])
+    batch = {
+        "latents": torch.cat(latents),
+        "cond": torch.cat(cond),
+        "cond_mask": torch.cat(cond_mask),
+        "ref": codec.encode(photo),
+        "ref_mask": mask,
+        CROP_ORIGIN_KEY: origins,
+        FRAME_KEY: torch.tensor([[frame // 4] * 2] * b),
+    }
+    return batch, shading, origins
+
+
+def test_albedo_variation_keeps_the_photo_its_albedo_times_its_light() -> None:
+    from mate_engine.synth.film import srgb_to_linear
+
+    codec = SpaceToDepthCodec(4)
+    batch, shading, origins = _varied_frame_batch(0.3)
+    out = augment_batch(batch, codec, MapAugment(albedo_variation=0.3), torch.Generator().manual_seed(2))
+    c = codec.latent_channels
+    lin = lambda z: srgb_to_linear((codec.decode(z) + 1) / 2)  # noqa: E731
+    albedo_before, albedo = lin(batch["latents"][:, :c]), lin(out["latents"][:, :c])
+    cond, ref = codec.decode(out["cond"]), codec.decode(out["ref"])
+    varied = [not torch.allclose(albedo[i], albedo_before[i], atol=1e-4) for i in range(len(origins))]
+    assert 0 < sum(varied) < len(varied)  # about half the samples vary
+    for i, (y, x) in enumerate(origins.tolist()):
+        light = shading[i, :, 4 * y : 4 * y + 32, 4 * x : 4 * x + 32]
+        masked_px = 4 * max(0, 3 - x)  # the frame's masked-out strip (3 cells) within this crop
+        inside = (slice(None), slice(None), slice(masked_px, None))
+        photo = srgb_to_linear((cond[i] + 1) / 2)
+        # The photo is still the (varied) albedo times the same light: the variation is in the material.
+        assert torch.allclose((photo / albedo[i])[inside], light.expand(3, -1, -1)[inside], rtol=2e-3, atol=2e-3)
+        assert (cond[i][:, :, :masked_px] == 0).all()  # and zero where it is masked out
+        # The reference's whole frame got the same field: its window is the crop's photo.
+        window = ref[i][:, 4 * y : 4 * y + 32, 4 * x : 4 * x + 32]
+        assert torch.allclose(window[inside], cond[i][inside], atol=1e-4)
+        if varied[i]:
+            gain = (albedo[i] / albedo_before[i]).log()
+            step = float((gain[:, 1:] - gain[:, :-1]).abs().mean())
+            # Smooth: patches, not grain (a pixel-wise noise would step 1.13 std between neighbours).
+            assert 0.02 < float(gain.std()) < 1.0 and step < float(gain.std()) / 2
+    assert (ref[:, :, :, :12] == 0).all()  # the masked-out strip stays zero

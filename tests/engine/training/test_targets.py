@@ -13,6 +13,7 @@ from mate_engine.errors import InputError
 from mate_engine.models.codec import SmallAutoencoder, codec_preset
 from mate_engine.models.depth_net import BuiltinDepthProvider, load_depth_net
 from mate_engine.models.dual_unet import DualUNet, preset_config
+from mate_engine.training.augment import CROP_ORIGIN_KEY, FRAME_KEY
 from mate_engine.training.codec_objective import CodecObjective, codec_images
 from mate_engine.training.data import TensorBank
 from mate_engine.training.depth_objective import DepthObjective
@@ -141,13 +142,15 @@ def test_crops_keep_maps_and_condition_aligned_and_the_reference_whole() -> None
     )
     out = draw_crops(bank, 6, 4, torch.Generator().manual_seed(3), "cpu")
     assert out["latents"].shape == (6, 4, 4, 4) and out["cond"].shape == (6, 2, 4, 4)
-    assert out["ref"].shape == (6, 2, 3, 3) and all(v.dtype == torch.float32 for v in out.values())
+    assert out["ref"].shape == (6, 2, 3, 3) and all(out[k].dtype == torch.float32 for k in bank.tensors)
+    assert out[FRAME_KEY].tolist() == [[h, h]] * 6
     for i in range(6):
         origin = out["cond_mask"][i, 0]
         assert torch.equal(out["latents"][i, 0], origin) and torch.equal(out["cond"][i, 1], origin + 1000)
         sample, rest = divmod(int(origin[0, 0]), h * h)
         y0, x0 = divmod(rest, h)
         assert torch.equal(origin, grid[sample, 0, y0 : y0 + 4, x0 : x0 + 4])  # a true window of one frame
+        assert out[CROP_ORIGIN_KEY][i].tolist() == [y0, x0]  # where it says it was cut
         assert any(torch.equal(out["ref"][i], r.float()) for r in bank.tensors["ref"])  # a whole reference
     assert len({int(out["cond_mask"][i, 0, 0, 0]) for i in range(6)}) > 1  # a window per sample
     assert draw_crops(bank, 2, 0, torch.Generator(), "cpu")["latents"].shape == (2, 4, 8, 8)  # 0: whole frames
