@@ -11,7 +11,7 @@ The albedo variation multiplies the albedo and the photo alike, in linear light,
 sample's whole frame (the crop's window of it for the crop, all of it for the reference): faded patches, stains and
 weathering, which the real training materials barely have. That is exact for the diffusely reflected light and
 scales a highlight with the albedo beneath it, so a bright patch in the photo is no longer always a highlight to
-remove: without it the predictor darkens the held-out denim's faded patches (docs/TRAINING.md, "Albedo variation").
+remove. Measured without a gain (docs/TRAINING.md, "What would close the gap"): off by default.
 
 Works on the codec's images: each latent is decoded, transformed and encoded again, exact for the lossless
 space-to-depth codec (a reshuffle of its pixels), two codec passes a step for a learned one.
