@@ -58,6 +58,11 @@ from mate_engine.cli.common import handles_input_errors
     "gain (0: none; default: the preset's).",
 )  # fmt: skip
 @click.option(
+    "--foreshorten", type=click.FloatRange(min=0, max=0.8), default=None, metavar="STRONGEST",
+    help="Diffusion: squeeze half the training crops' photo and maps alike along a random direction, by a scale "
+    "down to 1 - STRONGEST, as an unrectified tilt would (0: none; default: the preset's).",
+)  # fmt: skip
+@click.option(
     "--residual-warp", type=str, default=None, metavar="CORNER,BEND",
     help="Diffusion: the bounds of each condition's residual distortion, as fractions of the edge (corners, "
     "smooth bend); 0,0 for none (default: the preset's; tiny: 0.005,0.0025).",
@@ -88,6 +93,7 @@ def train_command(
     parts: str | None,
     augment: bool | None,
     albedo_variation: float | None,
+    foreshorten: float | None,
     residual_warp: str | None,
     predictor_context: int | None,
     seed: int,
@@ -117,10 +123,16 @@ def train_command(
 
     if albedo_variation is not None and target != "diffusion":
         raise InputError("the albedo variation applies to --target diffusion only", "albedo_variation")
+    if foreshorten is not None and target != "diffusion":
+        raise InputError("foreshortening applies to --target diffusion only", "foreshorten")
     augmentation = None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT
-    if albedo_variation is not None:
+    if albedo_variation is not None or foreshorten is not None:
         base = augmentation if augmentation is not None else get_preset(target, preset).augment
-        augmentation = replace(base, albedo_variation=albedo_variation)
+        augmentation = replace(
+            base,
+            albedo_variation=base.albedo_variation if albedo_variation is None else albedo_variation,
+            foreshorten=base.foreshorten if foreshorten is None else foreshorten,
+        )
     overrides = {
         "batch_size": batch_size,
         "lr": lr,

@@ -1,5 +1,5 @@
-"""Augmentation of a diffusion training batch: the eight symmetries of the square, a swap of colour channels, and a
-smooth variation of the albedo.
+"""Augmentation of a diffusion training batch: the eight symmetries of the square, a swap of colour channels, a
+smooth variation of the albedo, and a foreshortening (`training/foreshorten.py`).
 
 Each is a valid scene of its own, so the pair (photo, maps) stays a true pair: turning or mirroring the surface with
 its lighting turns the photo and every map alike (the normals' tangent X/Y turned with them), and a permutation of
@@ -19,6 +19,7 @@ space-to-depth codec (a reshuffle of its pixels), two codec passes a step for a 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,6 +28,7 @@ import torch.nn.functional as F
 
 from mate_engine.models.codec import Codec
 from mate_engine.synth.film import linear_to_srgb, srgb_to_linear
+from mate_engine.training import foreshorten as fs
 
 # Batch keys holding codec latents of a photo (condition, reference) and of the four maps, and the masks beside them.
 PHOTO_KEYS = ("cond", "ref")
@@ -40,6 +42,7 @@ FRAME_KEY = "frame_cells"  # Bx2 (h, w): the frame's edges in latent cells, wher
 ALBEDO_VARIATION_SHARE = 0.5
 ALBEDO_VARIATION_KNOTS = (3, 12)
 ALBEDO_VARIATION_CHROMA = 0.25
+FORESHORTEN_SHARE = 0.5  # the share of samples squeezed (the others keep the crop as rectified)
 
 
 @dataclass(frozen=True)
@@ -49,10 +52,15 @@ class MapAugment:
     dihedral: bool = False  # one of the 8 flips/turns of the square, uniformly
     colour_swap: bool = False  # one of the 6 orders of R, G, B for photo and albedo, uniformly
     albedo_variation: float = 0.0  # spread (std of the log gain) of a smooth field on albedo and photo; 0: none
+    foreshorten: float = 0.0  # strongest squeeze, 1 - its smallest scale (0.5: down to half); 0: none
 
     @property
     def active(self) -> bool:
-        return self.dihedral or self.colour_swap or self.albedo_variation > 0
+        return self.dihedral or self.colour_swap or self.albedo_variation > 0 or self.foreshorten > 0
+
+    def source_cells(self, crop_cells: int) -> int:
+        """The window to draw for a crop of `crop_cells` (larger when foreshortening reads beyond the crop)."""
+        return fs.source_cells(crop_cells, self.foreshorten) if self.foreshorten > 0 else crop_cells
 
 
 NO_AUGMENT = MapAugment()
@@ -155,13 +163,51 @@ def _vary_albedo(
     return new_albedo, {key: codec.encode(image) for key, image in photos.items()}
 
 
+def _foreshorten(
+    maps: list[torch.Tensor],
+    cond: torch.Tensor,
+    cond_mask: torch.Tensor,
+    factor: int,
+    crop_cells: int,
+    strongest: float,
+    generator: torch.Generator,
+) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    """Windows (maps: four Bx3xSxS codec images; cond Bx3xSxS; cond_mask Bx1x(S/f)x(S/f) cells) cut to crops of
+    crop_cells: FORESHORTEN_SHARE of the samples squeezed alike by a scale drawn in [1 - strongest, 1] along a
+    direction drawn in [0, pi), the others centre-cut. Normals renormalised after the resampling."""
+    crop_px, source_px = crop_cells * factor, cond.shape[-1]
+    b = cond.shape[0]
+    picked = (torch.rand(b, generator=generator) < FORESHORTEN_SHARE).tolist()
+    scales = (1 - strongest * torch.rand(b, generator=generator)).tolist()
+    thetas = (math.pi * torch.rand(b, generator=generator)).tolist()
+    pixel_mask = F.interpolate(cond_mask, scale_factor=factor, mode="nearest")
+    images = [*maps, cond, pixel_mask]
+    out: list[list[torch.Tensor]] = [[] for _ in images]
+    for i in range(b):
+        if picked[i]:
+            grid = fs.squeeze_grid(fs.squeeze_matrix(scales[i], thetas[i]), crop_px, source_px)
+            cut = [fs.squeeze(x[i : i + 1], grid) for x in images]
+        else:
+            cut = [fs.centre(x[i : i + 1], crop_px) for x in images]
+        for slot, x in zip(out, cut, strict=True):
+            slot.append(x)
+    albedo, normal, roughness, height, photo, mask_px = (torch.cat(x) for x in out)
+    normal = F.normalize(normal, dim=1)
+    return [albedo, normal, roughness, height], photo, F.avg_pool2d(mask_px, factor)
+
+
 def augment_batch(
-    batch: dict[str, torch.Tensor], codec: Codec, augment: MapAugment, generator: torch.Generator
+    batch: dict[str, torch.Tensor],
+    codec: Codec,
+    augment: MapAugment,
+    generator: torch.Generator,
+    crop_cells: int | None = None,
 ) -> dict[str, torch.Tensor]:
-    """The batch with each sample's albedo varied, then turned/mirrored and its colours swapped as `augment` asks
-    (new tensors; keys other than the latents, photos and masks pass through). Draws from `generator` only, so a
-    resumed run draws the same. Latents BxCxhxw as `diffusion_objective.draw_crops` gives them (the albedo
-    variation needs its crop origins); square crops only."""
+    """The batch with each sample's albedo varied, foreshortened, then turned/mirrored and its colours swapped as
+    `augment` asks (new tensors; keys other than the latents, photos and masks pass through). Draws from
+    `generator` only, so a resumed run draws the same. Latents BxCxhxw as `diffusion_objective.draw_crops` gives
+    them (the albedo variation needs its crop origins); square crops only. With foreshortening the crops are the
+    larger windows of `augment.source_cells(crop_cells)`, and come out crop_cells a side."""
     if not augment.active:
         return batch
     b = batch[MAPS_KEY].shape[0]
@@ -174,6 +220,18 @@ def augment_batch(
     if augment.albedo_variation > 0:
         albedo, varied = _vary_albedo(batch, codec, albedo, augment.albedo_variation, generator)
         batch = {**batch, **varied}
+    if augment.foreshorten > 0:
+        if crop_cells is None:
+            raise ValueError("foreshortening needs the crop's size")
+        source = batch[MAPS_KEY].shape[-1]
+        maps, photo, mask = _foreshorten(
+            [albedo, normal, roughness, height], codec.decode(batch["cond"]), batch["cond_mask"],
+            codec.downsample_factor, crop_cells, augment.foreshorten, generator,
+        )  # fmt: skip
+        albedo, normal, roughness, height = maps
+        batch = {**batch, "cond": codec.encode(photo), "cond_mask": mask}
+        if CROP_ORIGIN_KEY in batch:
+            out[CROP_ORIGIN_KEY] = batch[CROP_ORIGIN_KEY] + (source - crop_cells) // 2
     albedo = _permute_colours(_per_sample(albedo, codes, dihedral), orders)
     normal = _per_sample(normal, codes, dihedral_normals)
     roughness, height = (_per_sample(m, codes, dihedral) for m in (roughness, height))

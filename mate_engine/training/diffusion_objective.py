@@ -127,6 +127,10 @@ class DiffusionObjective(Objective):
             self.model.predictor.requires_grad_(False)
             if self.model.context_encoder is not None:
                 self.model.context_encoder.requires_grad_(False)
+        if preset.augment.foreshorten > 0 and not 0 < preset.augment.source_cells(preset.latent_crop) <= min(
+            latents.tensors["latents"].shape[-2:]
+        ):
+            raise ValueError("foreshortening needs crops (latent_crop) whose window fits the frame")
         self.codec = codec.eval().requires_grad_(False)
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)
@@ -136,8 +140,10 @@ class DiffusionObjective(Objective):
         self.codec.to(device)
 
     def batch(self, step: int, generator: torch.Generator, device: str) -> Batch:
-        crops = draw_crops(self.latents, self.preset.batch_size, self.preset.latent_crop, generator, device)
-        return augment_batch(crops, self.codec, self.preset.augment, generator)
+        crop, augment = self.preset.latent_crop, self.preset.augment
+        window = augment.source_cells(crop)
+        crops = draw_crops(self.latents, self.preset.batch_size, window, generator, device)
+        return augment_batch(crops, self.codec, augment, generator, crop_cells=crop)
 
     def loss(self, model: nn.Module, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         x0 = batch["latents"]

@@ -77,4 +77,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
                      "--albedo-variation", "2")  # fmt: skip
     assert code == 2 and "'--albedo-variation': 2.0 is not in the range 0<=x<=1" in out
+    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--foreshorten", "0.3")  # fmt: skip
+    assert code == 2 and out.startswith("error: --foreshorten: ") and "--target diffusion only" in out
     assert not (tmp_path / "r").exists()  # nothing was started

@@ -189,7 +189,7 @@ def _predictor_objective(planes: TensorBank, **preset_fields: object) -> Diffusi
     """The tiny preset's kind of layout (lossless codec, predictor), test-sized, over `planes`."""
     from mate_engine.training.runner import diffusion_codec
 
-    preset = get_preset("diffusion", "tiny", batch_size=4, latent_crop=0, **preset_fields)
+    preset = get_preset("diffusion", "tiny", **{"batch_size": 4, "latent_crop": 0, **preset_fields})
     codec, reference, _ = diffusion_codec(None, preset)
     pixels = TensorBank(
         {**planes.tensors, "rectified": planes.tensors["image"], "rectified_mask": planes.tensors["mask"]}
@@ -234,3 +234,16 @@ def test_training_the_refiner_alone_leaves_the_predictor_as_initialised(planes: 
     assert not any(k.startswith("predictor.") for k in moved)
     last = read_metrics(tmp_path / "run")[-1]
     assert "noise_loss" in last and "predictor_l1" not in last  # the noise loss alone
+
+
+def test_foreshortened_training_draws_wider_windows_and_trains_on_its_crops(planes: TensorBank, tmp_path: Path) -> None:
+    from mate_engine.training.augment import MapAugment
+
+    augment = MapAugment(foreshorten=0.5)
+    objective = _predictor_objective(planes, train_parts="predictor", augment=augment, latent_crop=2)
+    batch = objective.batch(0, torch.Generator().manual_seed(0), "cpu")
+    assert augment.source_cells(2) == 5 and batch["latents"].shape[-2:] == (2, 2) == batch["cond_mask"].shape[-2:]
+    train(objective, LoopConfig(steps=2, log_every=1, lr=1e-3, warmup_steps=0), tmp_path / "run", progress=False)
+    assert read_metrics(tmp_path / "run")[-1]["predictor_l1"] > 0
+    with pytest.raises(ValueError, match="foreshortening needs crops"):
+        _predictor_objective(planes, augment=augment)  # whole frames: no wider window to read
