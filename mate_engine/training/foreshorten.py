@@ -8,7 +8,8 @@ along a direction theta: a crop pixel p (from the centre) shows the window's poi
 M = R(theta) diag(1/s, 1) R(theta)^T. Photo, mask and maps go through the same M, so the pair stays exact: the
 model learns to give the material as the squeezed photo shows it, which is what the pipeline returns in the frame
 it rectified to. M is symmetric, without a rotation, so the normals' X and Y keep their values (the evaluation's
-registration turns them only by a rotation, docs/TRAINING.md).
+registration turns them only by a rotation, docs/TRAINING.md). Measured without a gain on the default path
+(docs/TRAINING.md, "What would close the gap"): off by default.
 """
 
 from __future__ import annotations

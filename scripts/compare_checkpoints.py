@@ -1,0 +1,89 @@
+"""Compare diffusion checkpoints side by side on held-out photos: the measures `mate eval` reports, per checkpoint.
+
+    .venv/bin/python scripts/compare_checkpoints.py --checkpoints runs/warp512/checkpoint,runs/fs50/checkpoint \\
+        --start 24 --count 24 [--geometry exact|default] [--json OUT.json]
+
+The ablations in docs/TRAINING.md choose on photos 24 to 47 of data/eval512, which the reported tables (photos 0 to
+23) do not use. A training run exports its checkpoint without the shipped inference settings (the albedo's
+de-lighting blur and photo detail), so every checkpoint here runs with the same ones: by default the shipped
+model's (`mate_engine/weights/diffusion`), or those given. Each is `mate eval`'s engine and scoring
+(`evaluation/report.py:evaluate`: on the default geometry path, registered into the truth's frame), beside the
+classical baseline; strength 0, seed 0, the default size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from mate_engine.evaluation.baselines import classical_maps
+from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
+from mate_engine.geometry.depth import DepthProvider
+from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.geometry.rectify import Rectified
+from mate_engine.maps import MaterialMaps
+from mate_engine.models.depth_net import load_depth_provider
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+from mate_engine.runtime import flush_denormals
+
+SHIPPED = Path(__file__).resolve().parents[1] / "mate_engine" / "weights" / "diffusion"
+MAPS = ("albedo", "normal", "roughness", "height")
+
+
+def checkpoint_engine(
+    checkpoint: str, shading_sigma: float | None, detail_sigma_px: float | None, provider: DepthProvider | None
+) -> Engine:
+    """The pipeline of `checkpoint` with the given albedo settings, run as `mate eval` runs its engine."""
+    pipeline = ExtractionPipeline.load(checkpoint, depth_provider=provider)
+    pipeline.albedo_shading_sigma = shading_sigma
+    pipeline.albedo_detail_sigma_px = detail_sigma_px
+
+    def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+        return pipeline.run(request, ExtractOptions(seed=0)).maps
+
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoints", required=True, help="checkpoint folders, comma-separated")
+    parser.add_argument("--data", default="data/eval512")
+    parser.add_argument("--start", type=int, default=24, help="first held-out photo used")
+    parser.add_argument("--count", type=int, default=24)
+    parser.add_argument("--geometry", choices=("exact", "default"), default="exact")
+    parser.add_argument("--albedo-shading-sigma", type=float, default=None, help="default: the shipped model's")
+    parser.add_argument("--albedo-detail-sigma-px", type=float, default=None, help="default: the shipped model's")
+    parser.add_argument("--json", default=None, help="write the report here")
+    args = parser.parse_args()
+    samples = load_eval_samples(args.data, limit=args.start + args.count)[args.start :]
+    if not samples:
+        parser.error(f"no held-out samples from {args.start} in {args.data}")
+    shipped = json.loads((SHIPPED / "config.json").read_text()).get("inference", {})
+    shading, detail = args.albedo_shading_sigma, args.albedo_detail_sigma_px
+    shading = shading if shading is not None else shipped.get("albedo_shading_sigma")
+    detail = detail if detail is not None else shipped.get("albedo_detail_sigma_px")
+    flush_denormals()
+    provider = load_depth_provider("builtin")
+    engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps)}
+    for checkpoint in args.checkpoints.split(","):
+        engines[checkpoint] = checkpoint_engine(checkpoint, shading, detail, provider)
+    report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
+    report["info"].update({"photos": [args.start, args.start + args.count], "albedo_shading_sigma": shading,
+                           "albedo_detail_sigma_px": detail})  # fmt: skip
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    print(f"photos {args.start} to {args.start + len(samples) - 1}, geometry {args.geometry}, "
+          f"albedo shading sigma {shading}, detail {detail} px")  # fmt: skip
+    print("| engine | NCC albedo / normal / roughness / height | albedo SSIM | normal angle (deg) | roughness stats |")
+    print("|---|---|---|---|---|")
+    for name, maps in report["engines"].items():
+        ncc = " / ".join(f"{maps[m]['ncc']:.3f}" for m in MAPS)
+        print(f"| {name} | {ncc} | {maps['albedo']['ssim']:.3f} | {maps['normal']['angular_deg']:.2f} | "
+              f"{maps['roughness']['stats']:.3f} |")  # fmt: skip
+    for material, by_engine in report["per_material_ncc"].items():
+        print(f"albedo NCC on {material}: " + ", ".join(f"{n} {v['albedo']:.3f}" for n, v in by_engine.items()))
+
+
+if __name__ == "__main__":
+    main()
