@@ -206,6 +206,23 @@ def codec_objective(
     return CodecObjective(bank.tensors["pool"], preset)
 
 
+def _check_foreshortening(preset: TrainPreset, frame_cells: int) -> None:
+    """Foreshortening reads each crop from a wider window of the frame: refuse, before any data is prepared, a
+    preset without crops or a window larger than the frame."""
+    strongest = preset.augment.foreshorten
+    if strongest <= 0:
+        return
+    if not preset.latent_crop:
+        raise InputError(f"--foreshorten needs training crops; the {preset.name} preset trains on whole frames",
+                         "foreshorten")  # fmt: skip
+    window = preset.augment.source_cells(preset.latent_crop)
+    if window > frame_cells:
+        raise InputError(
+            f"--foreshorten {strongest:g} reads {window}-cell windows for {preset.latent_crop}-cell crops, more than "
+            f"the {frame_cells}-cell frame: lower it or raise --resolution", "foreshorten",
+        )  # fmt: skip
+
+
 def diffusion_objective(
     preset: TrainPreset,
     data: str,
@@ -232,6 +249,7 @@ def diffusion_objective(
                 f"--predictor-context needs a layout with a predictor ({preset.name} has none)", "predictor_context"
             )
         config.predictor_context = preset.predictor_context
+    _check_foreshortening(preset, preset.resolution // codec.downsample_factor)
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
     rectify = aligned_rectifier(preset.residual_warp)
     key = _cache_key(

@@ -80,4 +80,10 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
                      "--foreshorten", "0.3")  # fmt: skip
     assert code == 2 and out.startswith("error: --foreshorten: ") and "--target diffusion only" in out
+    code, out = mate("train", "--target", "diffusion", "--preset", "small", "--data", "render:2",
+                     "--out", str(tmp_path / "r"), "--foreshorten", "0.3")  # fmt: skip
+    assert code == 2 and out.startswith("error: --foreshorten: ") and "trains on whole frames" in out
+    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
+                     "--foreshorten", "0.5", "--resolution", "128")  # fmt: skip
+    assert code == 2 and "reads 53-cell windows for 24-cell crops, more than the 32-cell frame" in out
     assert not (tmp_path / "r").exists()  # nothing was started
