@@ -56,34 +56,36 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path) -> None:
     code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
                      "--init-from", str(tmp_path / "nothing"), "--steps", "1", "--resolution", "32")  # fmt: skip
     assert code == 2 and "--init-from: " in out and "not a MatE checkpoint" in out and "encode" not in out
-    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--residual-warp", "0.01")  # fmt: skip
-    assert code == 2 and out.startswith("error: --residual-warp: ") and "CORNER,BEND" in out
-    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--residual-warp", "0.01,0.5")  # fmt: skip
-    assert code == 2 and "--residual-warp: the bend fraction must be in [0, 0.1], got 0.5" in out
-    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--residual-warp", "0,0")  # fmt: skip
-    assert code == 2 and "--target diffusion only" in out
-    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--predictor-context", "32")  # fmt: skip
-    assert code == 2 and out.startswith("error: --predictor-context: ") and "--target diffusion only" in out
-    code, out = mate("train", "--target", "diffusion", "--preset", "small", "--data", "render:2",
-                     "--out", str(tmp_path / "r"), "--predictor-context", "32")  # fmt: skip
-    assert code == 2 and out.startswith("error: --predictor-context: ") and "has none" in out
-    code, out = mate("train", "--target", "codec", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--albedo-variation", "0.2")  # fmt: skip
-    assert code == 2 and out.startswith("error: --albedo-variation: ") and "--target diffusion only" in out
-    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--albedo-variation", "2")  # fmt: skip
-    assert code == 2 and "'--albedo-variation': 2.0 is not in the range 0<=x<=1" in out
-    code, out = mate("train", "--target", "depth", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--foreshorten", "0.3")  # fmt: skip
-    assert code == 2 and out.startswith("error: --foreshorten: ") and "--target diffusion only" in out
-    code, out = mate("train", "--target", "diffusion", "--preset", "small", "--data", "render:2",
-                     "--out", str(tmp_path / "r"), "--foreshorten", "0.3")  # fmt: skip
-    assert code == 2 and out.startswith("error: --foreshorten: ") and "trains on whole frames" in out
-    code, out = mate("train", "--target", "diffusion", "--data", "render:2", "--out", str(tmp_path / "r"),
-                     "--foreshorten", "0.5", "--resolution", "128")  # fmt: skip
-    assert code == 2 and "reads 53-cell windows for 24-cell crops, more than the 32-cell frame" in out
+    assert not (tmp_path / "r").exists()  # nothing was started
+
+
+# A training option that does not fit the target, the preset or its own range: (target and preset, the option,
+# what the one line says).
+OPTION_ERRORS = [
+    (("diffusion",), ("--residual-warp", "0.01"), ("error: --residual-warp: ", "CORNER,BEND")),
+    (("diffusion",), ("--residual-warp", "0.01,0.5"),
+     ("--residual-warp: the bend fraction must be in [0, 0.1], got 0.5",)),
+    (("depth",), ("--residual-warp", "0,0"), ("--target diffusion only",)),
+    (("depth",), ("--predictor-context", "32"), ("error: --predictor-context: ", "--target diffusion only")),
+    (("diffusion", "small"), ("--predictor-context", "32"), ("error: --predictor-context: ", "has none")),
+    (("codec",), ("--albedo-variation", "0.2"), ("error: --albedo-variation: ", "--target diffusion only")),
+    (("diffusion",), ("--albedo-variation", "2"), ("'--albedo-variation': 2.0 is not in the range 0<=x<=1",)),
+    (("depth",), ("--foreshorten", "0.3"), ("error: --foreshorten: ", "--target diffusion only")),
+    (("diffusion", "small"), ("--foreshorten", "0.3"), ("error: --foreshorten: ", "trains on whole frames")),
+    (("diffusion",), ("--foreshorten", "0.5", "--resolution", "128"),
+     ("reads 53-cell windows for 24-cell crops, more than the 32-cell frame",)),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("where", "option", "says"), OPTION_ERRORS)
+def test_a_training_option_that_does_not_fit_exits_2(
+    tmp_path: Path, where: tuple[str, ...], option: tuple[str, ...], says: tuple[str, ...]
+) -> None:
+    target, *preset = where
+    preset_args = ("--preset", preset[0]) if preset else ()
+    code, out = mate("train", "--target", target, *preset_args, "--data", "render:2", "--out", str(tmp_path / "r"),
+                     *option)  # fmt: skip
+    assert code == 2 and all(part in out for part in says), out
+    if says[0].startswith("error: "):
+        assert out.startswith(says[0])
     assert not (tmp_path / "r").exists()  # nothing was started
