@@ -109,37 +109,27 @@ def train_command(
     # A stopped container or `kill` sends SIGTERM: treat it like Ctrl-C, so the loop saves its state first.
     with contextlib.suppress(ValueError):  # not the main thread: leave signals alone
         signal.signal(signal.SIGTERM, signal.default_int_handler)
-    from dataclasses import replace
-
     from mate_engine.errors import InputError
     from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT
-    from mate_engine.training.presets import get_preset
     from mate_engine.training.residual_warp import parse_residual_warp
 
     if residual_warp is not None and target != "diffusion":
         raise InputError("the condition's residual warp applies to --target diffusion only", "residual_warp")
     if predictor_context and target != "diffusion":
         raise InputError("the predictor's context applies to --target diffusion only", "predictor_context")
-
     if albedo_variation is not None and target != "diffusion":
         raise InputError("the albedo variation applies to --target diffusion only", "albedo_variation")
     if foreshorten is not None and target != "diffusion":
         raise InputError("foreshortening applies to --target diffusion only", "foreshorten")
-    augmentation = None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT
-    if albedo_variation is not None or foreshorten is not None:
-        base = augmentation if augmentation is not None else get_preset(target, preset).augment
-        augmentation = replace(
-            base,
-            albedo_variation=base.albedo_variation if albedo_variation is None else albedo_variation,
-            foreshorten=base.foreshorten if foreshorten is None else foreshorten,
-        )
     overrides = {
         "batch_size": batch_size,
         "lr": lr,
         "resolution": resolution,
         "concat_reference": concat_reference,
         "train_parts": parts,
-        "augment": augmentation,
+        "augment": None if augment is None else FULL_AUGMENT if augment else NO_AUGMENT,
+        "albedo_variation": albedo_variation,
+        "foreshorten": foreshorten,
         "residual_warp": None if residual_warp is None else parse_residual_warp(residual_warp),
         "predictor_context": predictor_context,
     }

@@ -21,6 +21,8 @@ TrainParts = Literal["all", "predictor", "refiner"]
 TARGETS: tuple[str, ...] = ("codec", "depth", "diffusion")
 PRESET_NAMES: tuple[str, ...] = ("tiny", "small", "paper")
 LOOP_FIELDS = frozenset(f.name for f in fields(LoopConfig))
+# the augmentation's strengths, also accepted by name; its on/off flags come as a whole MapAugment (`augment`)
+AUGMENT_FIELDS = frozenset(("albedo_variation", "foreshorten"))
 
 
 @dataclass(frozen=True)
@@ -130,7 +132,8 @@ _PRESETS: dict[tuple[str, str], TrainPreset] = {
 
 def get_preset(target: str, name: str, **overrides: Any) -> TrainPreset:
     """The preset of `target` named `name`, with fields replaced by `overrides` (None values are ignored); the
-    loop's fields (steps, lr, warmup_steps, ...) are accepted by name too."""
+    loop's fields (steps, lr, warmup_steps, ...) and the augmentation's strengths (AUGMENT_FIELDS, applied to
+    `augment` when that is given, else to the preset's) are accepted by name too."""
     key = (target, name)
     if key not in _PRESETS:
         raise ValueError(f"no preset {name!r} for target {target!r}; choose one of {PRESET_NAMES}")
@@ -139,4 +142,7 @@ def get_preset(target: str, name: str, **overrides: Any) -> TrainPreset:
     loop_changes = {k: changes.pop(k) for k in list(changes) if k in LOOP_FIELDS}
     if loop_changes:
         changes["loop"] = replace(preset.loop, **loop_changes)
+    augment_changes = {k: changes.pop(k) for k in list(changes) if k in AUGMENT_FIELDS}
+    if augment_changes:
+        changes["augment"] = replace(changes.get("augment", preset.augment), **augment_changes)
     return replace(preset, **changes)

@@ -137,3 +137,14 @@ def test_albedo_variation_keeps_the_photo_its_albedo_times_its_light() -> None:
             # Smooth: patches, not grain (a pixel-wise noise would step 1.13 std between neighbours).
             assert 0.02 < float(gain.std()) < 1.0 and step < float(gain.std()) / 2
     assert (ref[:, :, :, :12] == 0).all()  # the masked-out strip stays zero
+
+
+def test_the_augmentation_strengths_override_the_preset_or_the_given_augmentation() -> None:
+    from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT
+    from mate_engine.training.presets import get_preset
+
+    assert get_preset("diffusion", "tiny").augment == FULL_AUGMENT
+    tiny = get_preset("diffusion", "tiny", foreshorten=0.3)
+    assert tiny.augment == MapAugment(dihedral=True, colour_swap=True, foreshorten=0.3)  # the preset's, plus it
+    plain = get_preset("diffusion", "tiny", augment=NO_AUGMENT, albedo_variation=0.2, foreshorten=None)
+    assert plain.augment == MapAugment(albedo_variation=0.2)  # --no-augment, plus the variation alone
