@@ -24,7 +24,7 @@ from mate_engine.training.augment import CROP_ORIGIN_KEY, FRAME_KEY, augment_bat
 from mate_engine.training.data import TensorBank
 from mate_engine.training.loop import Batch, Objective
 from mate_engine.training.losses import epsilon_loss, structure_loss
-from mate_engine.training.presets import TrainPreset
+from mate_engine.training.presets import TrainPreset, check_foreshortening
 from mate_engine.training.sheets import grid, to_rgb_uint8, training_card
 
 # What the diffusion data holds before encoding: the maps and the coarse rectified photo with its mask.
@@ -127,10 +127,7 @@ class DiffusionObjective(Objective):
             self.model.predictor.requires_grad_(False)
             if self.model.context_encoder is not None:
                 self.model.context_encoder.requires_grad_(False)
-        if preset.augment.foreshorten > 0 and not 0 < preset.augment.source_cells(preset.latent_crop) <= min(
-            latents.tensors["latents"].shape[-2:]
-        ):
-            raise ValueError("foreshortening needs crops (latent_crop) whose window fits the frame")
+        check_foreshortening(preset, min(latents.tensors["latents"].shape[-2:]))
         self.codec = codec.eval().requires_grad_(False)
         preview = torch.arange(min(3, len(pixels)))
         self.preview_pixels = pixels.take(preview)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
+from mate_engine.errors import InputError
 from mate_engine.training.augment import FULL_AUGMENT, NO_AUGMENT, MapAugment
 from mate_engine.training.loop import LoopConfig
 from mate_engine.training.residual_warp import NO_WARP, ResidualWarp
@@ -146,3 +147,20 @@ def get_preset(target: str, name: str, **overrides: Any) -> TrainPreset:
     if augment_changes:
         changes["augment"] = replace(changes.get("augment", preset.augment), **augment_changes)
     return replace(preset, **changes)
+
+
+def check_foreshortening(preset: TrainPreset, frame_cells: int) -> None:
+    """Foreshortening reads each crop from a wider window of the frame (`frame_cells` latent cells a side): an
+    InputError for a preset without crops or a window larger than the frame."""
+    strongest = preset.augment.foreshorten
+    if strongest <= 0:
+        return
+    if not preset.latent_crop:
+        raise InputError(f"foreshortening needs crops: the {preset.name} preset trains on whole frames",
+                         "foreshorten")  # fmt: skip
+    window = preset.augment.source_cells(preset.latent_crop)
+    if window > frame_cells:
+        raise InputError(
+            f"foreshortening {strongest:g} reads {window}-cell windows for {preset.latent_crop}-cell crops, more "
+            f"than the {frame_cells}-cell frame: lower it or raise --resolution", "foreshorten",
+        )  # fmt: skip

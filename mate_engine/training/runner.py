@@ -25,7 +25,7 @@ from mate_engine.runtime import flush_denormals
 from mate_engine.training.data import TensorBank, load_bank, open_samples, resize_sample
 from mate_engine.training.ddp import DistContext, barrier, init_distributed, shutdown
 from mate_engine.training.loop import LoopConfig, Objective, has_state, train
-from mate_engine.training.presets import TrainPreset, get_preset
+from mate_engine.training.presets import TrainPreset, check_foreshortening, get_preset
 from mate_engine.training.residual_warp import ResidualWarp
 
 MAP_KEYS = ("albedo", "normal", "roughness", "height")
@@ -206,23 +206,6 @@ def codec_objective(
     return CodecObjective(bank.tensors["pool"], preset)
 
 
-def _check_foreshortening(preset: TrainPreset, frame_cells: int) -> None:
-    """Foreshortening reads each crop from a wider window of the frame: refuse, before any data is prepared, a
-    preset without crops or a window larger than the frame."""
-    strongest = preset.augment.foreshorten
-    if strongest <= 0:
-        return
-    if not preset.latent_crop:
-        raise InputError(f"--foreshorten needs training crops; the {preset.name} preset trains on whole frames",
-                         "foreshorten")  # fmt: skip
-    window = preset.augment.source_cells(preset.latent_crop)
-    if window > frame_cells:
-        raise InputError(
-            f"--foreshorten {strongest:g} reads {window}-cell windows for {preset.latent_crop}-cell crops, more than "
-            f"the {frame_cells}-cell frame: lower it or raise --resolution", "foreshorten",
-        )  # fmt: skip
-
-
 def diffusion_objective(
     preset: TrainPreset,
     data: str,
@@ -249,7 +232,7 @@ def diffusion_objective(
                 f"--predictor-context needs a layout with a predictor ({preset.name} has none)", "predictor_context"
             )
         config.predictor_context = preset.predictor_context
-    _check_foreshortening(preset, preset.resolution // codec.downsample_factor)
+    check_foreshortening(preset, preset.resolution // codec.downsample_factor)  # before any data is prepared
     samples, n = open_samples(data, size=preset.resolution * 2, seed=seed, materials=materials, hdri=hdri)
     rectify = aligned_rectifier(preset.residual_warp)
     key = _cache_key(
