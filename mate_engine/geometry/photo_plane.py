@@ -1054,23 +1054,21 @@ def dominant_frequency(t: np.ndarray, profile: np.ndarray, c: float) -> tuple[fl
     return float(k[best]), float(power[best])
 
 
-def harmonic_share(t: np.ndarray, profile: np.ndarray, c: float) -> float:
-    """The power at twice the dominant frequency over the dominant's, at the plane `c`: courses are sharp joints
-    repeated (bricks' mortar: strong harmonics); wood grain is near sinusoidal and not periodic on the plane, so
-    its best rhythm has almost none (measured in docs/RECTIFY.md)."""
-    top, power = dominant_frequency(t, profile, c)
+def harmonic_share(t: np.ndarray, profile: np.ndarray, c: float, dominant: tuple[float, float]) -> float:
+    """The power at twice the dominant frequency (`dominant_frequency` at the plane `c`) over the dominant's:
+    courses are sharp joints repeated (bricks' mortar: strong harmonics); wood grain is near sinusoidal and not
+    periodic on the plane, so its best rhythm has almost none (measured in docs/RECTIFY.md)."""
+    top, power = dominant
     second = _dft_power(_even_s(t, c), profile, np.arange(2 * top - 0.5, 2 * top + 0.51, 0.25))
     return float(second.max()) / max(power, 1e-12)
 
 
-def lattice_concentration(
-    course: CourseProfile, lines: Segments, t: np.ndarray, profile: np.ndarray, c: float
-) -> float:
+def lattice_concentration(course: CourseProfile, lines: Segments, t: np.ndarray, c: float, top: float) -> float:
     """How closely the family's lines (merged, each weighted by its length) sit on the lattice of the profile's
-    dominant frequency at the plane `c`: |sum w exp(2 pi i k s)| / sum w over the lines crossing the transversal
-    within the region, s each line's place as the bins' s (`_even_s`); 1 when every line is on it, about 0 for
-    lines placed at random. The profile can be soft where its lines are not (seams between faded patches)."""
-    top, _ = dominant_frequency(t, profile, c)
+    dominant frequency `top` (cycles across s, `dominant_frequency`) at the plane `c`: |sum w exp(2 pi i k s)| /
+    sum w over the lines crossing the transversal within the region, s each line's place as the bins' s
+    (`_even_s`); 1 when every line is on it, about 0 for lines placed at random. The profile can be soft where its
+    lines are not (seams between faded patches)."""
     crossing = _transversal_t(lines.lines, course.centre, course.across) / course.half
     inside = np.abs(crossing) <= 1.0
     if not inside.any():
@@ -1136,9 +1134,10 @@ def course_estimate(
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=(count, 0), cue="courses")
     if abs(c) > COURSE_C - COURSE_EDGE:  # grain or noise, not courses: the best is the most extreme perspective
         return replace(base, reason="the lines' spacing shows no even courses")
-    harmonic = harmonic_share(t, profile, c)
+    dominant = dominant_frequency(t, profile, c)
+    harmonic = harmonic_share(t, profile, c, dominant)
     if harmonic < COURSE_HARMONIC:
-        on_lattice = lattice_concentration(course, lines, t, profile, c)
+        on_lattice = lattice_concentration(course, lines, t, c, dominant[0])
         if on_lattice < COURSE_LATTICE:
             return replace(
                 base,

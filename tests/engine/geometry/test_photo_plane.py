@@ -19,6 +19,7 @@ from mate_engine.geometry.photo_plane import (
     Segments,
     _in_box,
     blobs_estimate,
+    dominant_frequency,
     edge_families,
     estimate_plane,
     find_vps,
@@ -203,10 +204,11 @@ def test_lines_on_the_courses_lattice_are_told_from_lines_anywhere() -> None:
         y = 100.0 + 100.0 * ts
         return Segments(np.c_[np.full(len(ts), 20.0), y], np.c_[np.full(len(ts), 180.0), y])
 
+    top, _ = dominant_frequency(centres, profile, 0.0)
     seams = (np.arange(10) / 10.0) * 2 - 1 + 0.0025  # on the lattice: t = 2 s - 1, s = j / 10
-    assert lattice_concentration(course, horizontal(seams), centres, profile, 0.0) > 0.95
+    assert lattice_concentration(course, horizontal(seams), centres, 0.0, top) > 0.95
     anywhere = np.random.default_rng(0).uniform(-0.95, 0.95, 10)
-    assert lattice_concentration(course, horizontal(anywhere), centres, profile, 0.0) < 0.5
+    assert lattice_concentration(course, horizontal(anywhere), centres, 0.0, top) < 0.5
 
 
 def test_a_family_of_a_few_segments_beside_hundreds_is_not_a_grid(
