@@ -18,31 +18,12 @@ import json
 from pathlib import Path
 
 from mate_engine.evaluation.baselines import classical_maps
-from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
-from mate_engine.geometry.depth import DepthProvider
-from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.geometry.rectify import Rectified
-from mate_engine.maps import MaterialMaps
+from mate_engine.evaluation.report import Engine, baseline_engine, diffusion_engine, evaluate, load_eval_samples
 from mate_engine.models.depth_net import load_depth_provider
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
 from mate_engine.runtime import flush_denormals
 
 SHIPPED = Path(__file__).resolve().parents[1] / "mate_engine" / "weights" / "diffusion"
 MAPS = ("albedo", "normal", "roughness", "height")
-
-
-def checkpoint_engine(
-    checkpoint: str, shading_sigma: float | None, detail_sigma_px: float | None, provider: DepthProvider | None
-) -> Engine:
-    """The pipeline of `checkpoint` with the given albedo settings, run as `mate eval` runs its engine."""
-    pipeline = ExtractionPipeline.load(checkpoint, depth_provider=provider)
-    pipeline.albedo_shading_sigma = shading_sigma
-    pipeline.albedo_detail_sigma_px = detail_sigma_px
-
-    def run(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
-        return pipeline.run(request, ExtractOptions(seed=0)).maps
-
-    return run
 
 
 def main() -> None:
@@ -67,7 +48,7 @@ def main() -> None:
     provider = load_depth_provider("builtin")
     engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps)}
     for checkpoint in args.checkpoints.split(","):
-        engines[checkpoint] = checkpoint_engine(checkpoint, shading, detail, provider)
+        engines[checkpoint] = diffusion_engine(checkpoint, None, None, provider, albedo_settings=(shading, detail))
     report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
     report["info"].update({"photos": [args.start, args.start + args.count], "albedo_shading_sigma": shading,
                            "albedo_detail_sigma_px": detail})  # fmt: skip

@@ -186,11 +186,16 @@ def diffusion_engine(
     depth_provider: DepthProvider | None = None,
     device: str = "cpu",
     strength: float | None = None,
+    albedo_settings: tuple[float | None, float | None] | None = None,
 ) -> Engine:
-    """The full pipeline on the request a user would give (the default geometry path uses `depth_provider`)."""
+    """The full pipeline on the request a user would give (the default geometry path uses `depth_provider`).
+    `albedo_settings`: (de-lighting sigma, photo detail sigma in px) instead of the checkpoint's own (a training
+    run's checkpoint carries none)."""
     from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
 
     pipeline = ExtractionPipeline.load(checkpoint, device=device, depth_provider=depth_provider)
+    if albedo_settings is not None:
+        pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = albedo_settings
     options = ExtractOptions(seed=0)
     if steps is not None:
         options.steps = steps
