@@ -1,35 +1,73 @@
-"""Choose a checkpoint's albedo de-lighting blur and photo detail: albedo NCC and SSIM against the truth.
+"""Choose a checkpoint's albedo de-lighting blur and photo detail: `mate eval`'s albedo measures at each setting.
 
     .venv/bin/python scripts/albedo_shading_sweep.py --checkpoint runs/pred512/checkpoint --data data/eval512 \\
-        --start 24 --count 24 [--detail-sigmas 1,2,4,8,16 --detail-shading-sigma 0.06]
+        --start 24 --count 24 [--geometry exact|default] [--sigmas none,0.125,0.06] \\
+        [--detail-sigmas 1,2,4,8,16 --detail-shading-sigma 0.06]
 
-Each held-out photo (geometry known, as `mate eval --geometry exact`, strength 0, seed 0) runs through the pipeline
-once with the de-lighting off; then the pipeline's own `delit_albedo` divides the shading out at each sigma (a
-fraction of the output's edge). With `--detail-sigmas`, also the pipeline's `photo_detail_albedo` at each blur
-(pixels), then the de-lighting at `--detail-shading-sigma`. The classical and identity baselines are scored beside.
-Choose on photos the reported tables do not use (docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then
-ship with `scripts/ship_weights.py --albedo-shading-sigma` and `--albedo-detail-sigma-px`.
+Each held-out photo runs through the pipeline once (strength 0, seed 0, the default options) with both settings
+off; then the pipeline's own `photo_detail_albedo` and `delit_albedo` post-process that one result at each setting:
+`--sigmas` de-lights at each blur (a fraction of the output's edge; `none`: off), with no photo detail; each of
+`--detail-sigmas` keeps the photo's detail below that blur (pixels), then de-lights at `--detail-shading-sigma`.
+Every variant, and the classical and identity baselines, is scored by `mate eval`'s `evaluate` (on the default
+geometry path: registered into the truth's frame). Choose on photos the reported tables do not use
+(docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then ship with `scripts/ship_weights.py
+--albedo-shading-sigma` and `--albedo-detail-sigma-px`.
 """
 
 from __future__ import annotations
 
 import argparse
-
-import numpy as np
+import dataclasses
+from collections.abc import Callable
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
-from mate_engine.evaluation.metrics import map_channels, resize_maps, ssim, structure_ncc
-from mate_engine.evaluation.report import load_eval_samples, output_frame
-from mate_engine.geometry.rectify import rectify_request
+from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
+from mate_engine.geometry.inputs import RectifyRequest
+from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import MaterialMaps
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+from mate_engine.models.depth_net import load_depth_provider
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame
+
+CachedRun = Callable[[EvalSample, RectifyRequest], tuple[MaterialMaps, OutputFrame]]
 
 
-def albedo_scores(maps: MaterialMaps, truth: MaterialMaps) -> tuple[float, float]:
-    """(NCC, SSIM) of the albedo of `maps`, resampled to the truth's size."""
-    pred = map_channels(resize_maps(maps, truth.albedo.shape[:2]), "albedo")
-    true = map_channels(truth, "albedo")
-    return structure_ncc(pred, true), ssim(pred, true)
+def _sigma(text: str) -> float | None:
+    return None if text == "none" else float(text)
+
+
+def cached_runs(pipeline: ExtractionPipeline, options: ExtractOptions) -> CachedRun:
+    """(sample, request) -> the pipeline's maps with both settings off and its output frame, run once per sample."""
+    runs: dict[str, tuple[MaterialMaps, OutputFrame]] = {}
+
+    def get(sample: EvalSample, request: RectifyRequest) -> tuple[MaterialMaps, OutputFrame]:
+        if sample.name not in runs:
+            runs.clear()  # every variant of a sample runs before the next sample: keep one
+            result = pipeline.run(request, options)
+            runs[sample.name] = (result.maps, pipeline.output_frame(result.rectified, options))
+        return runs[sample.name]
+
+    return get
+
+
+def post_processed(
+    pipeline: ExtractionPipeline,
+    options: ExtractOptions,
+    run: CachedRun,
+    shading: float | None,
+    detail: float | None,
+) -> Engine:
+    """An engine: the cached result's albedo post-processed by the pipeline at (shading sigma, detail sigma px)."""
+
+    def engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+        maps, frame = run(sample, request)
+        pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = shading, detail
+        try:
+            albedo = pipeline.delit_albedo(pipeline.photo_detail_albedo(maps.albedo, frame, options), frame, options)
+        finally:
+            pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = None, None
+        return dataclasses.replace(maps, albedo=albedo)
+
+    return engine
 
 
 def main() -> None:
@@ -38,51 +76,38 @@ def main() -> None:
     parser.add_argument("--data", default="data/eval512")
     parser.add_argument("--start", type=int, default=24, help="first held-out photo used")
     parser.add_argument("--count", type=int, default=24)
-    parser.add_argument("--sigmas", default="0.125,0.09,0.06,0.04,0.03")
+    parser.add_argument("--geometry", choices=("exact", "default"), default="exact")
+    parser.add_argument("--sigmas", default="none,0.125,0.09,0.06,0.04,0.03", help="de-lighting blurs, or none")
     parser.add_argument("--detail-sigmas", default="", help="photo detail blurs (pixels) to try, comma-separated")
-    parser.add_argument("--detail-shading-sigma", type=float, default=0.06, help="the de-lighting after them")
+    parser.add_argument("--detail-shading-sigma", type=_sigma, default=0.06, help="the de-lighting after them")
     args = parser.parse_args()
-    sigmas = [float(v) for v in args.sigmas.split(",")]
-    details = [float(v) for v in args.detail_sigmas.split(",") if v]
     samples = load_eval_samples(args.data, limit=args.start + args.count)[args.start :]
     if not samples:
         parser.error(f"no held-out samples from {args.start} in {args.data}")
-    pipeline = ExtractionPipeline.load(args.checkpoint)
-    pipeline.albedo_shading_sigma = None
-    pipeline.albedo_detail_sigma_px = None
-    rows: dict[str, list[tuple[float, float]]] = {}
-    for sample in samples:
-        request = sample.user_request("exact")
-        options = ExtractOptions(seed=0)
-        result = pipeline.run(request, options)
-        frame = pipeline.output_frame(result.rectified, options)
-        rows.setdefault("as made", []).append(albedo_scores(result.maps, sample.truth))
-        for sigma in sigmas:
-            pipeline.albedo_shading_sigma = sigma
-            albedo = pipeline.delit_albedo(result.maps.albedo, frame, options)
-            pipeline.albedo_shading_sigma = None
-            delit = MaterialMaps(
-                albedo=albedo, normal=result.maps.normal, roughness=result.maps.roughness, height=result.maps.height
-            )
-            rows.setdefault(f"sigma {sigma:g}", []).append(albedo_scores(delit, sample.truth))
-        for detail in details:
-            pipeline.albedo_detail_sigma_px, pipeline.albedo_shading_sigma = detail, args.detail_shading_sigma
-            albedo = pipeline.photo_detail_albedo(result.maps.albedo, frame, options)
-            albedo = pipeline.delit_albedo(albedo, frame, options)
-            pipeline.albedo_detail_sigma_px, pipeline.albedo_shading_sigma = None, None
-            kept = MaterialMaps(
-                albedo=albedo, normal=result.maps.normal, roughness=result.maps.roughness, height=result.maps.height
-            )
-            label = f"detail {detail:g} px, sigma {args.detail_shading_sigma:g}"
-            rows.setdefault(label, []).append(albedo_scores(kept, sample.truth))
-        image, mask = output_frame(rectify_request(request))
-        rows.setdefault("classical", []).append(albedo_scores(classical_maps(image, mask), sample.truth))
-        rows.setdefault("identity", []).append(albedo_scores(identity_maps(image, mask), sample.truth))
-    print(f"{len(samples)} photos from {args.start} of {args.data}, checkpoint {args.checkpoint}\n")
-    print("| albedo | NCC | SSIM |\n|---|---|---|")
-    for name, scores in rows.items():
-        ncc, sim = np.mean(scores, axis=0)
-        print(f"| {name} | {ncc:.3f} | {sim:.3f} |")
+    provider = load_depth_provider("builtin")
+    pipeline = ExtractionPipeline.load(args.checkpoint, depth_provider=provider)
+    pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = None, None
+    options = ExtractOptions(seed=0)
+    run = cached_runs(pipeline, options)
+    engines: dict[str, Engine] = {}
+    for text in args.sigmas.split(","):
+        sigma = _sigma(text)
+        name = "as made" if sigma is None else f"sigma {sigma:g}"
+        engines[name] = post_processed(pipeline, options, run, sigma, None)
+    for text in filter(None, args.detail_sigmas.split(",")):
+        detail, shading = float(text), args.detail_shading_sigma
+        engines[f"detail {detail:g} px, sigma {shading}"] = post_processed(pipeline, options, run, shading, detail)
+    engines["classical"] = baseline_engine(classical_maps)
+    engines["identity"] = baseline_engine(identity_maps)
+    report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
+    print(f"{len(samples)} photos from {args.start} of {args.data}, geometry {args.geometry}, "
+          f"checkpoint {args.checkpoint}\n")  # fmt: skip
+    materials = list(report.get("per_material_ncc", {}))
+    print("| albedo | NCC | SSIM | " + " | ".join(f"NCC {m}" for m in materials) + " |")
+    print("|---" * (3 + len(materials)) + "|")
+    for name, maps in report["engines"].items():
+        per = " | ".join(f"{report['per_material_ncc'][m][name]['albedo']:.3f}" for m in materials)
+        print(f"| {name} | {maps['albedo']['ncc']:.3f} | {maps['albedo']['ssim']:.3f} | {per} |")
 
 
 if __name__ == "__main__":
