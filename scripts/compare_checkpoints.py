@@ -8,7 +8,9 @@ The ablations in docs/TRAINING.md choose on photos 24 to 47 of data/eval512, whi
 de-lighting blur and photo detail), so every checkpoint here runs with the same ones: by default the shipped
 model's (`mate_engine/weights/diffusion`), or those given. Each is `mate eval`'s engine and scoring
 (`evaluation/report.py:evaluate`: on the default geometry path, registered into the truth's frame), beside the
-classical baseline; strength 0, seed 0, the default size.
+classical baseline; strength 0, seed 0, the default size. Each checkpoint's albedo NCC is also given minus
+classical's and minus the first checkpoint's, with a 90% interval from resampling the photos
+(`EvalReport.paired_difference`): where the interval holds 0, the choice of photos could have decided it.
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ def main() -> None:
     engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps)}
     for checkpoint in args.checkpoints.split(","):
         engines[checkpoint] = diffusion_engine(checkpoint, None, None, provider, albedo_settings=(shading, detail))
-    report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
+    result = evaluate(samples, engines, provider, geometry=args.geometry)
+    report = result.to_json()
     report["info"].update({"photos": [args.start, args.start + args.count], "albedo_shading_sigma": shading,
                            "albedo_detail_sigma_px": detail})  # fmt: skip
     if args.json:
@@ -64,6 +67,13 @@ def main() -> None:
               f"{maps['roughness']['stats']:.3f} |")  # fmt: skip
     for material, by_engine in report["per_material_ncc"].items():
         print(f"albedo NCC on {material}: " + ", ".join(f"{n} {v['albedo']:.3f}" for n, v in by_engine.items()))
+    checkpoints = args.checkpoints.split(",")
+    for name in checkpoints:
+        for reference in ["classical", *checkpoints[:1]]:
+            if reference != name:
+                mean, low, high = result.paired_difference(name, reference)
+                print(f"albedo NCC, {name} minus {reference}: {mean:+.3f} (photos resampled: 90% in "
+                      f"{low:+.3f} to {high:+.3f})")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -231,6 +231,21 @@ class EvalReport:
             }
         return out
 
+    def paired_difference(
+        self, engine: str, reference: str, map_name: str = "albedo", measure: str = "ncc", draws: int = 2000
+    ) -> tuple[float, float, float]:
+        """(mean, 5th, 95th percentile) of `engine`'s measure minus `reference`'s over the photos, the interval
+        from resampling the photos with replacement (paired: both engines on the same draw). It says how far a
+        difference between two engines on so few photos could be the photos' choice; not the training run's own
+        spread, which a second checkpoint of the same run shows."""
+        diffs = np.array([r[engine][map_name][measure] - r[reference][map_name][measure] for r in self.samples])
+        if diffs.size == 0:
+            raise ValueError("no samples to compare")
+        rng = np.random.default_rng(0)
+        means = diffs[rng.integers(0, diffs.size, size=(draws, diffs.size))].mean(axis=1)
+        low, high = np.percentile(means, [5, 95])
+        return float(diffs.mean()), float(low), float(high)
+
     def to_json(self) -> dict[str, Any]:
         return {
             "engines": self.engines,

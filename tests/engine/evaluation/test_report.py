@@ -113,3 +113,23 @@ def test_ncc_per_material_is_each_materials_mean() -> None:
     assert "| stone (2) | albedo | **0.650** | 0.600 |" in text
     assert "| marble (1) | normal | 0.100 | **0.300** |" in text  # the reference (constant) is left out
     assert report.to_json()["per_material_ncc"] == per
+
+
+def test_paired_difference_is_the_mean_difference_with_a_photo_bootstrap_interval() -> None:
+    from mate_engine.evaluation.report import EvalReport
+
+    def scores(ncc: float) -> dict[str, dict[str, float]]:
+        return {"albedo": {"ncc": ncc}}
+
+    # b beats a by 0.1 on every photo but one, where it loses by 0.5: the mean gain is small and uncertain
+    gains = [0.1] * 9 + [-0.5]
+    samples = [{"material": "stone", "a": scores(0.5), "b": scores(0.5 + g)} for g in gains]
+    report = EvalReport(engines={"a": {}, "b": {}}, rectification={}, depth={}, samples=samples)
+    mean, low, high = report.paired_difference("b", "a")
+    assert mean == pytest.approx(0.04)
+    assert low < 0.0 < mean < high <= 0.1 + 1e-12  # the one bad photo puts zero inside the interval
+    same = EvalReport(engines={"a": {}, "b": {}}, rectification={}, depth={}, samples=samples[:9])
+    assert same.paired_difference("b", "a") == pytest.approx((0.1, 0.1, 0.1))  # a constant gain: no spread
+    assert report.paired_difference("a", "b")[0] == pytest.approx(-0.04)
+    with pytest.raises(ValueError):
+        EvalReport(engines={}, rectification={}, depth={}).paired_difference("a", "b")
