@@ -125,6 +125,44 @@ class OutputFrame:
         return cls(photo=photo, region=mask[0, 0].cpu().numpy() > 0.5)
 
 
+def photo_detail_albedo(albedo: np.ndarray, frame: OutputFrame, detail_sigma_px: float, tileable: bool) -> np.ndarray:
+    """HxWx3 albedo whose change of the photo (`frame`, in the output's frame) is blurred at `detail_sigma_px` over
+    the region, so the finest detail is the photo's: the predictor's corrections at its latent cells' own scale
+    (4 px) are mostly block noise. Outside the region, the albedo as made."""
+    photo, region = frame.photo, frame.region
+    change = np.where(region[..., None], albedo - photo, 0.0)
+    smooth = np.stack(
+        [masked_blur(change[..., c], region, detail_sigma_px, tileable) for c in range(3)],
+        axis=-1,
+    )
+    out = np.where(region[..., None], np.clip(photo + smooth, 0.0, 1.0), albedo)
+    return out.astype(albedo.dtype)
+
+
+def delit_albedo(albedo: np.ndarray, frame: OutputFrame, shading_sigma: float, tileable: bool) -> np.ndarray:
+    """HxWx3 albedo with the large-scale shading the model left in it divided out (mate_engine.shading), blurred at
+    `shading_sigma` times the edge over the region (`frame`'s; all of it, wrapping around, when tileable)."""
+    mask = None if tileable else frame.region
+    return divide_out_shading(albedo, mask, shading_sigma * albedo.shape[0], wrap=tileable)
+
+
+def finished_albedo(
+    albedo: np.ndarray,
+    frame: OutputFrame,
+    tileable: bool,
+    shading_sigma: float | None,
+    detail_sigma_px: float | None,
+) -> np.ndarray:
+    """The model's HxWx3 albedo post-processed as an extraction ships it: the photo's detail below
+    `detail_sigma_px`, then the de-lighting at `shading_sigma` (docs/TRAINING.md, "Albedo de-lighting" and "Photo
+    detail"); a step whose setting is None is skipped."""
+    if detail_sigma_px is not None:
+        albedo = photo_detail_albedo(albedo, frame, detail_sigma_px, tileable)
+    if shading_sigma is not None:
+        albedo = delit_albedo(albedo, frame, shading_sigma, tileable)
+    return albedo
+
+
 class ExtractionPipeline:
     """Loads a checkpoint once; `run` serves many extractions (not concurrently: one pipeline per worker)."""
 
@@ -264,31 +302,6 @@ class ExtractionPipeline:
         """The rectified photo and its region in the output's frame, at the output's size."""
         return OutputFrame.of(*self.condition_tensors(rectified, options.size, options.tileable))
 
-    def delit_albedo(self, albedo: np.ndarray, frame: OutputFrame, options: ExtractOptions) -> np.ndarray:
-        """HxWx3 albedo with the large-scale shading the model left in it divided out (mate_engine.shading), over
-        the region (`frame`'s; all of it, wrapping around, when tileable); unchanged when the checkpoint sets no
-        sigma."""
-        if self.albedo_shading_sigma is None:
-            return albedo
-        mask = None if options.tileable else frame.region
-        return divide_out_shading(albedo, mask, self.albedo_shading_sigma * albedo.shape[0], wrap=options.tileable)
-
-    def photo_detail_albedo(self, albedo: np.ndarray, frame: OutputFrame, options: ExtractOptions) -> np.ndarray:
-        """HxWx3 albedo whose change of the photo (`frame`, in the output's frame) is blurred at
-        albedo_detail_sigma_px over the region, so the finest detail is the photo's: the predictor's corrections at
-        its latent cells' own scale (4 px) are mostly block noise. Outside the region, and without the setting, the
-        albedo as made."""
-        if self.albedo_detail_sigma_px is None:
-            return albedo
-        photo, region = frame.photo, frame.region
-        change = np.where(region[..., None], albedo - photo, 0.0)
-        smooth = np.stack(
-            [masked_blur(change[..., c], region, self.albedo_detail_sigma_px, options.tileable) for c in range(3)],
-            axis=-1,
-        )
-        out = np.where(region[..., None], np.clip(photo + smooth, 0.0, 1.0), albedo)
-        return out.astype(albedo.dtype)
-
     @torch.no_grad()
     def run(
         self,
@@ -332,7 +345,9 @@ class ExtractionPipeline:
             tensors = self.decode(latents, options)
         with clock.stage("packaging"):
             maps = _to_material_maps(tensors)
-            maps.albedo = self.delit_albedo(self.photo_detail_albedo(maps.albedo, frame, options), frame, options)
+            maps.albedo = finished_albedo(
+                maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
+            )
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,

@@ -5,7 +5,7 @@
         [--detail-sigmas 1,2,4,8,16 --detail-shading-sigma 0.06]
 
 Each held-out photo runs through the pipeline once (strength 0, seed 0, the default options) with both settings
-off; then the pipeline's own `photo_detail_albedo` and `delit_albedo` post-process that one result at each setting:
+off; then the pipeline's own post-processing (`pipeline.finished_albedo`) runs on that one result at each setting:
 `--sigmas` de-lights at each blur (a fraction of the output's edge; `none`: off), with no photo detail; each of
 `--detail-sigmas` keeps the photo's detail below that blur (pixels), then de-lights at `--detail-shading-sigma`.
 Every variant, and the classical and identity baselines, is scored by `mate eval`'s `evaluate` (on the default
@@ -26,7 +26,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import MaterialMaps
 from mate_engine.models.depth_net import load_depth_provider
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo
 
 CachedRun = Callable[[EvalSample, RectifyRequest], tuple[MaterialMaps, OutputFrame]]
 
@@ -49,22 +49,12 @@ def cached_runs(pipeline: ExtractionPipeline, options: ExtractOptions) -> Cached
     return get
 
 
-def post_processed(
-    pipeline: ExtractionPipeline,
-    options: ExtractOptions,
-    run: CachedRun,
-    shading: float | None,
-    detail: float | None,
-) -> Engine:
-    """An engine: the cached result's albedo post-processed by the pipeline at (shading sigma, detail sigma px)."""
+def post_processed(options: ExtractOptions, run: CachedRun, shading: float | None, detail: float | None) -> Engine:
+    """An engine: the cached result's albedo post-processed as the pipeline does at (shading sigma, detail px)."""
 
     def engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
         maps, frame = run(sample, request)
-        pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = shading, detail
-        try:
-            albedo = pipeline.delit_albedo(pipeline.photo_detail_albedo(maps.albedo, frame, options), frame, options)
-        finally:
-            pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = None, None
+        albedo = finished_albedo(maps.albedo, frame, options.tileable, shading, detail)
         return dataclasses.replace(maps, albedo=albedo)
 
     return engine
@@ -93,16 +83,16 @@ def main() -> None:
     for text in args.sigmas.split(","):
         sigma = _sigma(text)
         name = "as made" if sigma is None else f"sigma {sigma:g}"
-        engines[name] = post_processed(pipeline, options, run, sigma, None)
+        engines[name] = post_processed(options, run, sigma, None)
     for text in filter(None, args.detail_sigmas.split(",")):
         detail, shading = float(text), args.detail_shading_sigma
-        engines[f"detail {detail:g} px, sigma {shading}"] = post_processed(pipeline, options, run, shading, detail)
+        engines[f"detail {detail:g} px, sigma {shading}"] = post_processed(options, run, shading, detail)
     engines["classical"] = baseline_engine(classical_maps)
     engines["identity"] = baseline_engine(identity_maps)
     report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
     print(f"{len(samples)} photos from {args.start} of {args.data}, geometry {args.geometry}, "
           f"checkpoint {args.checkpoint}\n")  # fmt: skip
-    materials = list(report.get("per_material_ncc", {}))
+    materials = list(report["per_material_ncc"])
     print("| albedo | NCC | SSIM | " + " | ".join(f"NCC {m}" for m in materials) + " |")
     print("|---" * (3 + len(materials)) + "|")
     for name, maps in report["engines"].items():
