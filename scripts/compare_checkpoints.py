@@ -48,8 +48,9 @@ def main() -> None:
     detail = detail if detail is not None else shipped.get("albedo_detail_sigma_px")
     flush_denormals()
     provider = load_depth_provider("builtin")
+    checkpoints = args.checkpoints.split(",")
     engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps)}
-    for checkpoint in args.checkpoints.split(","):
+    for checkpoint in checkpoints:
         engines[checkpoint] = diffusion_engine(checkpoint, None, None, provider, albedo_settings=(shading, detail))
     result = evaluate(samples, engines, provider, geometry=args.geometry)
     report = result.to_json()
@@ -67,7 +68,6 @@ def main() -> None:
               f"{maps['roughness']['stats']:.3f} |")  # fmt: skip
     for material, by_engine in report["per_material_ncc"].items():
         print(f"albedo NCC on {material}: " + ", ".join(f"{n} {v['albedo']:.3f}" for n, v in by_engine.items()))
-    checkpoints = args.checkpoints.split(",")
     for name in checkpoints:
         for reference in ["classical", *checkpoints[:1]]:
             if reference != name:
