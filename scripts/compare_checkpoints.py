@@ -8,9 +8,11 @@ The ablations in docs/TRAINING.md choose on photos 24 to 47 of data/eval512, whi
 de-lighting blur and photo detail), so every checkpoint here runs with the same ones: by default the shipped
 model's (`mate_engine/weights/diffusion`), or those given. Each is `mate eval`'s engine and scoring
 (`evaluation/report.py:evaluate`: on the default geometry path, registered into the truth's frame), beside the
-classical baseline; strength 0, seed 0, the default size. Each checkpoint's albedo NCC is also given minus
-classical's and minus the first checkpoint's, with a 90% interval from resampling the photos
-(`EvalReport.paired_difference`): where the interval holds 0, the choice of photos could have decided it.
+classical baseline and the flat reference (`constant`: the region's mean colour and a flat normal, whose normal
+angle is the one to beat); strength 0, seed 0, the default size. Per material it gives the albedo, normal and
+height NCC and the normal angle. Each checkpoint's albedo NCC and normal angle are also given minus classical's
+(the angle: minus the flat normal's) and minus the first checkpoint's, with a 90% interval from resampling the
+photos (`EvalReport.paired_difference`): where the interval holds 0, the choice of photos could have decided it.
 """
 
 from __future__ import annotations
@@ -18,9 +20,18 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 from mate_engine.evaluation.baselines import classical_maps
-from mate_engine.evaluation.report import Engine, baseline_engine, diffusion_engine, evaluate, load_eval_samples
+from mate_engine.evaluation.report import (
+    Engine,
+    EvalReport,
+    baseline_engine,
+    constant_engine,
+    diffusion_engine,
+    evaluate,
+    load_eval_samples,
+)
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.runtime import flush_denormals
 
@@ -49,7 +60,7 @@ def main() -> None:
     flush_denormals()
     provider = load_depth_provider("builtin")
     checkpoints = args.checkpoints.split(",")
-    engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps)}
+    engines: dict[str, Engine] = {"classical": baseline_engine(classical_maps), "constant": constant_engine}
     for checkpoint in checkpoints:
         engines[checkpoint] = diffusion_engine(checkpoint, None, None, provider, albedo_settings=(shading, detail))
     result = evaluate(samples, engines, provider, geometry=args.geometry)
@@ -66,14 +77,30 @@ def main() -> None:
         ncc = " / ".join(f"{maps[m]['ncc']:.3f}" for m in MAPS)
         print(f"| {name} | {ncc} | {maps['albedo']['ssim']:.3f} | {maps['normal']['angular_deg']:.2f} | "
               f"{maps['roughness']['stats']:.3f} |")  # fmt: skip
-    for material, by_engine in report["per_material_ncc"].items():
-        print(f"albedo NCC on {material}: " + ", ".join(f"{n} {v['albedo']:.3f}" for n, v in by_engine.items()))
+    print_per_material(report)
     for name in checkpoints:
-        for reference in ["classical", *checkpoints[:1]]:
-            if reference != name:
-                mean, low, high = result.paired_difference(name, reference)
-                print(f"albedo NCC, {name} minus {reference}: {mean:+.3f} (photos resampled: 90% in "
-                      f"{low:+.3f} to {high:+.3f})")  # fmt: skip
+        print_differences(result, name, "albedo", "ncc", ["classical", *checkpoints[:1]])
+        print_differences(result, name, "normal", "angular_deg", ["constant", *checkpoints[:1]])
+
+
+def print_per_material(report: dict[str, Any]) -> None:
+    """One line per material and engine: NCC of albedo, normal, height, and the mean normal angle."""
+    for material, by_engine in report["per_material_ncc"].items():
+        rows = [s for s in report["samples"] if s["material"] == material]
+        for name, ncc in by_engine.items():
+            if name in ("identity", "unrelated"):
+                continue
+            angle = sum(r[name]["normal"]["angular_deg"] for r in rows) / len(rows)
+            print(f"{material} ({len(rows)} photos), {name}: NCC albedo {ncc['albedo']:.3f}, normal "
+                  f"{ncc['normal']:.3f}, height {ncc['height']:.3f}; normal angle {angle:.2f} deg")  # fmt: skip
+
+
+def print_differences(result: EvalReport, name: str, map_name: str, measure: str, references: list[str]) -> None:
+    for reference in references:
+        if reference != name:
+            mean, low, high = result.paired_difference(name, reference, map_name, measure)
+            print(f"{map_name} {measure}, {name} minus {reference}: {mean:+.3f} (photos resampled: 90% in "
+                  f"{low:+.3f} to {high:+.3f})")  # fmt: skip
 
 
 if __name__ == "__main__":
