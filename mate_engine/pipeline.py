@@ -26,7 +26,15 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
-from mate_engine.models.codec import Codec, MapTensors, SDVAECodec, decode_maps, encode_condition, output_square
+from mate_engine.models.codec import (
+    Codec,
+    MapTensors,
+    SDVAECodec,
+    decode_maps,
+    encode_condition,
+    flat_fill_note,
+    output_square,
+)
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
@@ -66,6 +74,7 @@ class ExtractionResult:
     maps: MaterialMaps
     rectified: Rectified
     info: MaterialInfo  # ready for maps.write_material_zip(path, maps, rectified.rgba(), info)
+    notes: list[str] = dataclasses.field(default_factory=list)  # for the user: the rectification's, then the maps'
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -363,6 +372,8 @@ class ExtractionPipeline:
                         "strength": self.strength(options),
                         "albedo_shading_sigma": self.albedo_shading_sigma,
                         "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
+                        "region_share": round(float(frame.region.mean()), 4),  # of the output's frame
+                        "tile_note": flat_fill_note(frame.region, options.tileable),
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,
@@ -375,7 +386,9 @@ class ExtractionPipeline:
                 },
             )
         info.timings_ms = dict(clock.timings_ms)
-        return ExtractionResult(maps=maps, rectified=rectified, info=info)
+        tile_note = info.extra["engine"]["tile_note"]
+        notes = [*rectified.notes, *([tile_note] if tile_note else [])]
+        return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
 
 
 def _load_codec_folder(folder: str | os.PathLike[str]) -> tuple[Codec, str]:

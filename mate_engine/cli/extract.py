@@ -160,7 +160,7 @@ def extract_command(
             options=options,
             image_sha256=image_sha256,
         )
-    maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.rectified.notes
+    maps, rgba, info, notes = result.maps, result.rectified.rgba(), result.info, result.notes
     info.normal_bits, info.normal_strength, info.height_scale = normal_bits, normal_strength, height_scale
     write_material_zip(out_path, maps, rgba, info)
     for note in notes:

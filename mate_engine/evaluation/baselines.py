@@ -184,7 +184,7 @@ def run_classical(
         },
     )
     report("decoding", 1, 1)
-    return ExtractionResult(maps=maps, rectified=rectified, info=info)
+    return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=list(rectified.notes))
 
 
 BASELINES = {"identity": identity_maps, "classical": classical_maps}

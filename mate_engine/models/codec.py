@@ -296,7 +296,8 @@ def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, n
 
 # A tileable output of a region that fills its bounding box's centred square to this share (a quad or a box, once
 # rectified) is that square: letterboxing it would leave a flat band that repeats as a stripe when tiled. An
-# irregular region keeps the letterbox (any square of it holds fill, and cropping would only lose texture).
+# irregular region keeps the letterbox, and a note says so (`flat_fill_note`): the largest square inside it would
+# hold material only, but less of it, and every engine's held-out NCC fell with it (docs/EXTRACT.md, "How it works").
 FILLED_SHARE = 0.97
 
 
@@ -313,6 +314,18 @@ def output_square(image: np.ndarray, mask: np.ndarray, tileable: bool) -> tuple[
         if float(square_mask.mean()) >= FILLED_SHARE:
             return image[cy : cy + side, cx : cx + side].astype(np.float32), square_mask.astype(bool)
     return letterbox_square(image, mask)
+
+
+def flat_fill_note(square_mask: np.ndarray, tileable: bool) -> str | None:
+    """For a tileable output whose frame (`output_square`'s sxs mask) the region does not fill, what share of the
+    tile is the region's and how to get a tile of material only; None when there is nothing to say."""
+    share = float(np.asarray(square_mask, bool).mean())
+    if not tileable or share >= FILLED_SHARE:
+        return None
+    return (
+        f"the region covers {share:.0%} of the tile; the rest is a flat fill that repeats when tiled "
+        "(mark a box or four corners inside the surface for a tile of material only)"
+    )
 
 
 def encode_condition(

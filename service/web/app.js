@@ -499,7 +499,9 @@ function showRectifyNote(material) {
     quad: "rectified by the four corners",
   };
   const reason = rectify.reason ? ` (${rectify.reason})` : "";
-  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.`;
+  // the engine's note when the region does not fill the tile (material.json: engine.tile_note)
+  const tile = material.engine.tile_note ? ` Tile: ${material.engine.tile_note}.` : "";
+  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.${tile}`;
 }
 
 function objectUrl(blob) {

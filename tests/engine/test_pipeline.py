@@ -263,3 +263,23 @@ def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_pa
 
     assert roughness_of_change(b.maps.albedo) < 0.7 * roughness_of_change(a.maps.albedo)
     np.testing.assert_array_equal(a.maps.height, b.maps.height)
+
+
+def test_a_tileable_output_that_the_region_does_not_fill_says_so(pipeline: ExtractionPipeline) -> None:
+    """An irregular region keeps the letterbox, so part of a tileable output is flat fill: the result says how much,
+    in a note and in material.json; a region that fills the tile, or a non-tileable output, gets no such note."""
+    rng = np.random.default_rng(3)
+    disc = np.hypot(*np.mgrid[-20:20, -20:20]) < 18
+    photo = (rng.random((40, 40, 3)) * 255).astype(np.uint8)
+    result = pipeline.run(RectifyRequest(image=photo, mask=disc, mode="none"), ExtractOptions(size=32, steps=1))
+    engine = result.info.extra["engine"]
+    assert 0.75 < engine["region_share"] < 0.9  # a disc fills pi / 4 of its bounding square (0.785), give or take edges
+    assert engine["tile_note"] is not None and engine["tile_note"] in result.notes
+    assert engine["tile_note"].startswith(f"the region covers {engine['region_share']:.0%} of the tile")
+    filled = pipeline.run(request(), ExtractOptions(size=32, steps=1))
+    assert filled.info.extra["engine"]["region_share"] == 1.0 and filled.info.extra["engine"]["tile_note"] is None
+    assert not any("of the tile" in n for n in filled.notes)
+    whole = pipeline.run(
+        RectifyRequest(image=photo, mask=disc, mode="none"), ExtractOptions(size=32, steps=1, tileable=False)
+    )
+    assert whole.info.extra["engine"]["tile_note"] is None

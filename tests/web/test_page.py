@@ -231,6 +231,26 @@ def test_box_and_brush_regions_reach_the_service(
     cancel_and_wait(page)
 
 
+@pytest.mark.slow
+def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    """A diagonal brush stroke fills little of its tile: the page says so beside the rectification, from
+    material.json's engine.tile_note."""
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    page.get_by_label("Brush", exact=True).check()
+    page.mouse.move(box["x"] + box["width"] * 0.2, box["y"] + box["height"] * 0.2)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] * 0.8, box["y"] + box["height"] * 0.8, steps=8)
+    page.mouse.up()
+    set_options(page, size=64, steps=2)
+    page.get_by_role("button", name="Extract").click()
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    expect(page.locator("#rectify-note")).to_contain_text(re.compile(r"Tile: the region covers \d+% of the tile"))
+
+
 def test_an_erased_mask_is_refused_next_to_the_region_tools(
     web: BrowserPage, mate_server: Server, photo_png: Path
 ) -> None:
