@@ -33,6 +33,8 @@ from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.contact_sheet import SheetRow
 from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
 from mate_engine.evaluation.registration import Registration, register
+from mate_engine.evaluation.targets import check_targets
+from mate_engine.evaluation.targets import markdown_lines as target_lines
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyMode, RectifyRequest
@@ -45,6 +47,7 @@ NOT_AVAILABLE = "n/a (no weights)"
 MEASURES = ("ssim", "stats", "spectrum")
 GEOMETRIES = ("default", "exact")
 REFERENCES = ("constant", "unrelated")  # engines that calibrate the measures; never the best "method"
+MODEL_ENGINE = "diffusion"  # the engine the extraction targets (targets.py) are checked for
 Geometry = Literal["default", "exact"]
 
 
@@ -232,13 +235,22 @@ class EvalReport:
         return out
 
     def paired_difference(
-        self, engine: str, reference: str, map_name: str = "albedo", measure: str = "ncc", draws: int = 2000
+        self,
+        engine: str,
+        reference: str | float,
+        map_name: str = "albedo",
+        measure: str = "ncc",
+        draws: int = 2000,
     ) -> tuple[float, float, float]:
         """(mean, 5th, 95th percentile) of `engine`'s measure minus `reference`'s over the photos, the interval
         from resampling the photos with replacement (paired: both engines on the same draw). It says how far a
         difference between two engines on so few photos could be the photos' choice; not the training run's own
-        spread, which a second checkpoint of the same run shows."""
-        diffs = np.array([r[engine][map_name][measure] - r[reference][map_name][measure] for r in self.samples])
+        spread, which a second checkpoint of the same run shows. A number as `reference` is a fixed bound."""
+
+        def against(row: dict[str, Any]) -> float:
+            return float(reference) if not isinstance(reference, str) else float(row[reference][map_name][measure])
+
+        diffs = np.array([r[engine][map_name][measure] - against(r) for r in self.samples])
         if diffs.size == 0:
             raise ValueError("no samples to compare")
         rng = np.random.default_rng(0)
@@ -255,6 +267,7 @@ class EvalReport:
             "lpips": NOT_AVAILABLE,
             "clip": NOT_AVAILABLE,
             "info": self.info,
+            "targets": [t.to_json() for t in check_targets(self, MODEL_ENGINE)],
             "samples": self.samples,
         }
 
@@ -445,6 +458,7 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
             cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
+    lines += target_lines(check_targets(report, MODEL_ENGINE), MODEL_ENGINE)
     lines += _per_material_lines(report)
     if report.rectification:
         lines += [
