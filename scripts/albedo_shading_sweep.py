@@ -2,12 +2,14 @@
 
     .venv/bin/python scripts/albedo_shading_sweep.py --checkpoint runs/pred512/checkpoint --data data/eval512 \\
         --start 24 --count 24 [--geometry exact|default] [--sigmas none,0.125,0.06] \\
-        [--detail-sigmas 1,2,4,8,16 --detail-shading-sigma 0.06]
+        [--detail-sigmas 1,2,4,8,16 --detail-shading-sigma 0.06] [--correction-weights 0,0.5,0.75]
 
 Each held-out photo runs through the pipeline once (strength 0, seed 0, the default options) with both settings
 off; then the pipeline's own post-processing (`pipeline.finished_albedo`) runs on that one result at each setting:
 `--sigmas` de-lights at each blur (a fraction of the output's edge; `none`: off), with no photo detail; each of
-`--detail-sigmas` keeps the photo's detail below that blur (pixels), then de-lights at `--detail-shading-sigma`.
+`--detail-sigmas` keeps the photo's detail below that blur (pixels), then de-lights at `--detail-shading-sigma`;
+each of `--correction-weights` scales the model's change of the photo by that weight (0: the photo itself) after
+the photo detail at 4 px, then de-lights at `--detail-shading-sigma` (does trusting the model less help?).
 Every variant, and the classical and identity baselines, is scored by `mate eval`'s `evaluate` (on the default
 geometry path: registered into the truth's frame). Choose on photos the reported tables do not use
 (docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then ship with `scripts/ship_weights.py
@@ -19,6 +21,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from collections.abc import Callable
+
+import numpy as np
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
@@ -60,6 +64,20 @@ def post_processed(options: ExtractOptions, run: CachedRun, shading: float | Non
     return engine
 
 
+def shrunk(options: ExtractOptions, run: CachedRun, weight: float, shading: float | None) -> Engine:
+    """An engine: the photo plus `weight` times the model's change of it (photo detail at 4 px), then de-lit."""
+
+    def engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
+        maps, frame = run(sample, request)
+        albedo = finished_albedo(maps.albedo, frame, options.tileable, None, 4.0)
+        inside = frame.region[..., None]
+        albedo = np.where(inside, np.clip(frame.photo + weight * (albedo - frame.photo), 0.0, 1.0), albedo)
+        albedo = finished_albedo(albedo.astype(np.float32), frame, options.tileable, shading, None)
+        return dataclasses.replace(maps, albedo=albedo)
+
+    return engine
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", required=True)
@@ -70,6 +88,7 @@ def main() -> None:
     parser.add_argument("--sigmas", default="none,0.125,0.09,0.06,0.04,0.03", help="de-lighting blurs, or none")
     parser.add_argument("--detail-sigmas", default="", help="photo detail blurs (pixels) to try, comma-separated")
     parser.add_argument("--detail-shading-sigma", type=_sigma, default=0.06, help="the de-lighting after them")
+    parser.add_argument("--correction-weights", default="", help="weights of the model's change of the photo")
     args = parser.parse_args()
     samples = load_eval_samples(args.data, limit=args.start + args.count)[args.start :]
     if not samples:
@@ -87,6 +106,11 @@ def main() -> None:
     for text in filter(None, args.detail_sigmas.split(",")):
         detail, shading = float(text), args.detail_shading_sigma
         engines[f"detail {detail:g} px, sigma {shading}"] = post_processed(options, run, shading, detail)
+    for text in filter(None, args.correction_weights.split(",")):
+        weight = float(text)
+        engines[f"weight {weight:g}, detail 4 px, sigma {args.detail_shading_sigma}"] = shrunk(
+            options, run, weight, args.detail_shading_sigma
+        )
     engines["classical"] = baseline_engine(classical_maps)
     engines["identity"] = baseline_engine(identity_maps)
     report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
