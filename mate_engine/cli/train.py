@@ -72,6 +72,11 @@ from mate_engine.cli.common import handles_input_errors
     help="Diffusion: give the predictor a context of the whole photo, a small CNN of this width over the "
     "reference (0: none; default: the preset's, none).",
 )  # fmt: skip
+@click.option(
+    "--normal-relief-std", type=click.FloatRange(min=0, max=1), default=None, metavar="SPREAD",
+    help="Diffusion: leave the normal out of the predictor's structure loss on crops whose true normal X or Y "
+    "spreads less than this ([-1, 1] units; 0: only flat ones; default: the preset's, 0).",
+)  # fmt: skip
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="auto", show_default=True, help="auto, cpu or cuda (torchrun: one GPU a rank).")
 @handles_input_errors
@@ -96,6 +101,7 @@ def train_command(
     foreshorten: float | None,
     residual_warp: str | None,
     predictor_context: int | None,
+    normal_relief_std: float | None,
     seed: int,
     device: str,
 ) -> None:
@@ -121,6 +127,8 @@ def train_command(
         raise InputError("the albedo variation applies to --target diffusion only", "albedo_variation")
     if foreshorten is not None and target != "diffusion":
         raise InputError("foreshortening applies to --target diffusion only", "foreshorten")
+    if normal_relief_std is not None and target != "diffusion":
+        raise InputError("the normal's relief threshold applies to --target diffusion only", "normal_relief_std")
     overrides = {
         "batch_size": batch_size,
         "lr": lr,
@@ -132,6 +140,7 @@ def train_command(
         "foreshorten": foreshorten,
         "residual_warp": None if residual_warp is None else parse_residual_warp(residual_warp),
         "predictor_context": predictor_context,
+        "normal_relief_std": normal_relief_std,
     }
     summary = run_training(
         target,

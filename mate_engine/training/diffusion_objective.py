@@ -178,7 +178,9 @@ class DiffusionObjective(Objective):
         metrics["predictor_l1"] = predictor_loss.item()
         loss = loss + self.preset.predictor_weight * predictor_loss
         if self.preset.structure_weight > 0:
-            structure, ncc = structure_loss(self._codec_images(prediction), self._codec_images(x0))
+            structure, ncc = structure_loss(
+                self._codec_images(prediction), self._codec_images(x0), self.preset.normal_relief_std
+            )
             metrics.update(ncc)
             loss = loss + self.preset.structure_weight * structure
         return loss, metrics

@@ -99,11 +99,15 @@ STRUCTURE_BLUR = 5  # box blur edge (pixels) before correlating: a few pixels of
 FLAT_STD = 1e-3  # a truth channel flatter than this (in [-1, 1] units) has no structure to correlate with
 
 
-def structure_loss(pred: list[torch.Tensor], true: list[torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+def structure_loss(
+    pred: list[torch.Tensor], true: list[torch.Tensor], normal_relief_std: float = 0.0
+) -> tuple[torch.Tensor, dict[str, float]]:
     """1 - the blurred zero-lag correlation of predicted and true maps, per sample and channel, averaged per map and
     then over the maps: the structure measure `mate eval` leads with, made a loss. It does not care about contrast,
     so a hedging flat map scores the worst (1), where under L1 it is a strong minimum for low-contrast maps such as
-    normals. Channels where the truth is flat are left out.
+    normals. Channels where the truth is flat (FLAT_STD) are left out; so are the normal's channels whose truth
+    spreads less than `normal_relief_std` (a near-flat surface's faint relief: asked for its shape, the predictor
+    learns to draw the albedo's pattern as relief; the L1 term alone then asks for faint normals there).
 
     pred, true: the four codec images (Bx3xHxW each, in `MapTensors.as_codec_images` order)."""
     per_map: list[torch.Tensor] = []
@@ -116,7 +120,7 @@ def structure_loss(pred: list[torch.Tensor], true: list[torch.Tensor]) -> tuple[
         y = y - y.mean(dim=(2, 3), keepdim=True)
         sxx, syy = (x * x).mean(dim=(2, 3)), (y * y).mean(dim=(2, 3))
         corr = (x * y).mean(dim=(2, 3)) / torch.sqrt(sxx * syy + 1e-8)  # BxC
-        valid = syy.sqrt() > FLAT_STD
+        valid = syy.sqrt() > (max(FLAT_STD, normal_relief_std) if name == "normal" else FLAT_STD)
         if not bool(valid.any()):
             continue
         ncc = corr[valid].mean()

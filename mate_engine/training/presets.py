@@ -44,6 +44,9 @@ class TrainPreset:
     residual_warp: ResidualWarp = field(default=NO_WARP)  # diffusion: the bounded distortion of each condition
     predictor_weight: float = 1.0  # diffusion with a predictor: weight of its L1 loss beside the noise loss
     structure_weight: float = 0.0  # diffusion with a predictor: weight of its structure loss (losses.structure_loss)
+    # diffusion with a predictor: the structure loss leaves out the normal of crops whose true normal X or Y spreads
+    # (blurred, [-1, 1] units) less than this; 0: only flat ones (losses.FLAT_STD)
+    normal_relief_std: float = 0.0
     augment: MapAugment = field(default=NO_AUGMENT)  # diffusion: flips/turns and colour swaps per sample (augment.py)
     # diffusion with a predictor: "all" trains every part; "predictor" only the predictor (the refining U-Nets are
     # frozen and not run: about a fifth of the step's time), the shipped default path (strength 0) being its output;

@@ -74,6 +74,8 @@ OPTION_ERRORS = [
     (("diffusion", "small"), ("--foreshorten", "0.3"), ("error: --foreshorten: ", "trains on whole frames")),
     (("diffusion",), ("--foreshorten", "0.5", "--resolution", "128"),
      ("reads 53-cell windows for 24-cell crops, more than the 32-cell frame",)),
+    (("codec",), ("--normal-relief-std", "0.02"), ("error: --normal-relief-std: ", "--target diffusion only")),
+    (("diffusion",), ("--normal-relief-std", "-1"), ("'--normal-relief-std': -1.0 is not in the range 0<=x<=1",)),
 ]  # fmt: skip
 
 

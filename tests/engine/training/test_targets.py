@@ -71,6 +71,22 @@ def test_structure_loss_rewards_structure_not_contrast() -> None:
     assert "ncc_normal" not in metrics and float(loss) < 0.01
 
 
+def test_structure_loss_can_leave_out_faint_relief() -> None:
+    """With a relief threshold, a truth normal that spreads less than it no longer asks for its shape (an inverted
+    copy costs nothing there), while one above it still does; the other maps are untouched."""
+    gen = torch.Generator().manual_seed(4)
+    truth = [torch.rand(2, 3, 32, 32, generator=gen) * 2 - 1 for _ in range(4)]
+    faint_relief = [truth[0], 0.05 * truth[1], truth[2], truth[3]]  # blurred spread about 0.006
+    inverted_normal = [truth[0], -truth[1], truth[2], truth[3]]
+    asked, asked_metrics = structure_loss(inverted_normal, faint_relief)
+    assert asked_metrics["ncc_normal"] < -0.95 and float(asked) > 0.4
+    left_out, metrics = structure_loss(inverted_normal, faint_relief, normal_relief_std=0.02)
+    assert "ncc_normal" not in metrics and float(left_out) < 0.01
+    assert metrics["ncc_albedo"] == pytest.approx(asked_metrics["ncc_albedo"])
+    kept, kept_metrics = structure_loss(inverted_normal, truth, normal_relief_std=0.02)  # spread about 0.2
+    assert kept_metrics["ncc_normal"] == pytest.approx(-1.0, abs=1e-3) and float(kept) > 0.4
+
+
 def test_depth_target(planes: TensorBank, tmp_path: Path) -> None:
     preset = get_preset("depth", "tiny", resolution=32, batch_size=4)
     before, after = fixed_batch_loss_drops(DepthObjective(planes, preset), steps=15, lr=2e-3)
