@@ -25,6 +25,7 @@ from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
+from mate_engine.geometry.region import flat_fill_note
 from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
 from mate_engine.models.codec import (
     Codec,
@@ -32,7 +33,6 @@ from mate_engine.models.codec import (
     SDVAECodec,
     decode_maps,
     encode_condition,
-    flat_fill_note,
     output_square,
 )
 from mate_engine.models.depth_net import load_depth_provider
@@ -357,6 +357,8 @@ class ExtractionPipeline:
             maps.albedo = finished_albedo(
                 maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
             )
+            region_share = float(frame.region.mean())  # of the output's frame
+            tile_note = flat_fill_note(region_share, options.tileable)
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,
@@ -372,8 +374,8 @@ class ExtractionPipeline:
                         "strength": self.strength(options),
                         "albedo_shading_sigma": self.albedo_shading_sigma,
                         "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
-                        "region_share": round(float(frame.region.mean()), 4),  # of the output's frame
-                        "tile_note": flat_fill_note(frame.region, options.tileable),
+                        "region_share": round(region_share, 4),
+                        "tile_note": tile_note,
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,
@@ -386,7 +388,6 @@ class ExtractionPipeline:
                 },
             )
         info.timings_ms = dict(clock.timings_ms)
-        tile_note = info.extra["engine"]["tile_note"]
         notes = [*rectified.notes, *([tile_note] if tile_note else [])]
         return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
 

@@ -24,6 +24,7 @@ import numpy as np
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
+from mate_engine.geometry.region import centred_square, flat_fill_note
 from mate_engine.maps import MaterialInfo, MaterialMaps, linear_to_srgb, normal_from_height, srgb_to_linear
 from mate_engine.options import check_options
 from mate_engine.shading import LUMA, blur, masked_blur, shading_field
@@ -60,10 +61,7 @@ def _fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
 def square_crop(image: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """The centred square of the region's bounding box (texture kept undistorted), resized to size x size:
     (size x size x 3 float, size x size bool)."""
-    ys, xs = np.nonzero(mask)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    side = min(y1 - y0, x1 - x0)
-    cy, cx = (y0 + y1 - side) // 2, (x0 + x1 - side) // 2
+    cy, cx, side = centred_square(mask)
     crop, crop_mask = image[cy : cy + side, cx : cx + side], mask[cy : cy + side, cx : cx + side]
     interpolation = cv2.INTER_AREA if side >= size else cv2.INTER_CUBIC
     out = np.clip(cv2.resize(crop, (size, size), interpolation=interpolation), 0.0, 1.0)
@@ -162,6 +160,8 @@ def run_classical(
     report("decoding", 0, 1)  # the stage in which the diffusion engine makes its maps
     start = time.perf_counter()
     maps = classical_maps(rectified.image, rectified.mask, size=options.size, tileable=options.tileable)
+    region_share = _square_share(rectified.mask)
+    tile_note = flat_fill_note(region_share, options.tileable)
     info = MaterialInfo(
         seed=None,
         steps=None,
@@ -174,6 +174,8 @@ def run_classical(
             "engine": {
                 "engine": "classical",
                 "tileable_requested": options.tileable,  # kept from version 1, which ignored it
+                "region_share": round(region_share, 4),
+                "tile_note": tile_note,
                 "rectify": {
                     "method": rectified.method,
                     "d_shift": rectified.d_shift,
@@ -184,7 +186,16 @@ def run_classical(
         },
     )
     report("decoding", 1, 1)
-    return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=list(rectified.notes))
+    notes = [*rectified.notes, *([tile_note] if tile_note else [])]
+    return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
+
+
+def _square_share(mask: np.ndarray) -> float:
+    """The region's share of the square `classical_maps` works on at a size (`square_crop`'s; all of it when empty)."""
+    if not mask.any():
+        return 1.0
+    cy, cx, side = centred_square(mask)
+    return float(mask[cy : cy + side, cx : cx + side].mean())
 
 
 BASELINES = {"identity": identity_maps, "classical": classical_maps}

@@ -144,3 +144,31 @@ def mask_from_box(image: np.ndarray, box: tuple[int, int, int, int], notes: list
             notes.append("box: GrabCut found no distinct foreground; used the rectangle as the mask")
         return rect_mask
     return fg
+
+
+# A tileable output of a region that fills its bounding box's centred square to this share (a quad or a box, once
+# rectified) is that square (models/codec.py:output_square): letterboxing it would leave a flat band that repeats as
+# a stripe when tiled. An irregular region keeps the letterbox, and a note says so (`flat_fill_note`): the largest
+# square inside it would hold material only, but less of it, and every engine's held-out NCC fell with it
+# (docs/EXTRACT.md, "How it works").
+FILLED_SHARE = 0.97
+
+
+def centred_square(mask: np.ndarray) -> tuple[int, int, int]:
+    """(top, left, side) of the centred square of the HxW mask's bounding box (its shorter side a side); the mask
+    must not be empty."""
+    ys, xs = np.nonzero(mask)
+    y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
+    side = min(y1 - y0, x1 - x0)
+    return (y0 + y1 - side) // 2, (x0 + x1 - side) // 2, side
+
+
+def flat_fill_note(share: float, tileable: bool) -> str | None:
+    """For a tileable output whose frame the region fills to `share` (below FILLED_SHARE), what share of the tile is
+    the region's and how to get a tile of material only; None when there is nothing to say."""
+    if not tileable or share >= FILLED_SHARE:
+        return None
+    return (
+        f"the region covers {share:.0%} of the tile; the rest is a flat fill that repeats when tiled "
+        "(mark a box or four corners inside the surface for a tile of material only)"
+    )

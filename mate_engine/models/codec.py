@@ -30,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mate_engine.errors import InputError
+from mate_engine.geometry.region import FILLED_SHARE, centred_square
 from mate_engine.models.config_io import config_from_dict, config_to_dict
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -294,38 +295,16 @@ def letterbox_square(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, n
     return square, square_mask
 
 
-# A tileable output of a region that fills its bounding box's centred square to this share (a quad or a box, once
-# rectified) is that square: letterboxing it would leave a flat band that repeats as a stripe when tiled. An
-# irregular region keeps the letterbox, and a note says so (`flat_fill_note`): the largest square inside it would
-# hold material only, but less of it, and every engine's held-out NCC fell with it (docs/EXTRACT.md, "How it works").
-FILLED_SHARE = 0.97
-
-
 def output_square(image: np.ndarray, mask: np.ndarray, tileable: bool) -> tuple[np.ndarray, np.ndarray]:
     """The output's frame of a rectified hxwx3 image and hxw mask, as an sxsx3 image and sxs mask: the letterboxed
     square (`letterbox_square`), or, for a tileable output of a region that fills the centred square of its bounding
     box (FILLED_SHARE), that square cut out (the same frame `square_crop` gives the classical engine)."""
     if tileable and mask.any():
-        ys, xs = np.nonzero(mask)
-        y0, y1, x0, x1 = int(ys.min()), int(ys.max()) + 1, int(xs.min()), int(xs.max()) + 1
-        side = min(y1 - y0, x1 - x0)
-        cy, cx = (y0 + y1 - side) // 2, (x0 + x1 - side) // 2
+        cy, cx, side = centred_square(mask)
         square_mask = mask[cy : cy + side, cx : cx + side]
         if float(square_mask.mean()) >= FILLED_SHARE:
             return image[cy : cy + side, cx : cx + side].astype(np.float32), square_mask.astype(bool)
     return letterbox_square(image, mask)
-
-
-def flat_fill_note(square_mask: np.ndarray, tileable: bool) -> str | None:
-    """For a tileable output whose frame (`output_square`'s sxs mask) the region does not fill, what share of the
-    tile is the region's and how to get a tile of material only; None when there is nothing to say."""
-    share = float(np.asarray(square_mask, bool).mean())
-    if not tileable or share >= FILLED_SHARE:
-        return None
-    return (
-        f"the region covers {share:.0%} of the tile; the rest is a flat fill that repeats when tiled "
-        "(mark a box or four corners inside the surface for a tile of material only)"
-    )
 
 
 def encode_condition(

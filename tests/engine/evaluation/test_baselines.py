@@ -103,3 +103,21 @@ def test_make_seamless_wraps_without_a_step() -> None:
     for axis in (0, 1):
         seam, rows = seam_and_rows(out, axis)
         assert seam <= 1.5 * np.median(rows)
+
+
+def test_the_classical_engine_notes_a_tile_its_region_does_not_fill() -> None:
+    """The classical engine works on the centred square of the region's bounding box: an irregular region leaves
+    flat fill in a tileable tile, and the result says so as the diffusion engine's does; a full region does not."""
+    from mate_engine.evaluation.baselines import run_classical
+    from mate_engine.geometry.inputs import RectifyRequest
+    from mate_engine.pipeline import ExtractOptions
+
+    rng = np.random.default_rng(5)
+    photo = (rng.random((40, 40, 3)) * 255).astype(np.uint8)
+    disc = np.hypot(*np.mgrid[-20:20, -20:20]) < 18
+    result = run_classical(RectifyRequest(image=photo, mask=disc, mode="none"), ExtractOptions(size=32))
+    engine = result.info.extra["engine"]
+    assert 0.75 < engine["region_share"] < 0.9 and engine["tile_note"] in result.notes
+    full = run_classical(RectifyRequest(image=photo, mask=np.ones_like(disc), mode="none"), ExtractOptions(size=32))
+    assert full.info.extra["engine"]["region_share"] == 1.0 and full.info.extra["engine"]["tile_note"] is None
+    assert not any("of the tile" in n for n in full.notes)
