@@ -15,10 +15,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from mate_engine.evaluation.metrics import MEASURE_NAMES
 from mate_engine.evaluation.report import EvalReport
 from mate_engine.maps import MAP_NAMES
-
-MEASURES = ("ncc", "ssim", "stats", "spectrum", "angular_deg")
 
 
 def paired(first: dict[str, Any], second: dict[str, Any], engine: str) -> EvalReport:
@@ -44,7 +43,7 @@ def main() -> None:
     print(f"{len(report.samples)} photos; {args.engine} in {args.second} minus in {args.first}\n")
     print("| map | measure | first | second | difference (90% interval) |\n|---|---|---|---|---|")
     for name in MAP_NAMES:
-        for measure in MEASURES:
+        for measure in MEASURE_NAMES:
             if measure not in report.samples[0]["first"][name]:
                 continue
             means = [

@@ -35,6 +35,10 @@ SPECTRUM_FLOOR = 1e-8
 NCC_SIGMA = 2.0  # pixels: the blur forgives sub-pixel and one-pixel misregistration, not misplaced structure
 NORMAL_NCC_CHANNELS = (0, 1)  # X and Y of the normal
 NCC_FLAT = 1e-5  # a channel whose spread is below this (about 1/400 of an 8-bit level) counts as flat
+# Every measure `compare_maps` gives, in report order, with its name; the first two are better higher, the rest lower.
+MEASURE_NAMES = {"ncc": "NCC", "ssim": "SSIM", "stats": "stats distance", "spectrum": "spectrum distance",
+                 "angular_deg": "angular error (deg)"}  # fmt: skip
+HIGHER_IS_BETTER = ("ncc", "ssim")
 
 
 def map_channels(maps: MaterialMaps, name: str) -> np.ndarray:

@@ -24,6 +24,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,9 +32,16 @@ import numpy as np
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.contact_sheet import SheetRow
-from mate_engine.evaluation.metrics import compare_maps, spectrum_distance, ssim, stats_distance
+from mate_engine.evaluation.metrics import (
+    HIGHER_IS_BETTER,
+    MEASURE_NAMES,
+    compare_maps,
+    spectrum_distance,
+    ssim,
+    stats_distance,
+)
 from mate_engine.evaluation.registration import Registration, register
-from mate_engine.evaluation.targets import check_targets
+from mate_engine.evaluation.targets import TargetCheck, check_targets
 from mate_engine.evaluation.targets import markdown_lines as target_lines
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider
@@ -234,6 +242,11 @@ class EvalReport:
             }
         return out
 
+    @cached_property
+    def target_checks(self) -> list[TargetCheck]:
+        """The extraction targets' verdicts for MODEL_ENGINE (targets.py), checked once for the Markdown and JSON."""
+        return check_targets(self, MODEL_ENGINE)
+
     def paired_difference(
         self,
         engine: str,
@@ -267,7 +280,7 @@ class EvalReport:
             "lpips": NOT_AVAILABLE,
             "clip": NOT_AVAILABLE,
             "info": self.info,
-            "targets": [t.to_json() for t in check_targets(self, MODEL_ENGINE)],
+            "targets": [t.to_json() for t in self.target_checks],
             "samples": self.samples,
         }
 
@@ -441,24 +454,19 @@ def markdown(report: EvalReport, title: str = "Evaluation") -> str:
                 "",
             ]
     lines += ["| map | measure | " + " | ".join(engines) + " |", "|---|---|" + "---|" * len(engines)]
-    labels = {
-        "ncc": "NCC ↑",
-        "ssim": "SSIM ↑",
-        "stats": "stats distance ↓",
-        "spectrum": "spectrum distance ↓",
-        "angular_deg": "angular error (deg) ↓",
-    }
     for name in MAP_NAMES:
-        for measure, label in labels.items():
+        for measure, measure_name in MEASURE_NAMES.items():
             if measure not in report.engines[engines[0]][name]:
                 continue
+            higher = measure in HIGHER_IS_BETTER
+            label = f"{measure_name} {'↑' if higher else '↓'}"
             values = {e: report.engines[e][name][measure] for e in engines}
             methods = {e: v for e, v in values.items() if e not in REFERENCES}
-            best = _best(methods, measure in ("ssim", "ncc"))
+            best = _best(methods, higher)
             cells = [f"**{values[e]:.3f}**" if e == best and len(engines) > 1 else f"{values[e]:.3f}" for e in engines]
             lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     lines += ["", f"LPIPS: {NOT_AVAILABLE}. CLIP: {NOT_AVAILABLE}.", ""]
-    lines += target_lines(check_targets(report, MODEL_ENGINE), MODEL_ENGINE)
+    lines += target_lines(report.target_checks, MODEL_ENGINE)
     lines += _per_material_lines(report)
     if report.rectification:
         lines += [

@@ -17,13 +17,13 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
+from mate_engine.evaluation.metrics import MEASURE_NAMES
+from mate_engine.maps import MAP_NAMES
+
 if TYPE_CHECKING:
     from mate_engine.evaluation.report import EvalReport
 
 Verdict = Literal["met", "met on these photos", "not met"]
-
-LABELS = {"ncc": "NCC", "ssim": "SSIM", "stats": "stats distance", "spectrum": "spectrum distance",
-          "angular_deg": "angular error (deg)"}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class Condition:
     def describe(self) -> str:
         sign = (">" if self.strict else "≥") if self.higher else ("<" if self.strict else "≤")
         against = self.against if isinstance(self.against, str) else f"{self.against:g}"
-        return f"{self.map_name} {LABELS.get(self.measure, self.measure)} {sign} {against}"
+        return f"{self.map_name} {MEASURE_NAMES.get(self.measure, self.measure)} {sign} {against}"
 
     def holds(self, difference: float) -> bool:
         """Whether an engine-minus-reference `difference` satisfies the condition."""
@@ -55,8 +55,7 @@ class Target:
 
 
 def _below_constant(measure: str) -> tuple[Condition, ...]:
-    maps = ("albedo", "normal", "roughness", "height")
-    return tuple(Condition(m, measure, "constant", higher=False) for m in maps)
+    return tuple(Condition(m, measure, "constant", higher=False) for m in MAP_NAMES)
 
 
 EXTRACTION_TARGETS: tuple[Target, ...] = (

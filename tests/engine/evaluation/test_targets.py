@@ -10,7 +10,6 @@ from mate_engine.evaluation.report import EvalReport, markdown
 from mate_engine.evaluation.targets import EXTRACTION_TARGETS, Condition, Target, check_targets
 
 MAPS = ("albedo", "normal", "roughness", "height")
-MEASURES = ("ncc", "ssim", "stats", "spectrum")
 
 
 def scores(ncc: float, distance: float, angle: float) -> dict[str, dict[str, float]]:
