@@ -9,7 +9,8 @@ off; then the pipeline's own post-processing (`pipeline.finished_albedo`) runs o
 `--sigmas` de-lights at each blur (a fraction of the output's edge; `none`: off), with no photo detail; each of
 `--detail-sigmas` keeps the photo's detail below that blur (pixels), then de-lights at `--detail-shading-sigma`;
 each of `--correction-weights` scales the model's change of the photo by that weight (0: the photo itself) after
-the photo detail at 4 px, then de-lights at `--detail-shading-sigma` (does trusting the model less help?).
+the photo detail at `--correction-detail-px` (default: the checkpoint's own), then de-lights at
+`--detail-shading-sigma` (does trusting the model less help?).
 Every variant, and the classical and identity baselines, is scored by `mate eval`'s `evaluate` (on the default
 geometry path: registered into the truth's frame). Choose on photos the reported tables do not use
 (docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then ship with `scripts/ship_weights.py
@@ -64,12 +65,13 @@ def post_processed(options: ExtractOptions, run: CachedRun, shading: float | Non
     return engine
 
 
-def shrunk(options: ExtractOptions, run: CachedRun, weight: float, shading: float | None) -> Engine:
-    """An engine: the photo plus `weight` times the model's change of it (photo detail at 4 px), then de-lit."""
+def shrunk(options: ExtractOptions, run: CachedRun, weight: float, detail: float, shading: float | None) -> Engine:
+    """An engine: the photo plus `weight` times the model's change of it (photo detail at `detail` px), then
+    de-lit at `shading`."""
 
     def engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
         maps, frame = run(sample, request)
-        albedo = finished_albedo(maps.albedo, frame, options.tileable, None, 4.0)
+        albedo = finished_albedo(maps.albedo, frame, options.tileable, None, detail)
         inside = frame.region[..., None]
         albedo = np.where(inside, np.clip(frame.photo + weight * (albedo - frame.photo), 0.0, 1.0), albedo)
         albedo = finished_albedo(albedo.astype(np.float32), frame, options.tileable, shading, None)
@@ -89,12 +91,16 @@ def main() -> None:
     parser.add_argument("--detail-sigmas", default="", help="photo detail blurs (pixels) to try, comma-separated")
     parser.add_argument("--detail-shading-sigma", type=_sigma, default=0.06, help="the de-lighting after them")
     parser.add_argument("--correction-weights", default="", help="weights of the model's change of the photo")
+    parser.add_argument("--correction-detail-px", type=float, default=None, help="their photo detail blur")
     args = parser.parse_args()
     samples = load_eval_samples(args.data, limit=args.start + args.count)[args.start :]
     if not samples:
         parser.error(f"no held-out samples from {args.start} in {args.data}")
     provider = load_depth_provider("builtin")
     pipeline = ExtractionPipeline.load(args.checkpoint, depth_provider=provider)
+    correction_detail = args.correction_detail_px or pipeline.albedo_detail_sigma_px
+    if args.correction_weights and correction_detail is None:
+        parser.error("--correction-weights: the checkpoint keeps no photo detail; give --correction-detail-px")
     pipeline.albedo_shading_sigma, pipeline.albedo_detail_sigma_px = None, None
     options = ExtractOptions(seed=0)
     run = cached_runs(pipeline, options)
@@ -107,10 +113,10 @@ def main() -> None:
         detail, shading = float(text), args.detail_shading_sigma
         engines[f"detail {detail:g} px, sigma {shading}"] = post_processed(options, run, shading, detail)
     for text in filter(None, args.correction_weights.split(",")):
-        weight = float(text)
-        engines[f"weight {weight:g}, detail 4 px, sigma {args.detail_shading_sigma}"] = shrunk(
-            options, run, weight, args.detail_shading_sigma
-        )
+        weight, shading = float(text), args.detail_shading_sigma
+        assert correction_detail is not None
+        name = f"weight {weight:g}, detail {correction_detail:g} px, sigma {shading}"
+        engines[name] = shrunk(options, run, weight, correction_detail, shading)
     engines["classical"] = baseline_engine(classical_maps)
     engines["identity"] = baseline_engine(identity_maps)
     report = evaluate(samples, engines, provider, geometry=args.geometry).to_json()
