@@ -172,6 +172,31 @@ def finished_albedo(
     return albedo
 
 
+def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
+    """The HxW maps with every pixel outside the HxW bool `region` (`OutputFrame.region`: the letterbox's band)
+    set to the region's mean albedo, roughness, height (and metalness) and a flat normal. The model's own fill
+    there is a grey of no material's colour, a border the tile repeats; the region's mean is the flat fill the
+    tile note promises (docs/EXTRACT.md, "How it works"). A region that fills the frame leaves the maps as they are."""
+    if region.all() or not region.any():
+        return maps
+    outside = ~region
+
+    def filled(x: np.ndarray) -> np.ndarray:
+        out = x.copy()
+        out[outside] = x[region].mean(axis=0)
+        return out
+
+    normal = maps.normal.copy()
+    normal[outside] = (0.0, 0.0, 1.0)
+    return MaterialMaps(
+        albedo=filled(maps.albedo),
+        normal=normal,
+        roughness=filled(maps.roughness),
+        height=filled(maps.height),
+        metalness=None if maps.metalness is None else filled(maps.metalness),
+    )
+
+
 class ExtractionPipeline:
     """Loads a checkpoint once; `run` serves many extractions (not concurrently: one pipeline per worker)."""
 
@@ -357,6 +382,7 @@ class ExtractionPipeline:
             maps.albedo = finished_albedo(
                 maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
             )
+            maps = region_mean_fill(maps, frame.region)
             region_share = float(frame.region.mean())  # of the output's frame
             tile_note = flat_fill_note(region_share, options.tileable)
             info = MaterialInfo(

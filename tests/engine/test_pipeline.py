@@ -14,9 +14,9 @@ import torch
 from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.maps import read_material_zip, write_material_zip
+from mate_engine.maps import MaterialMaps, read_material_zip, write_material_zip
 from mate_engine.models.codec import encode_condition, output_square
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, region_mean_fill, resolve_device
 from tests.engine.models.test_codec import tiny_vae_folder
 
 STAGES = ["rectifying", "encoding", "sampling", "decoding", "packaging"]
@@ -210,9 +210,10 @@ def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path
         a, b = plain.run(request(), options), delit.run(request(), options)
         assert b.info.extra["engine"]["albedo_shading_sigma"] == 0.25
         assert a.info.extra["engine"]["albedo_shading_sigma"] is None
-        mask = None if tileable else delit.output_frame(b.rectified, options).region
-        expected = divide_out_shading(a.maps.albedo, mask, 0.25 * 32, wrap=tileable)
-        np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
+        region = delit.output_frame(b.rectified, options).region
+        assert region.all() == tileable  # letterboxed when not tileable: the band is the region's mean (below)
+        expected = divide_out_shading(a.maps.albedo, None if tileable else region, 0.25 * 32, wrap=tileable)
+        np.testing.assert_allclose(b.maps.albedo[region], expected[region], atol=1e-5)
         assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
         np.testing.assert_array_equal(a.maps.height, b.maps.height)
 
@@ -238,7 +239,7 @@ def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: Ex
 
 def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_path: Path) -> None:
     """inference.albedo_detail_sigma_px: the albedo's change of the photo (in the output's frame) is blurred over
-    the region, so the finest detail is the photo's; outside the region the albedo is as made."""
+    the region, so the finest detail is the photo's (outside the region is the flat fill)."""
     from mate_engine.shading import masked_blur
 
     folder = with_inference_setting(checkpoint, tmp_path / "detail", "albedo_detail_sigma_px", 2.0)
@@ -253,8 +254,8 @@ def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_pa
     assert region.any() and not region.all()
     change = np.where(region[..., None], a.maps.albedo - photo, 0.0)
     smooth = np.stack([masked_blur(change[..., c], region, 2.0) for c in range(3)], axis=-1)
-    expected = np.where(region[..., None], np.clip(photo + smooth, 0, 1), a.maps.albedo)
-    np.testing.assert_allclose(b.maps.albedo, expected, atol=1e-5)
+    expected = np.clip(photo + smooth, 0, 1)
+    np.testing.assert_allclose(b.maps.albedo[region], expected[region], atol=1e-5)
 
     # the finest detail is the photo's: the albedo's residual from the photo is smoother than the plain one's
     def roughness_of_change(albedo: np.ndarray) -> float:
@@ -283,3 +284,42 @@ def test_a_tileable_output_that_the_region_does_not_fill_says_so(pipeline: Extra
         RectifyRequest(image=photo, mask=disc, mode="none"), ExtractOptions(size=32, steps=1, tileable=False)
     )
     assert whole.info.extra["engine"]["tile_note"] is None
+
+
+def test_the_flat_fill_outside_the_region_is_the_regions_mean() -> None:
+    """Outside the region every map is the region's mean (a flat normal); inside nothing changes; a region that
+    fills the frame leaves the maps as they are."""
+    rng = np.random.default_rng(5)
+    maps = MaterialMaps(
+        albedo=rng.random((16, 16, 3)),
+        normal=np.dstack([rng.normal(0, 0.2, (16, 16, 2)), np.ones((16, 16))]) / 1.05,
+        roughness=rng.random((16, 16)),
+        height=rng.random((16, 16)),
+        metalness=rng.random((16, 16)),
+    )
+    region = np.zeros((16, 16), bool)
+    region[2:10, 3:14] = True
+    out = region_mean_fill(maps, region)
+    for name in ("albedo", "roughness", "height", "metalness"):
+        before, after = getattr(maps, name), getattr(out, name)
+        np.testing.assert_array_equal(after[region], before[region])
+        mean = np.broadcast_to(before[region].mean(0), after[~region].shape)
+        np.testing.assert_allclose(after[~region], mean, atol=1e-6)
+    np.testing.assert_array_equal(out.normal[~region], np.broadcast_to((0.0, 0.0, 1.0), out.normal[~region].shape))
+    np.testing.assert_array_equal(out.normal[region], maps.normal[region])
+    assert region_mean_fill(maps, np.ones((16, 16), bool)) is maps
+
+
+def test_an_extraction_fills_outside_an_irregular_region_with_its_mean(pipeline: ExtractionPipeline) -> None:
+    """The letterbox band around an irregular region comes out flat, in the region's own mean colour."""
+    rng = np.random.default_rng(3)
+    disc = np.hypot(*np.mgrid[-20:20, -20:20]) < 18
+    photo = (rng.random((40, 40, 3)) * 255).astype(np.uint8)
+    options = ExtractOptions(size=32, steps=1)
+    result = pipeline.run(RectifyRequest(image=photo, mask=disc, mode="none"), options)
+    region = pipeline.output_frame(result.rectified, options).region
+    assert 0 < region.mean() < 1
+    albedo = result.maps.albedo
+    mean = np.broadcast_to(albedo[region].mean(0), albedo[~region].shape)
+    np.testing.assert_allclose(albedo[~region], mean, atol=1e-6)
+    assert float(np.ptp(albedo[region], axis=0).max()) > 0.01  # the region itself is not flattened
