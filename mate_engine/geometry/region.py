@@ -169,6 +169,6 @@ def flat_fill_note(share: float, tileable: bool) -> str | None:
     if not tileable or share >= FILLED_SHARE:
         return None
     return (
-        f"the region covers {share:.0%} of the tile; the rest is a flat fill that repeats when tiled "
-        "(mark a box or four corners inside the surface for a tile of material only)"
+        f"the region covers {share:.0%} of the tile; the rest is a flat fill of the region's mean that repeats when "
+        "tiled (mark a box or four corners inside the surface for a tile of material only)"
     )
