@@ -109,6 +109,14 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, c * 12.92, 1.055 * np.power(c, 1 / 2.4) - 0.055).astype(np.float32)
 
 
+def fill_outside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """HxW or HxWxC `x` with every pixel outside the HxW bool mask set to the mean inside it (a flat fill that adds
+    no texture of its own); a copy. The mask must not be empty."""
+    out = np.array(x, copy=True)
+    out[~mask] = x[mask].mean(axis=0)
+    return out
+
+
 def normalize_normals(n: np.ndarray) -> np.ndarray:
     """Unit-length normals (HxWx3); a zero vector becomes straight up."""
     n = np.asarray(n, np.float32)

@@ -26,7 +26,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
-from mate_engine.maps import MaterialInfo, MaterialMaps, normalize_normals
+from mate_engine.maps import MaterialInfo, MaterialMaps, fill_outside, normalize_normals
 from mate_engine.models.codec import (
     Codec,
     MapTensors,
@@ -179,21 +179,14 @@ def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     tile note promises (docs/EXTRACT.md, "How it works"). A region that fills the frame leaves the maps as they are."""
     if region.all() or not region.any():
         return maps
-    outside = ~region
-
-    def filled(x: np.ndarray) -> np.ndarray:
-        out = x.copy()
-        out[outside] = x[region].mean(axis=0)
-        return out
-
     normal = maps.normal.copy()
-    normal[outside] = (0.0, 0.0, 1.0)
+    normal[~region] = (0.0, 0.0, 1.0)
     return MaterialMaps(
-        albedo=filled(maps.albedo),
+        albedo=fill_outside(maps.albedo, region),
         normal=normal,
-        roughness=filled(maps.roughness),
-        height=filled(maps.height),
-        metalness=None if maps.metalness is None else filled(maps.metalness),
+        roughness=fill_outside(maps.roughness, region),
+        height=fill_outside(maps.height, region),
+        metalness=None if maps.metalness is None else fill_outside(maps.metalness, region),
     )
 
 

@@ -25,7 +25,14 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.geometry.region import centred_square, flat_fill_note
-from mate_engine.maps import MaterialInfo, MaterialMaps, linear_to_srgb, normal_from_height, srgb_to_linear
+from mate_engine.maps import (
+    MaterialInfo,
+    MaterialMaps,
+    fill_outside,
+    linear_to_srgb,
+    normal_from_height,
+    srgb_to_linear,
+)
 from mate_engine.options import check_options
 from mate_engine.shading import LUMA, blur, masked_blur, shading_field
 
@@ -49,13 +56,6 @@ def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np
     if not m.any():
         m = np.ones_like(m)
     return np.clip(image.astype(np.float32), 0.0, 1.0), m
-
-
-def _fill_outside(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """HxWxC: pixels outside the mask take the mean inside it (so they add no false texture)."""
-    out = image.copy()
-    out[~mask] = image[mask].mean(axis=0)
-    return out
 
 
 def square_crop(image: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -94,7 +94,7 @@ def identity_maps(image: np.ndarray, mask: np.ndarray | None = None) -> Material
     image, mask = _checked(image, mask)
     h, w = mask.shape
     flat = MaterialMaps.flat(h, w)
-    flat.albedo = _fill_outside(image, mask)
+    flat.albedo = fill_outside(image, mask)
     flat.roughness[:] = IDENTITY_ROUGHNESS
     return flat
 
@@ -108,7 +108,7 @@ def classical_maps(
     tileable: seamless maps (the photo made seamless first, every filter wrapping around); the mask then covers all,
     since the blend spreads the region over the whole square."""
     image, mask = _checked(image, mask)
-    image = _fill_outside(image, mask)
+    image = fill_outside(image, mask)
     if size is not None:
         image, mask = square_crop(image, mask, size)
     if tileable:
