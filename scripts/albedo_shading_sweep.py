@@ -11,7 +11,9 @@ off; then the pipeline's own post-processing (`pipeline.finished_albedo`) runs o
 each of `--correction-weights` scales the model's change of the photo by that weight (0: the photo itself) after
 the photo detail at `--correction-detail-px` (default: the checkpoint's own), then de-lights at
 `--detail-shading-sigma` (does trusting the model less help?).
-Every variant, and the classical and identity baselines, is scored by `mate eval`'s `evaluate` (on the default
+Each variant then gets the band outside an irregular region filled with the region's mean, as the pipeline
+does after its post-processing (`pipeline.region_mean_fill`). Every variant, and the classical and identity
+baselines, is scored by `mate eval`'s `evaluate` (on the default
 geometry path: registered into the truth's frame). Choose on photos the reported tables do not use
 (docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then ship with `scripts/ship_weights.py
 --albedo-shading-sigma` and `--albedo-detail-sigma-px`.
@@ -31,7 +33,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import MaterialMaps
 from mate_engine.models.depth_net import load_depth_provider
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo, region_mean_fill
 
 CachedRun = Callable[[EvalSample, RectifyRequest], tuple[MaterialMaps, OutputFrame]]
 
@@ -60,7 +62,7 @@ def post_processed(options: ExtractOptions, run: CachedRun, shading: float | Non
     def engine(sample: EvalSample, request: RectifyRequest, rect: Rectified) -> MaterialMaps:
         maps, frame = run(sample, request)
         albedo = finished_albedo(maps.albedo, frame, options.tileable, shading, detail)
-        return dataclasses.replace(maps, albedo=albedo)
+        return region_mean_fill(dataclasses.replace(maps, albedo=albedo), frame.region)
 
     return engine
 
@@ -75,7 +77,7 @@ def shrunk(options: ExtractOptions, run: CachedRun, weight: float, detail: float
         inside = frame.region[..., None]
         albedo = np.where(inside, np.clip(frame.photo + weight * (albedo - frame.photo), 0.0, 1.0), albedo)
         albedo = finished_albedo(albedo.astype(np.float32), frame, options.tileable, shading, None)
-        return dataclasses.replace(maps, albedo=albedo)
+        return region_mean_fill(dataclasses.replace(maps, albedo=albedo), frame.region)
 
     return engine
 
