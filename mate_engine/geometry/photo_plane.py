@@ -17,7 +17,8 @@ Five cues, each judged on its own evidence:
 - Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
   moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
   alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
-  widening its bootstrap, so this cue counts only when the elements are alike (BLOB_ALIKE).
+  widening its bootstrap, so this cue counts only when the elements are alike (BLOB_ALIKE); where even the coarse
+  scan's best plane leaves them far from alike (BLOB_SCAN_UNALIKE) the fit is not refined.
 - One family and its courses, for steep bricks: the head joints that would give the second vanishing point are a
   few pixels long, but the courses' point stays within about 1 degree. The normals through it are a 1-D family; the
   member is fixed by the courses' even spacing on the plane. The region's grey levels are averaged along the lines
@@ -105,6 +106,9 @@ BLOB_BOOTSTRAP = 8
 BLOB_AZIMUTHS = 24  # directions of the coarse scan (tilts every 5 degrees)
 BLOB_STARTS = 4  # refined starts from the coarse scan
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
+# the coarse scan's best spread above which the elements are declined unrefined: on the benchmark's alike cases
+# (refined below BLOB_ALIKE) the scan's best was at most 0.11, on its chips, bricks, planks and weaves 0.44 and up
+BLOB_SCAN_UNALIKE = 0.5
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
 SHARPEN_ABOVE_DEG = 1.0  # a trusted edges or blobs estimate less certain than this asks the rhythm and the courses
@@ -823,31 +827,70 @@ def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
     return Blobs(u=u, v=v, cov=np.concatenate([p[2] for p in parts]) / scale**2)
 
 
-def plane_jacobians(normal: np.ndarray, intrinsics: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Nx2x2: d(plane a, b) / d(u, v) at the pixels (u, v), for the plane n . P = 1 along `plane_axes`."""
-    axes = np.stack(plane_axes(normal))  # 2x3
-    r = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=1)
-    w = r @ normal  # N
-    num = r @ axes.T  # Nx2: the plane coordinates times w
+def _rays(intrinsics: Intrinsics, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Nx3: the camera rays (x, y, 1) through the pixels (u, v)."""
+    return np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], axis=1)
+
+
+def _cross_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Kx3: the row-wise a x b (np.cross costs tens of microseconds of set-up a call; the fits call this
+    thousands of times)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
+
+
+def _plane_axes_many(normals: np.ndarray) -> np.ndarray:
+    """Kx2x3: `plane_axes` of each of the K unit normals (Kx3) at once."""
+    x_axis = np.array([1.0, 0.0, 0.0]) - normals[:, :1] * normals
+    x_len = np.sqrt((x_axis**2).sum(axis=1, keepdims=True))
+    edge_on = x_len < 0.1  # seen edge-on along X: from the camera's Y instead
+    if edge_on.any():
+        y_axis = np.array([0.0, 1.0, 0.0]) - normals[:, 1:2] * normals
+        y_axis /= np.sqrt((y_axis**2).sum(axis=1, keepdims=True))
+        x_axis = np.where(edge_on, _cross_many(y_axis, normals), x_axis)
+        x_len = np.sqrt((x_axis**2).sum(axis=1, keepdims=True))
+    x_axis = x_axis / x_len
+    return np.stack([x_axis, _cross_many(normals, x_axis)], axis=1)
+
+
+def plane_depths(normals: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """KxN: n . r for each of K normals (Kx3) and N rays (Nx3): the inverse depth of the plane n . P = 1 along
+    each ray, up to scale (at most 0: the plane is behind the camera there)."""
+    return normals @ rays.T
+
+
+def plane_jacobians(normals: np.ndarray, intrinsics: Intrinsics, rays: np.ndarray) -> np.ndarray:
+    """KxNx2x2: d(plane a, b) / d(u, v) at the pixels of `rays` (Nx3, `_rays`), for each plane n . P = 1 (normals
+    Kx3) along `plane_axes`. Every plane must be in front of every ray (`plane_depths` > 0)."""
+    axes = _plane_axes_many(normals)  # Kx2x3
+    w = plane_depths(normals, rays)  # KxN
+    num = np.einsum("kij,nj->kni", axes, rays)  # KxNx2: the plane coordinates times w
     focal = np.array([intrinsics.fx, intrinsics.fy])
     # d(num / w) / d(u, v), with d r / d(u, v) = e_x / fx, e_y / fy
-    jac = axes[None, :, :2] / focal * w[:, None, None] - num[:, :, None] * (normal[:2] / focal)[None, None, :]
-    return jac / (w**2)[:, None, None]
+    jac = (axes[:, None, :, :2] / focal) * w[:, :, None, None] - num[..., None] * (normals[:, None, None, :2] / focal)
+    return jac / (w**2)[..., None, None]
 
 
 def congruence2(g: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Nx3 (a, b, d) of the symmetric G C G^T for Nx2x2 G and symmetric C, written out (einsum is slow here)."""
-    g11, g12, g21, g22 = g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], g[:, 1, 1]
-    c11, c12, c22 = c[:, 0, 0], c[:, 0, 1], c[:, 1, 1]
+    """...x3 (a, b, d) of the symmetric G C G^T for ...x2x2 G and symmetric C (broadcast), written out (einsum is
+    slow here)."""
+    g11, g12, g21, g22 = g[..., 0, 0], g[..., 0, 1], g[..., 1, 0], g[..., 1, 1]
+    c11, c12, c22 = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
     r11, r12 = g11 * c11 + g12 * c12, g11 * c12 + g12 * c22  # first row of G C
     r21, r22 = g21 * c11 + g22 * c12, g21 * c12 + g22 * c22
-    return np.stack([r11 * g11 + r12 * g12, r11 * g21 + r12 * g22, r21 * g21 + r22 * g22], axis=1)
+    return np.stack([r11 * g11 + r12 * g12, r11 * g21 + r12 * g22, r21 * g21 + r22 * g22], axis=-1)
 
 
 def log_spd2(m: np.ndarray) -> np.ndarray:
-    """Nx3 (a, b, d) symmetric positive 2x2 -> Nx3 (l11, sqrt2 l12, l22) of the matrix logarithm, in closed form:
-    log M = log(l2) I + (log l1 - log l2) / (l1 - l2) (M - l2 I), the eigenvalues l1 >= l2 from trace and det."""
-    a, b, d = m[:, 0], m[:, 1], m[:, 2]
+    """...x3 (a, b, d) symmetric positive 2x2 -> ...x3 (l11, sqrt2 l12, l22) of the matrix logarithm, in closed
+    form: log M = log(l2) I + (log l1 - log l2) / (l1 - l2) (M - l2 I), the eigenvalues l1 >= l2 from trace and det."""
+    a, b, d = m[..., 0], m[..., 1], m[..., 2]
     half_trace = (a + d) / 2
     radius = np.sqrt(((a - d) / 2) ** 2 + b**2)
     l1 = half_trace + radius
@@ -858,32 +901,42 @@ def log_spd2(m: np.ndarray) -> np.ndarray:
     slope = np.where(close, 1.0 / l1, (log1 - log2) / np.where(close, 1.0, gap))  # the limit 1 / l when l1 = l2
     return np.stack(
         [log2 + slope * (a - l2), math.sqrt(2.0) * slope * b, log2 + slope * (d - l2)],
-        axis=1,
+        axis=-1,
     )
 
 
-def _trim_level(d2: np.ndarray, share: float) -> float:
-    """The value at or below which `share` of `d2` lies: the lower order statistic of np.quantile's position, so
-    `d2 <= level` keeps the same values as `d2 <= np.quantile(d2, share)` (ties aside) at a partition's cost."""
-    k = math.floor(share * (len(d2) - 1))
-    return float(np.partition(d2, k)[k])
+def _trim_level(d2: np.ndarray, share: float) -> np.ndarray:
+    """KxN -> Kx1: the value in each row at or below which `share` of it lies: the lower order statistic of
+    np.quantile's position, so `d2 <= level` keeps the same values as `d2 <= np.quantile(d2, share)` (ties aside)
+    at a partition's cost."""
+    k = math.floor(share * (d2.shape[1] - 1))
+    return np.partition(d2, k, axis=1)[:, k : k + 1]
+
+
+def _in_front(normals: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K bool: the plane is in front of every ray, Kx3: the normals with those behind replaced by the optical
+    axis, so that the costs can be computed for all and set to inf where they are behind)."""
+    front = np.all(plane_depths(normals, rays) > 1e-6, axis=1)
+    return front, np.where(front[:, None], normals, np.array([0.0, 0.0, 1.0]))
+
+
+def blob_spreads(blobs: Blobs, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """K: how unlike the blobs' shapes are on each plane (normals Kx3): the trimmed mean squared log-Euclidean
+    distance of their plane second moments G C G^T to the centre (inf where the plane is behind a blob)."""
+    rays = _rays(intrinsics, blobs.u, blobs.v)
+    front, normals = _in_front(normals, rays)
+    logs = log_spd2(congruence2(plane_jacobians(normals, intrinsics, rays), blobs.cov))  # KxNx3
+    d2 = np.sum((logs - np.median(logs, axis=1, keepdims=True)) ** 2, axis=2)
+    keep = d2 <= _trim_level(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
+    count = keep.sum(axis=1, keepdims=True)
+    centre = (logs * keep[..., None]).sum(axis=1) / count
+    spread = (np.sum((logs - centre[:, None]) ** 2, axis=2) * keep).sum(axis=1) / count[:, 0]
+    return np.where(front, spread, math.inf)
 
 
 def blob_spread(blobs: Blobs, normal: np.ndarray, intrinsics: Intrinsics) -> float:
-    """How unlike the blobs' shapes are on the plane `normal`: the trimmed mean squared log-Euclidean distance of
-    their plane second moments G C G^T to the centre (inf when the plane is behind a blob)."""
-    r = np.stack(
-        [(blobs.u - intrinsics.cx) / intrinsics.fx, (blobs.v - intrinsics.cy) / intrinsics.fy, np.ones(len(blobs.u))],
-        axis=1,
-    )
-    if np.any(r @ normal <= 1e-6):
-        return math.inf
-    g = plane_jacobians(normal, intrinsics, blobs.u, blobs.v)
-    logs = log_spd2(congruence2(g, blobs.cov))
-    d2 = np.sum((logs - np.median(logs, axis=0)) ** 2, axis=1)
-    keep = d2 <= _trim_level(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
-    core = logs[keep]
-    return float(np.mean(np.sum((core - core.mean(axis=0)) ** 2, axis=1)))
+    """`blob_spreads` of one normal (3)."""
+    return float(blob_spreads(blobs, normal[None], intrinsics)[0])
 
 
 def _normal_of(pq: np.ndarray) -> np.ndarray:
@@ -894,27 +947,41 @@ def _normal_of(pq: np.ndarray) -> np.ndarray:
 def fit_blob_plane(blobs: Blobs, intrinsics: Intrinsics, start: np.ndarray | None) -> np.ndarray:
     """The normal that makes the blobs most alike: a coarse scan of tilt and direction (unless `start`), then
     Nelder-Mead on (p, q), n ~ (p, q, 1)."""
-    return fit_normal(lambda n: blob_spread(blobs, n, intrinsics), start)
+    return fit_normal(partial(blob_spreads, blobs, intrinsics=intrinsics), start)
 
 
-def fit_normal(spread: Callable[[np.ndarray], float], start: np.ndarray | None, xatol: float = 1e-5) -> np.ndarray:
-    """3: the unit normal minimising `spread` (of a unit normal): a coarse scan of tilt and direction (unless
-    `start`), its BLOB_STARTS best cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1), to `xatol` in p and q."""
+def _scan_normals() -> np.ndarray:
+    """Kx3: the coarse scan's normals: head-on, then tilts every 5 degrees to 80, BLOB_AZIMUTHS directions each."""
+    pqs = [np.zeros(2)]
+    for tilt in np.arange(5.0, 80.1, 5.0):
+        for k in range(BLOB_AZIMUTHS):
+            az = 2 * math.pi * k / BLOB_AZIMUTHS
+            pqs.append(math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)]))
+    return np.stack([_normal_of(pq) for pq in pqs])
+
+
+SCAN_NORMALS = _scan_normals()
+
+
+def fit_normal(
+    spreads: Callable[[np.ndarray], np.ndarray],
+    start: np.ndarray | None,
+    xatol: float = 1e-5,
+    scan: np.ndarray | None = None,
+) -> np.ndarray:
+    """3: the unit normal minimising `spreads` (Kx3 unit normals -> K costs): a coarse scan of tilt and direction
+    (unless `start`; all of SCAN_NORMALS costed in one call, or their costs given as `scan`), its BLOB_STARTS best
+    cells refined by Nelder-Mead on (p, q), n ~ (p, q, 1), to `xatol` in p and q."""
 
     def cost(pq: np.ndarray) -> float:
-        return spread(_normal_of(pq))
+        return float(spreads(_normal_of(pq)[None])[0])
 
     if start is not None:
         starts = [start[:2] / start[2]]
     else:  # the scan's few best cells, each refined: the cost has local minima at steep tilts
-        cells = [(cost(np.zeros(2)), np.zeros(2))]
-        for tilt in np.arange(5.0, 80.1, 5.0):
-            for k in range(BLOB_AZIMUTHS):
-                az = 2 * math.pi * k / BLOB_AZIMUTHS
-                pq = math.tan(math.radians(tilt)) * np.array([math.cos(az), math.sin(az)])
-                cells.append((cost(pq), pq))
-        cells.sort(key=lambda c: c[0])
-        starts = [pq for _, pq in cells[:BLOB_STARTS]]
+        costs = spreads(SCAN_NORMALS) if scan is None else scan
+        order = np.argsort(costs, kind="stable")[:BLOB_STARTS]
+        starts = [SCAN_NORMALS[i, :2] / SCAN_NORMALS[i, 2] for i in order]
     options = {"xatol": xatol, "fatol": 1e-10, "maxiter": 300}
     res = min((minimize(cost, pq, method="Nelder-Mead", options=options) for pq in starts), key=lambda r: r.fun)
     return _normal_of(res.x)
@@ -929,7 +996,13 @@ def blobs_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
     count = len(blobs.u)
     if count < MIN_BLOBS:
         return PlaneEstimate(False, f"too few texture elements ({count} blobs)", cue="blobs")
-    normal = fit_blob_plane(blobs, intrinsics, None)
+    scan = blob_spreads(blobs, SCAN_NORMALS, intrinsics)
+    if scan.min() > BLOB_SCAN_UNALIKE:  # far from alike on every plane: refining cannot reach BLOB_ALIKE
+        normal = SCAN_NORMALS[int(np.argmin(scan))]
+        tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+        reason = f"the texture elements are not alike enough to measure the plane ({scan.min():.3f})"
+        return PlaneEstimate(False, reason, normal=normal, tilt_deg=tilt, cue="blobs", blobs=count)
+    normal = fit_normal(partial(blob_spreads, blobs, intrinsics=intrinsics), None, scan=scan)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="blobs", blobs=count)
     alike = blob_spread(blobs, normal, intrinsics)
@@ -1294,31 +1367,27 @@ def pool_blocks(windows: WindowCorrelations, pick: np.ndarray | None = None) -> 
     return TextureWindows(u, v, np.array(covs) / windows.scale**2)
 
 
-def texture_spread(windows: TextureWindows, normal: np.ndarray, intrinsics: Intrinsics) -> float:
-    """How unlike the windows' lobes are on the plane `normal`: the mean squared log distance of J C J^T to their
-    log-Euclidean mean, after whitening by that mean (so a common shape or scale of the texture costs nothing and
-    only the change across the region counts); inf when the plane is behind a window."""
-    r = np.stack(
-        [
-            (windows.u - intrinsics.cx) / intrinsics.fx,
-            (windows.v - intrinsics.cy) / intrinsics.fy,
-            np.ones(len(windows.u)),
-        ],
-        axis=1,
-    )
-    if np.any(r @ normal <= 1e-6):
-        return math.inf
-    g = plane_jacobians(normal, intrinsics, windows.u, windows.v)
-    plane = congruence2(g, windows.cov)
-    mean_log = log_spd2(plane).mean(axis=0)
-    lm = np.array([[mean_log[0], mean_log[1] / math.sqrt(2.0)], [mean_log[1] / math.sqrt(2.0), mean_log[2]]])
+def texture_spreads(windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """K: how unlike the windows' lobes are on each plane (normals Kx3): the mean squared log distance of J C J^T
+    to their log-Euclidean mean, after whitening by that mean (so a common shape or scale of the texture costs
+    nothing and only the change across the region counts); inf where the plane is behind a window."""
+    rays = _rays(intrinsics, windows.u, windows.v)
+    front, normals = _in_front(normals, rays)
+    g = plane_jacobians(normals, intrinsics, rays)  # KxNx2x2
+    plane = congruence2(g, windows.cov)  # KxNx3
+    mean_log = log_spd2(plane).mean(axis=1)  # Kx3
+    off = mean_log[:, 1] / math.sqrt(2.0)
+    lm = np.stack([np.stack([mean_log[:, 0], off], axis=1), np.stack([off, mean_log[:, 2]], axis=1)], axis=1)
     values, vectors = np.linalg.eigh(lm)
-    whiten = (vectors * np.exp(-values / 2)) @ vectors.T  # exp(-L/2): the mean's inverse square root
-    full = np.stack([plane[:, 0], plane[:, 1], plane[:, 1], plane[:, 2]], axis=1).reshape(-1, 2, 2)
-    logs = log_spd2(congruence2(np.broadcast_to(whiten, g.shape), full))
-    d2 = np.sum(logs**2, axis=1)
+    whiten = (vectors * np.exp(-values / 2)[:, None, :]) @ vectors.transpose(0, 2, 1)  # the means' inverse roots
+    full = np.stack([plane[..., 0], plane[..., 1], plane[..., 1], plane[..., 2]], axis=-1).reshape(
+        *plane.shape[:2], 2, 2
+    )
+    logs = log_spd2(congruence2(whiten[:, None], full))
+    d2 = np.sum(logs**2, axis=2)
     keep = d2 <= _trim_level(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
-    return float(np.mean(d2[keep]))
+    spread = (d2 * keep).sum(axis=1) / keep.sum(axis=1)
+    return np.where(front, spread, math.inf)
 
 
 def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
@@ -1330,10 +1399,6 @@ def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
     size = float(windows.corr.shape[1] - 1)
     cell = np.floor(windows.x / size).astype(int) * 100_000 + np.floor(windows.y / size).astype(int)
     return [np.flatnonzero(cell == c) for c in np.unique(cell)]
-
-
-def _texture_cost(blocks: TextureWindows, intrinsics: Intrinsics, normal: np.ndarray) -> float:
-    return texture_spread(blocks, normal, intrinsics)
 
 
 def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
@@ -1348,7 +1413,7 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
         return PlaneEstimate(
             False, f"the texture is too fine for the pixels to show its gradient ({finest:.2f} px)", cue="texture"
         )
-    normal = fit_normal(partial(_texture_cost, blocks, intrinsics), None)
+    normal = fit_normal(partial(texture_spreads, blocks, intrinsics=intrinsics), None)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="texture")
     if not line_outside_region(normal, pix, intrinsics):
@@ -1360,7 +1425,7 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
         drawn = rng.choice(len(clusters), len(clusters))
         sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
         if len(sample.u) >= MIN_BLOCKS:
-            boot.append(fit_normal(partial(_texture_cost, sample, intrinsics), normal))
+            boot.append(fit_normal(partial(texture_spreads, sample, intrinsics=intrinsics), normal))
     return _judged(base, boot, mask, pix, intrinsics, f"{count} blocks of texture gradient")
 
 
@@ -1458,52 +1523,49 @@ def window_peaks(image: np.ndarray, mask: np.ndarray) -> WindowPeaks:
     return WindowPeaks(u, v, np.array(freqs), size / scale)
 
 
-def plane_frequencies(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> np.ndarray | None:
-    """Nx2: each window's peak frequency on the plane `normal` (cycles per plane unit along `plane_axes`), or None
-    when the plane is behind a window. A plane wave f on the plane is, near a pixel, the image wave J^T f (J: the
-    local Jacobian image -> plane), so the plane's frequency is J^-T times the image's."""
-    r = np.stack(
-        [(peaks.u - intrinsics.cx) / intrinsics.fx, (peaks.v - intrinsics.cy) / intrinsics.fy, np.ones(len(peaks.u))],
-        axis=1,
-    )
-    if np.any(r @ normal <= 1e-6):
-        return None
-    g = plane_jacobians(normal, intrinsics, peaks.u, peaks.v)
-    a, b, c, d = g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], g[:, 1, 1]
+def plane_frequencies(peaks: WindowPeaks, normals: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(K bool: the plane is in front of every window, KxNx2: each window's peak frequency on each plane (normals
+    Kx3), cycles per plane unit along `plane_axes`; meaningless where the plane is behind). A plane wave f on the
+    plane is, near a pixel, the image wave J^T f (J: the local Jacobian image -> plane), so the plane's frequency
+    is J^-T times the image's."""
+    rays = _rays(intrinsics, peaks.u, peaks.v)
+    front, normals = _in_front(normals, rays)
+    g = plane_jacobians(normals, intrinsics, rays)
+    a, b, c, d = g[..., 0, 0], g[..., 0, 1], g[..., 1, 0], g[..., 1, 1]
     det = a * d - b * c
     wx, wy = peaks.freq[:, 0], peaks.freq[:, 1]
-    return np.stack([(d * wx - c * wy) / det, (a * wy - b * wx) / det], axis=1)  # solves J^T f = w in closed form
+    return front, np.stack([(d * wx - c * wy) / det, (a * wy - b * wx) / det], axis=-1)  # J^T f = w, closed form
 
 
 def frequency_deviation(f: np.ndarray) -> np.ndarray:
-    """N: each plane frequency's squared distance to the common one, as a share of its length squared; the sign of
-    each is free (a spectrum's peaks come in pairs +-f), so the nearer of +-f counts. The common frequency: the main
-    axis of the frequencies' outer products (the sign-free mean), then a robust mean of those aligned to it."""
-    _, vectors = np.linalg.eigh(f.T @ f)
-    axis = vectors[:, -1]
-    aligned = f * np.where(f @ axis < 0, -1.0, 1.0)[:, None]
-    common = np.median(aligned, axis=0)
+    """KxNx2 -> KxN: each plane frequency's squared distance to the common one of its row, as a share of its
+    length squared; the sign of each is free (a spectrum's peaks come in pairs +-f), so the nearer of +-f counts.
+    The common frequency: the main axis of the frequencies' outer products (the sign-free mean), then a robust
+    mean of those aligned to it."""
+    _, vectors = np.linalg.eigh(np.einsum("kni,knj->kij", f, f))
+    axis = vectors[:, :, -1]  # Kx2
+    aligned = f * np.where(np.einsum("kni,ki->kn", f, axis) < 0, -1.0, 1.0)[..., None]
+    common = np.median(aligned, axis=1)  # Kx2
     for _ in range(2):  # reweight: windows whose peak is another rhythm (a harmonic, the other threads) drop out
-        d2 = np.sum((aligned - common) ** 2, axis=1) / max(float(common @ common), 1e-300)
+        d2 = np.sum((aligned - common[:, None]) ** 2, axis=2) / np.maximum((common**2).sum(axis=1), 1e-300)[:, None]
         weight = 1.0 / (1.0 + d2 / FREQ_SCALE**2)
-        common = (aligned * weight[:, None]).sum(axis=0) / weight.sum()
-    return np.sum((aligned - common) ** 2, axis=1) / max(float(common @ common), 1e-300)
+        common = (aligned * weight[..., None]).sum(axis=1) / weight.sum(axis=1, keepdims=True)
+    return np.sum((aligned - common[:, None]) ** 2, axis=2) / np.maximum((common**2).sum(axis=1), 1e-300)[:, None]
 
 
-def frequency_spread(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> float:
-    """How unlike the windows' plane frequencies are on the plane `normal`: the mean Cauchy loss of their relative
-    deviations at the scale FREQ_SCALE (windows whose peak is another rhythm cost a bounded amount instead of
-    dragging the plane); inf when the plane is behind a window."""
-    f = plane_frequencies(peaks, normal, intrinsics)
-    if f is None:
-        return math.inf
-    return float(np.mean(np.log1p(frequency_deviation(f) / FREQ_SCALE**2)))
+def frequency_spreads(peaks: WindowPeaks, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """K: how unlike the windows' plane frequencies are on each plane (normals Kx3): the mean Cauchy loss of their
+    relative deviations at the scale FREQ_SCALE (windows whose peak is another rhythm cost a bounded amount instead
+    of dragging the plane); inf where the plane is behind a window."""
+    front, f = plane_frequencies(peaks, normals, intrinsics)
+    spread = np.mean(np.log1p(frequency_deviation(f) / FREQ_SCALE**2), axis=1)
+    return np.where(front, spread, math.inf)
 
 
 def _agreement(peaks: WindowPeaks, normal: np.ndarray, intrinsics: Intrinsics) -> float:
     """The share of the windows whose plane frequency is within FREQ_INLIER of the common one on `normal`."""
-    f = plane_frequencies(peaks, normal, intrinsics)
-    return 0.0 if f is None else float(np.mean(frequency_deviation(f) < FREQ_INLIER**2))
+    front, f = plane_frequencies(peaks, normal[None], intrinsics)
+    return float(np.mean(frequency_deviation(f)[0] < FREQ_INLIER**2)) if front[0] else 0.0
 
 
 def peak_clusters(peaks: WindowPeaks) -> list[np.ndarray]:
@@ -1527,9 +1589,9 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
     # first fitted on an even subsample of the windows: where even that finds no common rhythm (stone, grain) the
     # cue declines at a third of the cost; else the fit is polished on all the windows from there
     few = peaks.subset(np.linspace(0, len(peaks.u) - 1, min(len(peaks.u), FREQ_SCAN_WINDOWS)).astype(int))
-    normal = fit_normal(lambda n: frequency_spread(few, n, intrinsics), None, xatol=FREQ_BOOT_XATOL)
+    normal = fit_normal(partial(frequency_spreads, few, intrinsics=intrinsics), None, xatol=FREQ_BOOT_XATOL)
     if _agreement(few, normal, intrinsics) >= FREQ_AGREE - FREQ_EARLY:
-        normal = fit_normal(lambda n: frequency_spread(peaks, n, intrinsics), normal)
+        normal = fit_normal(partial(frequency_spreads, peaks, intrinsics=intrinsics), normal)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="frequency")
     agree = _agreement(peaks, normal, intrinsics)
@@ -1544,5 +1606,7 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
         drawn = rng.choice(len(clusters), len(clusters))
         sample = peaks.subset(np.concatenate([clusters[k] for k in drawn]))
         # a thousandth in tan(tilt) is a few hundredths of a degree: far below any spread that matters
-        boot.append(fit_normal(partial(frequency_spread, sample, intrinsics=intrinsics), normal, xatol=FREQ_BOOT_XATOL))
+        boot.append(
+            fit_normal(partial(frequency_spreads, sample, intrinsics=intrinsics), normal, xatol=FREQ_BOOT_XATOL)
+        )
     return _judged(base, boot, mask, pix, intrinsics, f"the rhythm of {len(peaks.u)} windows")
