@@ -117,6 +117,41 @@ def fill_outside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
+def make_seamless(
+    image: np.ndarray,
+    band: float | None = None,
+    axes: tuple[int, ...] = (0, 1),
+    value_range: tuple[float, float] | None = (0.0, 1.0),
+) -> np.ndarray:
+    """Offset-and-blend: HxW(xC) -> the same shape, wrapping around without a seam along `axes`.
+
+    One axis at a time, the image is blended with itself shifted by half its length, the original's weight falling
+    to 0 at both ends, so the ends come from the shifted copy, whose wrap-around is the original's continuous
+    middle, and the shifted copy's own seam (in the middle) gets no weight. `band` None: the weight is sin^2 over
+    the whole length (1 only in the middle); a fraction: it rises from 0 at each end to 1 at that share of the
+    length (smoothstep) and the rest is the original. The blend keeps the texture's contrast: deviations from the
+    mean are divided by sqrt(w^2 + (1 - w)^2), as two uncorrelated textures mixed by w and 1 - w lose that much.
+    Clipped to `value_range` (None: not clipped); float32."""
+    out = np.asarray(image, np.float64)
+    for axis in axes:
+        n = out.shape[axis]
+        shape = [1] * out.ndim
+        shape[axis] = n
+        index = np.arange(n)
+        if band is None:
+            w = np.sin(np.pi * (index + 0.5) / n) ** 2
+        else:
+            t = np.clip(np.minimum(index, n - 1 - index) / max(band * n, 1e-9), 0.0, 1.0)
+            w = t * t * (3.0 - 2.0 * t)
+        w = w.reshape(shape)
+        shifted = np.roll(out, n // 2, axis=axis)
+        mean = out.mean(axis=(0, 1), keepdims=True)
+        out = mean + (w * (out - mean) + (1 - w) * (shifted - mean)) / np.sqrt(w**2 + (1 - w) ** 2)
+    if value_range is not None:
+        out = np.clip(out, *value_range)
+    return out.astype(np.float32)
+
+
 def normalize_normals(n: np.ndarray) -> np.ndarray:
     """Unit-length normals (HxWx3); a zero vector becomes straight up."""
     n = np.asarray(n, np.float32)

@@ -26,7 +26,14 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
-from mate_engine.maps import MaterialInfo, MaterialMaps, fill_outside, normalize_normals
+from mate_engine.maps import (
+    MaterialInfo,
+    MaterialMaps,
+    fill_outside,
+    make_seamless,
+    normal_from_height,
+    normalize_normals,
+)
 from mate_engine.models.codec import (
     Codec,
     MapTensors,
@@ -39,6 +46,7 @@ from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
+from mate_engine.relief import delit_linear, luminance_height
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
@@ -50,6 +58,7 @@ ProgressCallback = Callable[[str, int, int], None]
 CancelCheck = Callable[[], bool]
 
 DECODE_MARGIN_PX = 64  # context decoded around each tile of a windowed decode (16 latent cells at 4x, 8 at 8x)
+SEAM_BAND = 1.0 / 16.0  # of the edge: how far in from each end a tileable output is blended across its wrap
 
 
 @dataclass
@@ -190,6 +199,53 @@ def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     )
 
 
+def _slopes(normal: np.ndarray) -> np.ndarray:
+    """HxWx2: the surface's slopes (x / z, y / z) of HxWx3 unit normals."""
+    return normal[..., :2] / np.maximum(normal[..., 2:3], 1e-6)
+
+
+def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
+    """HxWx3 unit normals whose slopes are the model's mixed with the photo's own relief by `weight` (1: the
+    photo's alone), at the model's mean tilt over the region. The photo's relief is the classical baseline's reading
+    of it (mate_engine.relief: the band-pass of the de-lit log luminance, as height) on the frame's photo; only its
+    direction field is taken, so how steep the normals are stays the model's (docs/TRAINING.md, "Normals from the
+    photo's shading")."""
+    region = frame.region
+    albedo_linear = delit_linear(fill_outside(frame.photo, region), region, tileable=False)
+    photo = normal_from_height(luminance_height(albedo_linear, region, tileable=False), 1.0, wrap=False)
+    head, relief = _slopes(normal), _slopes(photo)
+
+    def mean_tilt(slopes: np.ndarray) -> float:
+        return float(np.hypot(slopes[..., 0], slopes[..., 1])[region].mean())
+
+    tilt = mean_tilt(head)
+    mixed = (1.0 - weight) * head + weight * relief * (tilt / max(mean_tilt(relief), 1e-9))
+    mixed *= tilt / max(mean_tilt(mixed), 1e-9)
+    return normalize_normals(np.concatenate([mixed, np.ones_like(mixed[..., :1])], axis=-1))
+
+
+def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
+    """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
+    both ends of: each map blended, within SEAM_BAND of each end, with itself shifted by half (`make_seamless`).
+    The predictor's albedo is the photo plus a correction and every map is read from the photo, whose opposite
+    edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
+    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched."""
+    axes = tuple(a for a in (0, 1) if region.take(0, axis=a).any() and region.take(-1, axis=a).any())
+    if not axes:
+        return maps
+
+    def blend(x: np.ndarray) -> np.ndarray:
+        return make_seamless(x, SEAM_BAND, axes)
+
+    return MaterialMaps(
+        albedo=blend(maps.albedo),
+        normal=normalize_normals(make_seamless(maps.normal, SEAM_BAND, axes, value_range=None)),
+        roughness=blend(maps.roughness),
+        height=blend(maps.height),
+        metalness=None if maps.metalness is None else blend(maps.metalness),
+    )
+
+
 class ExtractionPipeline:
     """Loads a checkpoint once; `run` serves many extractions (not concurrently: one pipeline per worker)."""
 
@@ -217,6 +273,10 @@ class ExtractionPipeline:
         # photo's own (docs/TRAINING.md, "Photo detail"). None: the albedo as made.
         detail = inference.get("albedo_detail_sigma_px")
         self.albedo_detail_sigma_px = None if detail is None else float(detail)
+        # The share of the normals' slopes taken from the photo's own relief (`photo_relief_normals`); None: the
+        # model's normals as made. Chosen per model on held-out photos (docs/TRAINING.md).
+        relief = inference.get("normal_photo_weight")
+        self.normal_photo_weight = None if relief is None else float(relief)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -375,6 +435,10 @@ class ExtractionPipeline:
             maps.albedo = finished_albedo(
                 maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
             )
+            if self.normal_photo_weight is not None:
+                maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
+            if options.tileable:
+                maps = seamless_maps(maps, frame.region)
             maps = region_mean_fill(maps, frame.region)
             region_share = float(frame.region.mean())  # of the output's frame
             tile_note = flat_fill_note(region_share, options.tileable)
@@ -393,6 +457,7 @@ class ExtractionPipeline:
                         "strength": self.strength(options),
                         "albedo_shading_sigma": self.albedo_shading_sigma,
                         "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
+                        "normal_photo_weight": self.normal_photo_weight,
                         "region_share": round(region_share, 4),
                         "tile_note": tile_note,
                         "reference_mode": self.model.config.reference_mode,

@@ -34,6 +34,11 @@ def main() -> None:
         help="diffusion: the blur (pixels) of the albedo's change of the photo, so finer detail is the photo's, "
         "recorded as inference.albedo_detail_sigma_px (docs/TRAINING.md, 'Photo detail')",
     )  # fmt: skip
+    parser.add_argument(
+        "--normal-photo-weight", type=float, default=None,
+        help="diffusion: the share of the normals' slopes taken from the photo's own relief, recorded as "
+        "inference.normal_photo_weight (docs/TRAINING.md, 'Normals from the photo's shading')",
+    )  # fmt: skip
     args = parser.parse_args()
     info, weights = read_checkpoint(args.source)
     if args.half:
@@ -50,6 +55,10 @@ def main() -> None:
         if info.kind != "diffusion" or not 0 < args.albedo_detail_sigma_px <= 64:
             parser.error("--albedo-detail-sigma-px needs a diffusion checkpoint and a value in (0, 64]")
         extra["inference"] = {**extra.get("inference", {}), "albedo_detail_sigma_px": args.albedo_detail_sigma_px}
+    if args.normal_photo_weight is not None:
+        if info.kind != "diffusion" or not 0 <= args.normal_photo_weight <= 1:
+            parser.error("--normal-photo-weight needs a diffusion checkpoint and a value in [0, 1]")
+        extra["inference"] = {**extra.get("inference", {}), "normal_photo_weight": args.normal_photo_weight}
     card = args.card.read_text() if args.card else None
     tmp = args.destination.with_name(args.destination.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -30,18 +30,17 @@ from mate_engine.maps import (
     MaterialMaps,
     fill_outside,
     linear_to_srgb,
+    make_seamless,
     normal_from_height,
-    srgb_to_linear,
 )
 from mate_engine.options import check_options
-from mate_engine.shading import LUMA, blur, masked_blur, shading_field
+from mate_engine.relief import delit_linear, log_luminance, luminance_height
+from mate_engine.shading import blur
 
 if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
     from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
 
 IDENTITY_ROUGHNESS = 0.5
-ILLUMINATION_SIGMA = 0.125  # of the image's shorter side: what counts as "large-scale" lighting
-DETAIL_SIGMA = 0.03  # of the shorter side: the band-pass's upper cut, the scale of bumps that read as relief
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
 CLASSICAL_VERSION = "2"  # 2: honours size and tileable (1 worked at the region's own size, never seamless)
@@ -69,26 +68,6 @@ def square_crop(image: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndar
     return out.astype(np.float32), out_mask
 
 
-def make_seamless(image: np.ndarray) -> np.ndarray:
-    """Offset-and-blend: HxWxC -> HxWxC that wraps around without a seam.
-
-    One axis at a time, the image is blended with itself shifted by half its length: the weight of the original is
-    sin^2 (1 in the middle, 0 at both ends), so the ends come from the shifted copy, whose wrap-around is the
-    original's continuous middle, and the shifted copy's own seam (in the middle) gets no weight. The blend keeps
-    the texture's contrast: deviations from the mean are divided by sqrt(w^2 + (1 - w)^2), as two uncorrelated
-    textures mixed by w and 1 - w lose that much."""
-    out = np.asarray(image, np.float64)
-    for axis in (0, 1):
-        n = out.shape[axis]
-        shape = [1] * out.ndim
-        shape[axis] = n
-        w = (np.sin(np.pi * (np.arange(n) + 0.5) / n) ** 2).reshape(shape)
-        shifted = np.roll(out, n // 2, axis=axis)
-        mean = out.mean(axis=(0, 1), keepdims=True)
-        out = mean + (w * (out - mean) + (1 - w) * (shifted - mean)) / np.sqrt(w**2 + (1 - w) ** 2)
-    return np.clip(out, 0.0, 1.0).astype(np.float32)
-
-
 def identity_maps(image: np.ndarray, mask: np.ndarray | None = None) -> MaterialMaps:
     """The rectified crop (HxWx3 [0, 1]) as albedo, a flat normal, roughness 0.5 and flat height."""
     image, mask = _checked(image, mask)
@@ -114,18 +93,13 @@ def classical_maps(
     if tileable:
         image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
-    linear = srgb_to_linear(image).astype(np.float64)  # HxWx3
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
-    shading = shading_field(linear, mask, ILLUMINATION_SIGMA * side, tileable)
-    albedo_linear = np.clip(linear / shading[..., None], 0.0, 1.0)
+    albedo_linear = delit_linear(image, mask, tileable)
     albedo = linear_to_srgb(albedo_linear.astype(np.float32))
-
-    # Height: darker de-lit detail reads as deeper (cavities are shadowed); band-pass of log luminance.
-    log_lum = np.log(np.maximum(albedo_linear @ LUMA.astype(np.float64), 1e-4))
-    detail = blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
-    lo, hi = np.percentile(detail[mask], [1, 99])
-    height = np.clip((detail - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
+    # Height: darker de-lit detail reads as deeper (cavities are shadowed); normals from that height.
+    height = luminance_height(albedo_linear, mask, tileable)
     normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
+    log_lum = log_luminance(albedo_linear)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
     sigma = max(CONTRAST_SIGMA * side, 1.0)

@@ -105,3 +105,23 @@ def test_png_keeps_16_bits(tmp_path: Path) -> None:
     img = (np.arange(64 * 64, dtype=np.uint32) * 16).reshape(64, 64).astype(np.uint16)
     M.write_png(tmp_path / "h.png", img)
     assert np.array_equal(M.read_image(tmp_path / "h.png"), img)
+
+
+def test_make_seamless_within_a_band_leaves_the_rest_untouched() -> None:
+    """With a band, only that share of each end is blended: opposite edges then continue each other (the step
+    across the wrap is one of the image's own steps), and the middle is the image itself, on the axes asked."""
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:64, 0:80]
+    image = np.clip(0.3 + 0.4 * x / 80 + 0.2 * y / 64 + 0.02 * rng.standard_normal((64, 80)), 0, 1)
+    out = M.make_seamless(image, band=1 / 8)
+    np.testing.assert_allclose(out[8:-8, 10:-10], image[8:-8, 10:-10], atol=1e-6)
+    for axis in (0, 1):
+        lines = np.moveaxis(out, axis, 0)
+        seam, steps = np.abs(lines[0] - lines[-1]).mean(), np.abs(np.diff(lines, axis=0)).mean(axis=1)
+        assert seam <= 1.5 * np.median(steps), axis
+        raw = np.moveaxis(image, axis, 0)
+        assert np.abs(raw[0] - raw[-1]).mean() > 5 * np.median(steps)  # the ramp's seam, which the blend removed
+    only_rows = M.make_seamless(image, band=1 / 8, axes=(0,))
+    np.testing.assert_allclose(only_rows[8:-8], image[8:-8], atol=1e-6)  # columns' ends untouched
+    signed = M.make_seamless(image - 0.5, band=1 / 8, value_range=None)
+    assert signed.min() < 0  # not clipped: normals' X and Y are signed

@@ -198,11 +198,16 @@ def with_inference_setting(checkpoint: Path, folder: Path, key: str, value: floa
     return folder
 
 
-def test_a_checkpoint_can_have_the_albedo_delit(checkpoint: Path, tmp_path: Path) -> None:
+def test_a_checkpoint_can_have_the_albedo_delit(
+    checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """inference.albedo_shading_sigma: the pipeline divides the albedo's large-scale shading out over the region
-    (mate_engine.shading), wrapping around when tileable; the other maps are untouched and the info records it."""
+    (mate_engine.shading), wrapping around when tileable; the other maps are untouched and the info records it.
+    (The blend across a tileable output's wrap, after it, is taken out here: its own test is below.)"""
+    from mate_engine import pipeline as P
     from mate_engine.shading import divide_out_shading
 
+    monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
     folder = with_inference_setting(checkpoint, tmp_path / "delit", "albedo_shading_sigma", 0.25)
     plain, delit = ExtractionPipeline.load(checkpoint), ExtractionPipeline.load(folder)
     for tileable in (False, True):
@@ -264,6 +269,69 @@ def test_a_checkpoint_can_keep_the_photos_finest_detail(checkpoint: Path, tmp_pa
 
     assert roughness_of_change(b.maps.albedo) < 0.7 * roughness_of_change(a.maps.albedo)
     np.testing.assert_array_equal(a.maps.height, b.maps.height)
+
+
+def test_a_tileable_extraction_wraps_around_on_every_map(
+    checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every map is read from the photo (the predictor's albedo is the photo plus a correction), and a photo's
+    opposite edges do not continue each other (here a lit, untiled texture that fills the region), so a tileable
+    extraction blends its maps across the wrap (`seamless_maps`): the step from the last row or column to the first
+    is an ordinary step of the map. The control, with the blend taken out, shows the seam the measure sees."""
+    from mate_engine import pipeline as P
+    from tests.engine.evaluation.test_baselines import lit_texture, seam_and_rows
+
+    folder = with_inference_setting(checkpoint, tmp_path / "detail", "albedo_detail_sigma_px", 2.0)
+    photo = (lit_texture()[:, :150] * 255).astype(np.uint8)
+    req = RectifyRequest(image=photo, mask=np.ones(photo.shape[:2], bool), mode="none")
+    options = ExtractOptions(size=64, steps=2, seed=3, tileable=True)
+    pipeline = ExtractionPipeline.load(folder)
+    maps = pipeline.run(req, options).maps
+    monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
+    control = pipeline.run(req, options).maps
+    inner = slice(int(64 * P.SEAM_BAND), -int(64 * P.SEAM_BAND))
+    np.testing.assert_allclose(maps.albedo[inner, inner], control.albedo[inner, inner], atol=1e-6)
+    for axis in (0, 1):
+        seam, rows = seam_and_rows(control.albedo, axis)
+        assert seam > 2 * np.median(rows), axis
+        for name in ("albedo", "normal", "roughness", "height"):
+            seam, rows = seam_and_rows(getattr(maps, name), axis)
+            assert seam <= max(1.5 * np.median(rows), rows.max()), (name, axis, seam, np.median(rows))
+    assert np.allclose(np.linalg.norm(maps.normal, axis=-1), 1.0, atol=1e-4)
+
+
+def test_normals_can_follow_the_photos_relief_at_the_models_tilt() -> None:
+    """inference.normal_photo_weight: the normals' slopes are the model's mixed with the photo's own relief (the
+    classical reading of it); how steep they are on average stays the model's."""
+    from mate_engine.maps import normal_from_height, normalize_normals
+    from mate_engine.pipeline import OutputFrame, photo_relief_normals
+
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:64, 0:64]
+    bumps = 0.5 + 0.3 * np.sin(2 * np.pi * x / 16) * np.sin(2 * np.pi * y / 16)  # a photo of shaded bumps
+    photo = np.repeat(bumps[..., None], 3, axis=-1)
+    frame = OutputFrame(photo=photo, region=np.ones((64, 64), bool))
+    head = normal_from_height(rng.random((64, 64)).astype(np.float32), 0.5)  # the model's: unrelated to the photo
+
+    def slopes(n: np.ndarray) -> np.ndarray:
+        return n[..., :2] / n[..., 2:3]
+
+    def mean_tilt(n: np.ndarray) -> float:
+        return float(np.hypot(*np.moveaxis(slopes(n), -1, 0)).mean())
+
+    def correlation(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.corrcoef(slopes(a).ravel(), slopes(b).ravel())[0, 1])
+
+    relief = normalize_normals(normal_from_height(bumps.astype(np.float32), 1.0, wrap=False))
+    own = photo_relief_normals(head, frame, 0.0)
+    np.testing.assert_allclose(own, head, atol=1e-5)
+    followed = photo_relief_normals(head, frame, 1.0)
+    assert correlation(followed, relief) > 0.85 and abs(correlation(followed, head)) < 0.1
+    half = photo_relief_normals(head, frame, 0.5)
+    assert 0.3 < correlation(half, relief) < correlation(followed, relief)
+    for n in (followed, half):
+        assert mean_tilt(n) == pytest.approx(mean_tilt(head), rel=1e-3)
+        np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-5)
 
 
 def test_a_tileable_output_that_the_region_does_not_fill_says_so(pipeline: ExtractionPipeline) -> None:

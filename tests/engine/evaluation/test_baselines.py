@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from mate_engine.evaluation.baselines import classical_maps, identity_maps, make_seamless
-from mate_engine.maps import srgb_to_linear
+from mate_engine.evaluation.baselines import classical_maps, identity_maps
+from mate_engine.maps import make_seamless, srgb_to_linear
 
 
 def lit_bumps(size: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
