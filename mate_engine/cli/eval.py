@@ -28,6 +28,11 @@ from mate_engine.options import STRENGTH_MAX, STRENGTH_MIN
     help="Also use samples with procedural materials or skies (default: only real materials under HDRI files).",
 )  # fmt: skip
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="Evaluate at most this many samples.")
+@click.option(
+    "--skip", type=click.IntRange(min=0), default=0, show_default=True,
+    help="Leave out the first this many samples (--skip 24 --limit 24: the held-out photos that choose the "
+    "pipeline's settings, docs/TRAINING.md).",
+)  # fmt: skip
 @click.option("--steps", type=click.IntRange(min=1), default=None, help="Diffusion steps (default: the pipeline's).")
 @click.option("--size", type=click.IntRange(min=16), default=None, help="Output size (default: the pipeline's).")
 @click.option(
@@ -58,6 +63,7 @@ def eval_command(
     md_out: str | None,
     all_samples: bool,
     limit: int | None,
+    skip: int,
     steps: int | None,
     size: int | None,
     strength: float | None,
@@ -75,18 +81,23 @@ def eval_command(
 
     flush_denormals()
 
-    samples = load_eval_samples(data, real_only=not all_samples, limit=limit)
+    samples = load_eval_samples(data, real_only=not all_samples, limit=None if limit is None else skip + limit)
     if not samples:
         raise InputError(
             f"{data!r} holds no samples with real materials under HDRI files (add --all-samples to use all)", "data"
         )
+    if skip >= len(samples):
+        raise InputError(f"--skip {skip} leaves no samples ({len(samples)} to evaluate in {data!r})", "skip")
+    samples = samples[skip:]
     provider = load_depth_provider(depth_model)
     engines = default_engines(engine, checkpoint, steps, size, samples, provider, strength)
     report = evaluate(
         samples, engines, provider, geometry="exact" if geometry == "exact" else "default",
         sheet_rows=sheet_rows if sheet_out else 0,
     )  # fmt: skip
-    report.info.update({"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model})
+    report.info.update(
+        {"data": data, "checkpoint": checkpoint or "shipped", "depth_model": depth_model, "skipped": skip}
+    )
     text = markdown(report, title=f"Evaluation on {data}")
     if md_out:
         with atomic_path(md_out) as tmp:

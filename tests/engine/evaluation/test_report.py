@@ -133,3 +133,16 @@ def test_paired_difference_is_the_mean_difference_with_a_photo_bootstrap_interva
     assert report.paired_difference("a", "b")[0] == pytest.approx(-0.04)
     with pytest.raises(ValueError):
         EvalReport(engines={}, rectification={}, depth={}).paired_difference("a", "b")
+
+
+def test_eval_cli_skips_the_first_samples(synth_dir: Path, tmp_path: Path) -> None:
+    """--skip N leaves out the first N samples (with --limit, a later slice: the split that chooses settings)."""
+    out = tmp_path / "report.json"
+    args = ["eval", "--data", str(synth_dir), "--engine", "identity", "--all-samples", "--depth-model", "none"]
+    result = CliRunner().invoke(engine, [*args, "--skip", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    data = json.loads(out.read_text())
+    names = [s.name for s in load_eval_samples(synth_dir, real_only=False)]
+    assert [s["name"] for s in data["samples"]] == names[1:] and data["info"]["skipped"] == 1
+    result = CliRunner().invoke(engine, [*args, "--skip", "2"])
+    assert result.exit_code == 2 and "--skip 2 leaves no samples" in result.output
