@@ -117,11 +117,16 @@ def fill_outside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
+SEAM_BAND = 1.0 / 16.0  # of the edge: how far in from each end a tileable output is blended across its wrap
+SEAM_MIN_PX = 16.0  # and at least this many pixels: a narrower switch between two textures reads as a line itself
+
+
 def make_seamless(
     image: np.ndarray,
     band: float | None = None,
     axes: tuple[int, ...] = (0, 1),
     value_range: tuple[float, float] | None = (0.0, 1.0),
+    min_band_px: float = 0.0,
 ) -> np.ndarray:
     """Offset-and-blend: HxW(xC) -> the same shape, wrapping around without a seam along `axes`.
 
@@ -129,7 +134,8 @@ def make_seamless(
     to 0 at both ends, so the ends come from the shifted copy, whose wrap-around is the original's continuous
     middle, and the shifted copy's own seam (in the middle) gets no weight. `band` None: the weight is sin^2 over
     the whole length (1 only in the middle); a fraction: it rises from 0 at each end to 1 at that share of the
-    length (smoothstep) and the rest is the original. The blend keeps the texture's contrast: deviations from the
+    length, or at `min_band_px` if that is farther (smoothstep, at most half the length), and the rest is the
+    original. The blend keeps the texture's contrast: deviations from the
     mean are divided by sqrt(w^2 + (1 - w)^2), as two uncorrelated textures mixed by w and 1 - w lose that much.
     Clipped to `value_range` (None: not clipped); float32."""
     out = np.asarray(image, np.float64)
@@ -141,7 +147,8 @@ def make_seamless(
         if band is None:
             w = np.sin(np.pi * (index + 0.5) / n) ** 2
         else:
-            t = np.clip(np.minimum(index, n - 1 - index) / max(band * n, 1e-9), 0.0, 1.0)
+            reach = min(max(band * n, min_band_px), n / 2.0)
+            t = np.clip(np.minimum(index, n - 1 - index) / max(reach, 1e-9), 0.0, 1.0)
             w = t * t * (3.0 - 2.0 * t)
         w = w.reshape(shape)
         shifted = np.roll(out, n // 2, axis=axis)

@@ -27,6 +27,8 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
 from mate_engine.maps import (
+    SEAM_BAND,
+    SEAM_MIN_PX,
     MaterialInfo,
     MaterialMaps,
     fill_outside,
@@ -58,7 +60,6 @@ ProgressCallback = Callable[[str, int, int], None]
 CancelCheck = Callable[[], bool]
 
 DECODE_MARGIN_PX = 64  # context decoded around each tile of a windowed decode (16 latent cells at 4x, 8 at 8x)
-SEAM_BAND = 1.0 / 16.0  # of the edge: how far in from each end a tileable output is blended across its wrap
 
 
 @dataclass
@@ -226,7 +227,8 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
 
 def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
-    both ends of: each map blended, within SEAM_BAND of each end, with itself shifted by half (`make_seamless`).
+    both ends of: each map blended, within SEAM_BAND (at least SEAM_MIN_PX) of each end, with itself shifted by
+    half (`make_seamless`).
     The predictor's albedo is the photo plus a correction and every map is read from the photo, whose opposite
     edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
     axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched."""
@@ -235,11 +237,11 @@ def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
         return maps
 
     def blend(x: np.ndarray) -> np.ndarray:
-        return make_seamless(x, SEAM_BAND, axes)
+        return make_seamless(x, SEAM_BAND, axes, min_band_px=SEAM_MIN_PX)
 
     return MaterialMaps(
         albedo=blend(maps.albedo),
-        normal=normalize_normals(make_seamless(maps.normal, SEAM_BAND, axes, value_range=None)),
+        normal=normalize_normals(make_seamless(maps.normal, SEAM_BAND, axes, None, SEAM_MIN_PX)),
         roughness=blend(maps.roughness),
         height=blend(maps.height),
         metalness=None if maps.metalness is None else blend(maps.metalness),

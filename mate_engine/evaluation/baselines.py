@@ -4,7 +4,8 @@
 - `classical_maps`: a hand-made method: de-lighting by dividing out large-scale luminance, height from luminance
   detail (a band-pass of the de-lit luminance), normals from that height, roughness from local contrast.
   With `size` it works on a square crop of the region at that edge; with `tileable` it first makes the photo
-  seamless (`make_seamless`: offset-and-blend) and then filters with wrap-around, so every map tiles.
+  seamless (`make_seamless`: offset-and-blend within SEAM_BAND of each edge, the rest untouched) and then filters
+  with wrap-around, so every map tiles.
 - `run_classical`: the classical engine of `mate extract --engine classical` and of the service's
   `"engine": "classical"`: rectify, classical_maps at the options' size and tileability, the result as the pipeline
   gives it.
@@ -26,6 +27,8 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.geometry.region import centred_square, flat_fill_note
 from mate_engine.maps import (
+    SEAM_BAND,
+    SEAM_MIN_PX,
     MaterialInfo,
     MaterialMaps,
     fill_outside,
@@ -43,7 +46,7 @@ if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
-CLASSICAL_VERSION = "2"  # 2: honours size and tileable (1 worked at the region's own size, never seamless)
+CLASSICAL_VERSION = "3"  # 3: seamless by a blend near the edges (2: over the whole length; 1: never seamless)
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -84,14 +87,15 @@ def classical_maps(
     """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW).
 
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
-    tileable: seamless maps (the photo made seamless first, every filter wrapping around); the mask then covers all,
-    since the blend spreads the region over the whole square."""
+    tileable: seamless maps (the photo, filled outside the region with its mean, made seamless near the edges first,
+    every filter wrapping around); the mask then covers all: the fill is flat and the blend near the edges carries
+    the region's texture into the band."""
     image, mask = _checked(image, mask)
     image = fill_outside(image, mask)
     if size is not None:
         image, mask = square_crop(image, mask, size)
     if tileable:
-        image, mask = make_seamless(image), np.ones_like(mask)
+        image, mask = make_seamless(image, band=SEAM_BAND, min_band_px=SEAM_MIN_PX), np.ones_like(mask)
     side = float(min(mask.shape))
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
     albedo_linear = delit_linear(image, mask, tileable)

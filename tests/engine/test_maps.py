@@ -123,5 +123,8 @@ def test_make_seamless_within_a_band_leaves_the_rest_untouched() -> None:
         assert np.abs(raw[0] - raw[-1]).mean() > 5 * np.median(steps)  # the ramp's seam, which the blend removed
     only_rows = M.make_seamless(image, band=1 / 8, axes=(0,))
     np.testing.assert_allclose(only_rows[8:-8], image[8:-8], atol=1e-6)  # columns' ends untouched
+    wide = M.make_seamless(image, band=1 / 8, min_band_px=20)  # reaches 20 px where 1/8 is fewer
+    np.testing.assert_allclose(wide[20:-20, 20:-20], image[20:-20, 20:-20], atol=1e-6)
+    assert not np.allclose(wide[12:20], image[12:20], atol=1e-3)
     signed = M.make_seamless(image - 0.5, band=1 / 8, value_range=None)
     assert signed.min() < 0  # not clipped: normals' X and Y are signed

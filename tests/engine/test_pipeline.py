@@ -279,6 +279,7 @@ def test_a_tileable_extraction_wraps_around_on_every_map(
     extraction blends its maps across the wrap (`seamless_maps`): the step from the last row or column to the first
     is an ordinary step of the map. The control, with the blend taken out, shows the seam the measure sees."""
     from mate_engine import pipeline as P
+    from mate_engine.maps import SEAM_BAND, SEAM_MIN_PX
     from tests.engine.evaluation.test_baselines import lit_texture, seam_and_rows
 
     folder = with_inference_setting(checkpoint, tmp_path / "detail", "albedo_detail_sigma_px", 2.0)
@@ -289,7 +290,8 @@ def test_a_tileable_extraction_wraps_around_on_every_map(
     maps = pipeline.run(req, options).maps
     monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
     control = pipeline.run(req, options).maps
-    inner = slice(int(64 * P.SEAM_BAND), -int(64 * P.SEAM_BAND))
+    reach = int(max(64 * SEAM_BAND, SEAM_MIN_PX))  # the blend's reach from each end
+    inner = slice(reach, -reach)
     np.testing.assert_allclose(maps.albedo[inner, inner], control.albedo[inner, inner], atol=1e-6)
     for axis in (0, 1):
         seam, rows = seam_and_rows(control.albedo, axis)
