@@ -9,7 +9,7 @@ import httpx
 import pytest
 
 from tests.service.conftest import AUTH_A, AUTH_B, STEP_DELAY_S, Deployment, RedisServer
-from tests.service.helpers import Process, multipart, photo_png, service_env, start_gateway
+from tests.service.helpers import Process, multipart, photo_png, service_env, start_gateway, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -53,7 +53,19 @@ def test_a_job_is_visible_only_to_its_key(client: httpx.Client) -> None:
         still = client.get(f"/v1/extractions/{job_id}", headers=AUTH_A).json()
         assert still["status"] in ("queued", "running") and not still["cancel_requested"]
     finally:
-        client.delete(f"/v1/extractions/{job_id}", headers=AUTH_A)
+        cancel_and_settle(client, job_id, AUTH_A)
+
+
+def cancel_and_settle(client: httpx.Client, job_id: str, headers: dict[str, str]) -> None:
+    """Cancel the job and wait until it has ended, so that no worker still writes into the artefact folders when the
+    next test looks at them (a test that counts job folders must see only its own)."""
+    client.delete(f"/v1/extractions/{job_id}", headers=headers)
+
+    def ended() -> bool:
+        got = client.get(f"/v1/extractions/{job_id}", headers=headers)
+        return got.status_code == 404 or got.json()["status"] in ("succeeded", "failed", "canceled")
+
+    wait_for(ended, 60.0, f"job {job_id} to end after its cancel")
 
 
 def test_idempotency_key_gives_the_same_job(client: httpx.Client, deployment: Deployment) -> None:
@@ -69,7 +81,7 @@ def test_idempotency_key_gives_the_same_job(client: httpx.Client, deployment: De
     other_key = submit(client, AUTH_B, SLOW, **{"Idempotency-Key": "order-42"})
     assert other_key.status_code == 202 and other_key.json()["id"] != first.json()["id"]
     for response, headers in ((first, AUTH_A), (other_key, AUTH_B)):
-        client.delete(f"/v1/extractions/{response.json()['id']}", headers=headers)
+        cancel_and_settle(client, response.json()["id"], headers)
 
 
 @pytest.fixture
