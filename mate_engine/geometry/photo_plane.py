@@ -426,21 +426,11 @@ def normal_from_vps(vp1: np.ndarray, vp2: np.ndarray, intrinsics: Intrinsics) ->
 # Plane -> homography, predicted residual
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b of two 3-vectors (np.cross costs tens of microseconds on small arrays; the fits call this thousands
-    of times)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
 def plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """In-plane unit axes following the image's right and down (as `planarity.fit_plane` chooses them)."""
-    x_axis = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
-    if math.hypot(*x_axis) < 0.1:  # seen edge-on along X: use the camera's Y instead
-        y_axis = np.array([0.0, 1.0, 0.0]) - normal[1] * normal
-        y_axis /= math.hypot(*y_axis)
-        x_axis = _cross(y_axis, normal)
-    x_axis /= math.hypot(*x_axis)
-    return x_axis, _cross(normal, x_axis)
+    """In-plane unit axes following the image's right and down (as `planarity.fit_plane` chooses them): the
+    `_plane_axes_many` of one normal."""
+    x_axis, y_axis = _plane_axes_many(normal[None])[0]
+    return x_axis, y_axis
 
 
 def plane_homography(normal: np.ndarray, intrinsics: Intrinsics, along: np.ndarray | None = None) -> np.ndarray:
@@ -453,7 +443,7 @@ def plane_homography(normal: np.ndarray, intrinsics: Intrinsics, along: np.ndarr
         if np.linalg.norm(x_dir) > 1e-9:
             x_dir = x_dir / np.linalg.norm(x_dir)
             x_axis = x_dir if x_dir @ x_axis >= 0 else -x_dir
-            y_axis = _cross(normal, x_axis)
+            y_axis = np.cross(normal, x_axis)
     return np.stack([x_axis, y_axis, normal]) @ np.linalg.inv(intrinsics.K)
 
 
@@ -554,9 +544,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 def line_outside_region(normal: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> bool:
     """Every region pixel (`pix`, Mx2) sees the plane in front of the camera (the vanishing line misses the region)."""
-    xs, ys = pix[:, 0], pix[:, 1]
-    r = np.stack([(xs - intrinsics.cx) / intrinsics.fx, (ys - intrinsics.cy) / intrinsics.fy, np.ones(len(xs))], axis=1)
-    depth = r @ normal
+    depth = _rays(intrinsics, pix[:, 0], pix[:, 1]) @ normal
     return bool(depth.min() > GRAZING * depth.max())
 
 
