@@ -48,7 +48,7 @@ from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
-from mate_engine.relief import delit_linear, luminance_height
+from mate_engine.relief import delit_linear, log_luminance, luminance_height
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
@@ -213,7 +213,8 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
     photo's shading")."""
     region = frame.region
     albedo_linear = delit_linear(fill_outside(frame.photo, region), region, tileable=False)
-    photo = normal_from_height(luminance_height(albedo_linear, region, tileable=False), 1.0, wrap=False)
+    height = luminance_height(log_luminance(albedo_linear), region, tileable=False)
+    photo = normal_from_height(height, 1.0, wrap=False)
     head, relief = _slopes(normal), _slopes(photo)
 
     def mean_tilt(slopes: np.ndarray) -> float:

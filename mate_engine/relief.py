@@ -30,10 +30,9 @@ def log_luminance(albedo_linear: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(albedo_linear @ LUMA.astype(np.float64), 1e-4))
 
 
-def luminance_height(albedo_linear: np.ndarray, mask: np.ndarray, tileable: bool) -> np.ndarray:
-    """HxW height in [0, 1] (float32) from the HxWx3 linear de-lit albedo: the band-pass of its log luminance over
-    the HxW bool `mask`, its 1st to 99th percentile inside the mask stretched to [0, 1]."""
-    log_lum = log_luminance(albedo_linear)
+def luminance_height(log_lum: np.ndarray, mask: np.ndarray, tileable: bool) -> np.ndarray:
+    """HxW height in [0, 1] (float32) from the HxW log luminance of a de-lit albedo (`log_luminance`): its band-pass
+    over the HxW bool `mask`, the 1st to 99th percentile inside the mask stretched to [0, 1]."""
     side = float(min(mask.shape))
     detail = blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
     lo, hi = np.percentile(detail[mask], [1, 99])

@@ -101,9 +101,9 @@ def classical_maps(
     albedo_linear = delit_linear(image, mask, tileable)
     albedo = linear_to_srgb(albedo_linear.astype(np.float32))
     # Height: darker de-lit detail reads as deeper (cavities are shadowed); normals from that height.
-    height = luminance_height(albedo_linear, mask, tileable)
-    normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
     log_lum = log_luminance(albedo_linear)
+    height = luminance_height(log_lum, mask, tileable)
+    normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
     sigma = max(CONTRAST_SIGMA * side, 1.0)
