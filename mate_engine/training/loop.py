@@ -11,8 +11,9 @@ never stopped (the optimiser, EMA and global RNG states are saved too). With a c
 Run folder layout::
 
     RUN_DIR/state/        model.safetensors, ema.safetensors, optimizer.pt, rng.pt, trainer.json (the resume point)
-    RUN_DIR/checkpoint/   the exported, loadable model (EMA weights), written at each saved state and at the end
-                          (so a long run's latest model can be evaluated while it trains)
+    RUN_DIR/checkpoint/   the exported, loadable model (EMA weights), written at each saved state, at the end and
+                          when the run is interrupted (so a long run's latest model can be evaluated while it
+                          trains, and a run stopped by Ctrl-C or a time budget's SIGINT keeps its last steps)
     RUN_DIR/metrics.jsonl one JSON object per logged step
     RUN_DIR/samples/      sample sheets (PNG)
     RUN_DIR/summary.json  steps, wall time, device, final loss
@@ -245,10 +246,11 @@ def train(
                 save_state(run, done, model, ema, optimizer)
                 _export(objective, ema, model, run, {"steps": done, **(info or {})})
         step = config.steps
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # a stopped run (Ctrl-C, a budget's SIGINT) keeps what it learnt, loadable
         if ctx.is_main:
-            bar.write(f"interrupted: saving the state at step {step} (continue with --resume)")
+            bar.write(f"interrupted: saving the state and the checkpoint at step {step} (continue with --resume)")
             save_state(run, step, model, ema, optimizer)
+            _export(objective, ema, model, run, {"steps": step, **(info or {})})
         raise
     finally:
         bar.close()
@@ -266,8 +268,8 @@ def train(
     if ctx.is_main:
         if start < config.steps:
             save_state(run, config.steps, model, ema, optimizer)
+        _export(objective, ema, model, run, summary)  # before the sheet: the model matters, the sheet previews it
         _write_sample(objective, ema, model, run, config.steps, device)
-        _export(objective, ema, model, run, summary)
         previous = _read_json(run / "summary.json")
         summary["total_wall_seconds"] = round(previous.get("total_wall_seconds", 0.0) + summary["wall_seconds"], 1)
         (run / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -74,6 +74,28 @@ def test_resume_continues_identically(tmp_path: Path) -> None:
     assert [m["loss"] for m in read_metrics(straight)] == [m["loss"] for m in read_metrics(split)]
 
 
+class StoppedAt(Regression):
+    """Regression whose step `stop` raises KeyboardInterrupt, as Ctrl-C or a time budget's SIGINT would."""
+
+    def __init__(self, stop: int) -> None:
+        super().__init__()
+        self.stop = stop
+
+    def batch(self, step: int, generator: torch.Generator, device: str) -> Batch:
+        if step == self.stop:
+            raise KeyboardInterrupt
+        return super().batch(step, generator, device)
+
+
+def test_an_interrupted_run_saves_its_state_and_a_loadable_checkpoint(tmp_path: Path) -> None:
+    with pytest.raises(KeyboardInterrupt):
+        train(StoppedAt(7), config(40), tmp_path, progress=False)  # saves every 3 steps: the last at 6
+    assert json.loads((tmp_path / "state" / "trainer.json").read_text())["step"] == 7
+    assert json.loads((tmp_path / "checkpoint" / "info.json").read_text())["steps"] == 7
+    train(Regression(), config(10), tmp_path, resume=True, progress=False)
+    assert json.loads((tmp_path / "checkpoint" / "info.json").read_text())["steps"] == 10
+
+
 def test_resume_without_state_is_refused(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         train(Regression(), config(4), tmp_path, resume=True, progress=False)
