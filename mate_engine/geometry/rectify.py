@@ -208,7 +208,10 @@ def splat_nearest(
     n = len(key)
     lo, hi = float(key.min()), float(key.max())
     scaled = np.subtract(key, np.float32(lo), dtype=np.float32)  # in place from here: fresh big arrays cost page faults
-    scaled *= np.float32((2**KEY_BITS - 1) / max(hi - lo, 1e-30))
+    if hi > lo:  # divided by the step, not multiplied by its inverse: a tiny range's inverse overflows float32
+        scaled /= np.float32((hi - lo) / (2**KEY_BITS - 1))
+    else:  # one key for all (a plane seen head-on): every key 0, the lowest index wins
+        scaled[:] = 0.0
     packed = scaled.astype(np.int64)  # N
     packed <<= 32
     packed |= np.arange(n, dtype=np.int64)

@@ -3,6 +3,8 @@
 The residual is what an affine fit lattice -> dot centroids leaves, in grid spacings (plane_scene.lattice_residual).
 """
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -182,6 +184,18 @@ def test_splat_nearest_keeps_the_nearest_point() -> None:
     out, covered = splat_nearest(target, key, values, 2, 2)
     assert covered.tolist() == [[True, False], [False, True]]
     assert out[0, 0] == 20 and out[1, 1] == 40
+
+
+@pytest.mark.parametrize("spread", [0.0, 1e-30])
+def test_splat_nearest_with_keys_alike_keeps_the_first_point_without_overflow(spread: float) -> None:
+    target = np.array([0, 0, 3, 3], np.int64)
+    key = np.array([1.0, 1.0 + spread, 1.0, 1.0], np.float32)  # a plane seen head-on: one depth for all
+    values = np.array([10, 20, 30, 40], np.uint32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the keys' scale must not overflow (0 * inf is NaN, cast to an integer)
+        out, covered = splat_nearest(target, key, values, 2, 2)
+    assert covered.tolist() == [[True, False], [False, True]]
+    assert out[0, 0] == 10 and out[1, 1] == 30
 
 
 def test_fill_holes_fills_every_hole_and_keeps_valid_pixels() -> None:
