@@ -43,8 +43,10 @@ Five cues, each judged on its own evidence:
   Jacobian image -> plane), so on the right plane J C J^T is alike in every block of a homogeneous texture; the
   estimate is the normal that makes them most alike (log spread after whitening by their mean, so only the change
   across the region counts). Where the lobe is near the pixels' own size the measure shows the pixels, not the
-  plane, and the cue declines (MIN_LOBE). The least precise cue (2 to 9 degrees, median 3, on the benchmark's
-  terrazzo): it is tried only when neither other cue is trusted.
+  plane, and the cue declines (MIN_LOBE). Where the texture is also isotropic on that plane (its mean lobe nearly
+  round: TEXTURE_ISOTROPIC), a second fit asks the lobes to be alike and round, a foreshortening cue far sharper on
+  steep planes; it replaces the first when the two agree and it predicts a smaller residual. The least precise
+  cue (0.2 to 5.0 degrees, median 2.6, on the benchmark's terrazzo): it is tried only when no other cue is trusted.
 
 Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs or windows), turned into the
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
@@ -124,6 +126,12 @@ MIN_BLOCKS = 6
 MIN_LOBE = 0.6  # work pixels: the narrowest lobe's minor radius (sqrt of its smaller moment) must exceed this
 TEXTURE_TRIM = 0.9  # share of the windows (nearest the mean shape) the spread is measured on
 TEXTURE_BOOTSTRAP = 12
+# the mean lobe's anisotropy on the homogeneity fit's plane (`texture_shape_costs`' anisotropy)
+# at most this, about 25% between its axes, for the texture to be taken as isotropic: chips and grains, not bricks,
+# planks or threads (0.25 to 1.6 on the benchmark's head-on bricks and weave; at most 0.05 on its terrazzo wherever
+# the first fit is within 10 degrees)
+TEXTURE_ISOTROPIC = 0.1
+TEXTURE_BOOT_XATOL = 1e-3  # the isotropic fit's bootstrap refits' tolerance in tan(tilt) (about 0.06 degrees)
 COURSE_LINES = 8  # distinct lines in the strong family before its courses are measured
 COURSE_PIXELS = 60_000  # region pixels binned into the course profile (an even subsample beyond this)
 COURSE_BINS = 384  # bins across the courses at most (the non-uniform DFT's cost grows with their square)
@@ -1355,10 +1363,18 @@ def pool_blocks(windows: WindowCorrelations, pick: np.ndarray | None = None) -> 
     return TextureWindows(u, v, np.array(covs) / windows.scale**2)
 
 
-def texture_spreads(windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """K: how unlike the windows' lobes are on each plane (normals Kx3): the mean squared log distance of J C J^T
-    to their log-Euclidean mean, after whitening by that mean (so a common shape or scale of the texture costs
-    nothing and only the change across the region counts); inf where the plane is behind a window."""
+def texture_shape_costs(
+    windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics
+) -> tuple[np.ndarray, np.ndarray]:
+    """(K, K) for planes of normals Kx3, from the windows' lobes on each plane, J C J^T (inf where the plane is
+    behind a window):
+
+    - spread: how unlike the lobes are: the mean squared log distance of each to their log-Euclidean mean, after
+      whitening by that mean (so a common shape or scale of the texture costs nothing and only the change across
+      the region counts), the farthest (1 - TEXTURE_TRIM) left out;
+    - anisotropy: how far their mean is from round: the squared norm of the deviator (the trace-free part) of the
+      mean log, 0 for an isotropic texture on its own plane, twice the square of the log of its axes' ratio
+      otherwise."""
     rays = _rays(intrinsics, windows.u, windows.v)
     front, normals = _in_front(normals, rays)
     g = plane_jacobians(normals, intrinsics, rays)  # KxNx2x2
@@ -1375,7 +1391,19 @@ def texture_spreads(windows: TextureWindows, normals: np.ndarray, intrinsics: In
     d2 = np.sum(logs**2, axis=2)
     keep = d2 <= _trim_level(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
     spread = (d2 * keep).sum(axis=1) / keep.sum(axis=1)
-    return np.where(front, spread, math.inf)
+    anisotropy = (mean_log[:, 0] - mean_log[:, 2]) ** 2 / 2 + mean_log[:, 1] ** 2
+    return np.where(front, spread, math.inf), np.where(front, anisotropy, math.inf)
+
+
+def texture_spreads(windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """K: how unlike the windows' lobes are on each plane (normals Kx3; `texture_shape_costs`' spread)."""
+    return texture_shape_costs(windows, normals, intrinsics)[0]
+
+
+def isotropic_texture_spreads(windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """K: the lobes' spread plus their mean's anisotropy on each plane (`texture_shape_costs`): alike and round."""
+    spread, anisotropy = texture_shape_costs(windows, normals, intrinsics)
+    return spread + anisotropy
 
 
 def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
@@ -1401,20 +1429,50 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
         return PlaneEstimate(
             False, f"the texture is too fine for the pixels to show its gradient ({finest:.2f} px)", cue="texture"
         )
-    normal = fit_normal(partial(texture_spreads, blocks, intrinsics=intrinsics), None)
+    rng = np.random.default_rng(SEED)
+    clusters = window_clusters(windows)
+    resampled = []
+    for _ in range(TEXTURE_BOOTSTRAP):  # resample the clusters of windows and pool again: the bootstrap's samples
+        drawn = rng.choice(len(clusters), len(clusters))
+        sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
+        if len(sample.u) >= MIN_BLOCKS:
+            resampled.append(sample)
+    alike = _texture_fit(
+        texture_spreads, blocks, resampled, mask, pix, intrinsics, f"{count} blocks of texture gradient"
+    )
+    if alike.normal is None or texture_shape_costs(blocks, alike.normal[None], intrinsics)[1][0] > TEXTURE_ISOTROPIC:
+        return alike
+    evidence = f"{count} blocks of isotropic texture"
+    round_ = _texture_fit(
+        isotropic_texture_spreads, blocks, resampled, mask, pix, intrinsics, evidence, alike.normal, TEXTURE_BOOT_XATOL
+    )
+    if round_.normal is None or alike.uncertainty_deg is None or not _agree(alike, round_):
+        return alike
+    trusted = [e for e in (alike, round_) if e.trusted]
+    return min(trusted, key=lambda e: e.predicted_residual or 0.0) if trusted else alike
+
+
+def _texture_fit(
+    spreads: Callable[..., np.ndarray],
+    blocks: TextureWindows,
+    resampled: list[TextureWindows],
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+    evidence: str,
+    start: np.ndarray | None = None,
+    boot_xatol: float = 1e-5,
+) -> PlaneEstimate:
+    """The plane minimising `spreads` (`texture_spreads` or `isotropic_texture_spreads`) of the blocks (from the
+    coarse scan, or refined from `start`), refitted on each of the `resampled` blocks for its bootstrap (to
+    `boot_xatol` in tan(tilt)), judged."""
+    normal = fit_normal(partial(spreads, blocks, intrinsics=intrinsics), start)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="texture")
     if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")
-    rng = np.random.default_rng(SEED)
-    boot = []
-    clusters = window_clusters(windows)
-    for _ in range(TEXTURE_BOOTSTRAP):  # resample the clusters of windows, pool again, refit
-        drawn = rng.choice(len(clusters), len(clusters))
-        sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
-        if len(sample.u) >= MIN_BLOCKS:
-            boot.append(fit_normal(partial(texture_spreads, sample, intrinsics=intrinsics), normal))
-    return _judged(base, boot, mask, pix, intrinsics, f"{count} blocks of texture gradient")
+    boot = [fit_normal(partial(spreads, sample, intrinsics=intrinsics), normal, boot_xatol) for sample in resampled]
+    return _judged(base, boot, mask, pix, intrinsics, evidence)
 
 
 # ---------------------------------------------------------------------------------------------------------------

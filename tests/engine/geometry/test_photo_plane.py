@@ -14,6 +14,7 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     MIN_FAMILY_BALANCE,
     SEED,
+    TEXTURE_ISOTROPIC,
     CourseProfile,
     EdgeFamilies,
     Segments,
@@ -27,10 +28,13 @@ from mate_engine.geometry.photo_plane import (
     lattice_concentration,
     lines_estimate,
     merge_collinear,
+    pool_blocks,
     region_box,
     region_pixels,
     region_segments,
     texture_estimate,
+    texture_shape_costs,
+    window_correlations,
 )
 from mate_engine.geometry.plane_scene import (
     PlaneScene,
@@ -249,6 +253,20 @@ def test_the_texture_gradient_recovers_a_stochastic_plane() -> None:
     assert combined.trusted and combined.cue == "texture"
 
 
+def test_an_isotropic_texture_is_round_only_on_its_own_plane_and_that_decides() -> None:
+    # noise of one blur in every direction: its mean lobe is round on the true plane and squashed by the tilt's
+    # cosine seen head-on, so the texture cue's isotropic fit is asked, agrees and decides
+    photo = render_plane(*SIZE, image_texture(smooth_noise(8.0), 1.0), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    blocks = pool_blocks(window_correlations(photo.image, mask))
+    normals = np.stack([photo.rotation[:, 2], [0.0, 0.0, 1.0]])
+    anisotropy = texture_shape_costs(blocks, normals, photo.intrinsics)[1]
+    assert anisotropy[0] < 0.2 * TEXTURE_ISOTROPIC < TEXTURE_ISOTROPIC < anisotropy[1]
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None and "isotropic texture" in est.reason, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 4.0
+
+
 def test_the_texture_gradient_falls_back_on_a_plain_or_too_fine_texture() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     mask = np.ones((240, 320), bool)
@@ -336,6 +354,19 @@ def bench_photo(material: str, tilt: float, yaw: float, fov: float) -> tuple[Pla
     texture = image_texture(maps.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
     photo = render_plane(640, 480, texture, tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
     return photo, region_of(photo)[2]
+
+
+def test_head_on_bricks_are_not_taken_for_an_isotropic_texture_on_a_tilt() -> None:
+    # the benchmark's bricks seen head-on through a 40 degree lens: every other cue declines, and the texture
+    # gradient's first fit is loose; roundness alone would read the bricks' long lobes as a plane tilted 36 degrees
+    # (rectified to 0.403 against 0.001 untouched, docs/RECTIFY.md), so the check on the first fit's plane, where
+    # the lobes are far from round, keeps the isotropic fit out
+    photo, mask = bench_photo("bricks", 0.0, 0.0, 40.0)
+    blocks = pool_blocks(window_correlations(photo.image, mask))
+    assert texture_shape_costs(blocks, photo.rotation[:, 2][None], photo.intrinsics)[1][0] > 2 * TEXTURE_ISOTROPIC
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert "isotropic" not in est.reason
+    assert not est.trusted or np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 2.0
 
 
 def test_an_uncertain_edges_estimate_is_sharpened_by_the_rhythm() -> None:
