@@ -84,7 +84,7 @@ MIN_FAMILY = 12  # segments per family before a vanishing point counts
 MIN_LINES = 4  # distinct straight lines per family (collinear segments merged)
 # the weaker family's segments over the stronger's, at least: a dozen beside hundreds are as likely a chance
 # alignment among the strong family's clutter (real facades, docs/RECTIFY.md); the courses cue then decides alone
-MIN_FAMILY_BALANCE = 0.05
+MIN_FAMILY_BALANCE = 0.08  # 22 beside 303 (7%) on a facade rectified 26 degrees off; the next, 9.9%, is 3.6 off
 GRAZING = 0.05  # the region's nearest depth over its farthest, at least (20:1): farther is a grazing view
 MIN_FAMILY_SHARE = 0.3  # of the region's edge length the two families must hold: else its edges run every way
 MERGE_TOL = 1.5  # work pixels: segments this close to one line at both ends are one line
