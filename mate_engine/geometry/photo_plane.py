@@ -1418,7 +1418,9 @@ def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
 
 
 def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
-    """The plane that makes the texture's autocorrelation alike across the region (shape from texture), judged."""
+    """The plane that makes the texture's autocorrelation alike across the region (shape from texture), judged; or,
+    where the texture is nearly round on that plane, the one that also makes it round, if the two agree and it
+    predicts a smaller residual (module docstring)."""
     windows = window_correlations(image, mask)
     blocks = pool_blocks(windows)
     count = len(blocks.u)
@@ -1443,12 +1445,12 @@ def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intri
     if alike.normal is None or texture_shape_costs(blocks, alike.normal[None], intrinsics)[1][0] > TEXTURE_ISOTROPIC:
         return alike
     evidence = f"{count} blocks of isotropic texture"
-    round_ = _texture_fit(
+    isotropic = _texture_fit(
         isotropic_texture_spreads, blocks, resampled, mask, pix, intrinsics, evidence, alike.normal, TEXTURE_BOOT_XATOL
     )
-    if round_.normal is None or alike.uncertainty_deg is None or not _agree(alike, round_):
+    if isotropic.normal is None or alike.uncertainty_deg is None or not _agree(alike, isotropic):
         return alike
-    trusted = [e for e in (alike, round_) if e.trusted]
+    trusted = [e for e in (alike, isotropic) if e.trusted]
     return min(trusted, key=lambda e: e.predicted_residual or 0.0) if trusted else alike
 
 
