@@ -18,6 +18,10 @@ work=${WORK:-/tmp/mate-device}
 train_args=${TRAIN_ARGS:---init-from mate_engine/weights/diffusion --parts predictor --augment --batch-size 64 --steps 1000000}
 mkdir -p "$work" "$OUT"
 start=$(date +%s)
+# fail in seconds, not after the render, where the machine has no GPU the run can use
+SYNTH_DEVICE=${SYNTH_DEVICE:-cuda} "$python" -c "import os, torch; gpu = torch.cuda.is_available(); \
+assert gpu or os.environ['SYNTH_DEVICE'] == 'cpu', 'no CUDA device'; \
+print('torch', torch.__version__, torch.cuda.get_device_name(0) if gpu else 'no GPU: a CPU check')"
 "$python" -m pip install --quiet --no-index --no-deps --target "$work/deps" .device/wheels/*.whl
 export PYTHONPATH="$work/deps:$PWD${PYTHONPATH:+:$PYTHONPATH}"
 mate() { "$python" -m service.cli "$@"; }
