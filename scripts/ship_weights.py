@@ -14,7 +14,8 @@ import argparse
 import shutil
 from pathlib import Path
 
-from mate_engine.checkpoint import read_checkpoint, write_checkpoint
+from mate_engine.checkpoint import read_checkpoint, read_checkpoint_config, write_checkpoint
+from mate_engine.errors import InputError
 
 
 def main() -> None:
@@ -39,6 +40,11 @@ def main() -> None:
         help="diffusion: the share of the normals' slopes taken from the photo's own relief, recorded as "
         "inference.normal_photo_weight (docs/TRAINING.md, 'Normals from the photo's shading')",
     )  # fmt: skip
+    parser.add_argument(
+        "--inference-from", type=Path, default=None,
+        help="diffusion: start from the inference settings of this checkpoint folder (e.g. the shipped one), "
+        "so a retrained model is evaluated as the shipped one runs; the flags above override them",
+    )  # fmt: skip
     args = parser.parse_args()
     info, weights = read_checkpoint(args.source)
     if args.half:
@@ -47,6 +53,14 @@ def main() -> None:
     extra = {k: v for k, v in config.items() if k not in {"format", "kind", "name", "version", "weights", "sha256",
                                                            "created", "model"}}  # fmt: skip
     extra["weights_dtype"] = "float16" if args.half else "float32"
+    if args.inference_from is not None:
+        try:
+            settings = read_checkpoint_config(args.inference_from, kind="diffusion").get("inference")
+        except InputError as err:
+            parser.error(f"--inference-from: {err}")
+        if info.kind != "diffusion" or not settings:
+            parser.error("--inference-from needs a diffusion checkpoint and a folder with inference settings")
+        extra["inference"] = {**extra.get("inference", {}), **settings}
     if args.albedo_shading_sigma is not None:
         if info.kind != "diffusion" or not 0 < args.albedo_shading_sigma <= 1:
             parser.error("--albedo-shading-sigma needs a diffusion checkpoint and a value in (0, 1]")

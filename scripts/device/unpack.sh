@@ -13,14 +13,5 @@ ls "$src"/checkpoint.tar.part-* >/dev/null
 rm -rf "$dest" && mkdir -p "$dest"
 cat "$src"/checkpoint.tar.part-* | tar -C "$dest" -xf -
 cp "$src"/metrics.jsonl "$dest"/ 2>/dev/null || true
-settings=$("$python" - <<'PY'
-import json
-inference = json.load(open("mate_engine/weights/diffusion/config.json"))["inference"]
-flags = {"albedo_shading_sigma": "--albedo-shading-sigma", "albedo_detail_sigma_px": "--albedo-detail-sigma-px",
-         "normal_photo_weight": "--normal-photo-weight"}
-print(" ".join(f"{flags[k]} {v}" for k, v in inference.items() if k in flags and v is not None))
-PY
-)
-# shellcheck disable=SC2086
-"$python" scripts/ship_weights.py "$dest/half" "$dest/ship" --half $settings
-echo "$dest/ship: the device run's weights with the shipped inference settings ($settings)"
+"$python" scripts/ship_weights.py "$dest/half" "$dest/ship" --half --inference-from mate_engine/weights/diffusion
+echo "$dest/ship: the device run's weights with the shipped model's inference settings"

@@ -393,3 +393,33 @@ def test_an_extraction_fills_outside_an_irregular_region_with_its_mean(pipeline:
     mean = np.broadcast_to(albedo[region].mean(0), albedo[~region].shape)
     np.testing.assert_allclose(albedo[~region], mean, atol=1e-6)
     assert float(np.ptp(albedo[region], axis=0).max()) > 0.01  # the region itself is not flattened
+
+
+def test_ship_weights_can_take_another_checkpoints_inference_settings(checkpoint: Path, tmp_path: Path) -> None:
+    """scripts/ship_weights.py --inference-from: a retrained model gets the shipped model's inference settings whole
+    (scripts/device/unpack.sh), and a flag given beside it still wins; a folder without settings is refused."""
+    import subprocess
+    import sys
+
+    shipped = with_inference_setting(checkpoint, tmp_path / "shipped", "normal_photo_weight", 0.5)
+    script = Path(__file__).resolve().parents[2] / "scripts" / "ship_weights.py"
+
+    def ship(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True)
+
+    done = ship(
+        str(checkpoint), str(tmp_path / "out"), "--inference-from", str(shipped), "--albedo-detail-sigma-px", "3"
+    )
+    assert done.returncode == 0, done.stderr
+    inference = json.loads((tmp_path / "out" / "config.json").read_text())["inference"]
+    assert inference == {
+        **json.loads((shipped / "config.json").read_text())["inference"],
+        "albedo_detail_sigma_px": 3.0,
+    }
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    config = json.loads((checkpoint / "config.json").read_text())
+    (bare / "config.json").write_text(json.dumps({k: v for k, v in config.items() if k != "inference"}))
+    for folder in (bare, tmp_path / "nowhere"):
+        refused = ship(str(checkpoint), str(tmp_path / "out2"), "--inference-from", str(folder))
+        assert refused.returncode == 2 and "--inference-from" in refused.stderr and not (tmp_path / "out2").exists()
