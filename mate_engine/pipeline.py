@@ -48,7 +48,7 @@ from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
-from mate_engine.relief import delit_linear, log_luminance, luminance_height
+from mate_engine.relief import read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
@@ -212,8 +212,7 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
     direction field is taken, so how steep the normals are stays the model's (docs/TRAINING.md, "Normals from the
     photo's shading")."""
     region = frame.region
-    albedo_linear = delit_linear(fill_outside(frame.photo, region), region, tileable=False)
-    height = luminance_height(log_luminance(albedo_linear), region, tileable=False)
+    height = read_relief(fill_outside(frame.photo, region), region, tileable=False).height
     photo = normal_from_height(height, 1.0, wrap=False)
     head, relief = _slopes(normal), _slopes(photo)
 

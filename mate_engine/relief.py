@@ -7,6 +7,8 @@ deeper (cavities are shadowed): a band-pass between a pixel and DETAIL_SIGMA of 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from mate_engine.maps import srgb_to_linear
@@ -37,3 +39,20 @@ def luminance_height(log_lum: np.ndarray, mask: np.ndarray, tileable: bool) -> n
     detail = blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
     lo, hi = np.percentile(detail[mask], [1, 99])
     return np.clip((detail - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PhotoRelief:
+    """The reading of one photo (`read_relief`): what the classical engine's maps and the pipeline's normals use."""
+
+    albedo_linear: np.ndarray  # HxWx3 float64 in [0, 1]: the de-lit photo (`delit_linear`)
+    log_luminance: np.ndarray  # HxW: its log luminance (`log_luminance`)
+    height: np.ndarray  # HxW float32 in [0, 1]: darker fine detail read as deeper (`luminance_height`)
+
+
+def read_relief(image: np.ndarray, mask: np.ndarray, tileable: bool) -> PhotoRelief:
+    """The sRGB HxWx3 `image` in [0, 1] (filled outside the HxW bool `mask` by the caller) de-lit, and its
+    luminance's band-pass read as height, over the mask; every filter wrapping around when `tileable`."""
+    albedo_linear = delit_linear(image, mask, tileable)
+    log_lum = log_luminance(albedo_linear)
+    return PhotoRelief(albedo_linear, log_lum, luminance_height(log_lum, mask, tileable))

@@ -37,7 +37,7 @@ from mate_engine.maps import (
     normal_from_height,
 )
 from mate_engine.options import check_options
-from mate_engine.relief import delit_linear, log_luminance, luminance_height
+from mate_engine.relief import read_relief
 from mate_engine.shading import blur
 
 if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
@@ -98,11 +98,10 @@ def classical_maps(
         image, mask = make_seamless(image, band=SEAM_BAND, min_band_px=SEAM_MIN_PX), np.ones_like(mask)
     side = float(min(mask.shape))
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
-    albedo_linear = delit_linear(image, mask, tileable)
-    albedo = linear_to_srgb(albedo_linear.astype(np.float32))
     # Height: darker de-lit detail reads as deeper (cavities are shadowed); normals from that height.
-    log_lum = log_luminance(albedo_linear)
-    height = luminance_height(log_lum, mask, tileable)
+    relief = read_relief(image, mask, tileable)
+    albedo = linear_to_srgb(relief.albedo_linear.astype(np.float32))
+    height, log_lum = relief.height, relief.log_luminance
     normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
