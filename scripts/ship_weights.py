@@ -17,6 +17,20 @@ from pathlib import Path
 from mate_engine.checkpoint import read_checkpoint, read_checkpoint_config, write_checkpoint
 from mate_engine.errors import InputError
 
+# The pipeline's inference settings a shipped diffusion checkpoint can record: (lowest, highest, lowest allowed, what
+# it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading").
+INFERENCE_SETTINGS: dict[str, tuple[float, float, bool, str]] = {
+    "albedo_shading_sigma": (0.0, 1.0, False, "the blur (a fraction of the output edge) of the shading the pipeline "
+                             "divides out of the albedo"),
+    "albedo_detail_sigma_px": (0.0, 64.0, False, "the blur (pixels) of the albedo's change of the photo, so finer "
+                               "detail is the photo's"),
+    "normal_photo_weight": (0.0, 1.0, True, "the share of the normals' slopes taken from the photo's own relief"),
+}  # fmt: skip
+
+
+def _interval(low: float, high: float, closed_low: bool) -> str:
+    return f"{'[' if closed_low else '('}{low:g}, {high:g}]"
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -25,21 +39,11 @@ def main() -> None:
     parser.add_argument("--half", action="store_true", help="store floating-point weights as float16")
     parser.add_argument("--card", type=Path, default=None, help="Markdown appended to the model card")
     parser.add_argument("--version", default=None, help="the shipped version (default: the checkpoint's)")
-    parser.add_argument(
-        "--albedo-shading-sigma", type=float, default=None,
-        help="diffusion: the blur (a fraction of the output edge) of the shading the pipeline divides out of the "
-        "albedo, recorded as inference.albedo_shading_sigma (docs/TRAINING.md, 'Albedo de-lighting')",
-    )  # fmt: skip
-    parser.add_argument(
-        "--albedo-detail-sigma-px", type=float, default=None,
-        help="diffusion: the blur (pixels) of the albedo's change of the photo, so finer detail is the photo's, "
-        "recorded as inference.albedo_detail_sigma_px (docs/TRAINING.md, 'Photo detail')",
-    )  # fmt: skip
-    parser.add_argument(
-        "--normal-photo-weight", type=float, default=None,
-        help="diffusion: the share of the normals' slopes taken from the photo's own relief, recorded as "
-        "inference.normal_photo_weight (docs/TRAINING.md, 'Normals from the photo's shading')",
-    )  # fmt: skip
+    for key, (low, high, closed_low, what) in INFERENCE_SETTINGS.items():
+        parser.add_argument(
+            "--" + key.replace("_", "-"), type=float, default=None,
+            help=f"diffusion: {what}, recorded as inference.{key}, in {_interval(low, high, closed_low)}",
+        )  # fmt: skip
     parser.add_argument(
         "--inference-from", type=Path, default=None,
         help="diffusion: start from the inference settings of this checkpoint folder (e.g. the shipped one), "
@@ -61,18 +65,16 @@ def main() -> None:
         if info.kind != "diffusion" or not settings:
             parser.error("--inference-from needs a diffusion checkpoint and a folder with inference settings")
         extra["inference"] = {**extra.get("inference", {}), **settings}
-    if args.albedo_shading_sigma is not None:
-        if info.kind != "diffusion" or not 0 < args.albedo_shading_sigma <= 1:
-            parser.error("--albedo-shading-sigma needs a diffusion checkpoint and a value in (0, 1]")
-        extra["inference"] = {**extra.get("inference", {}), "albedo_shading_sigma": args.albedo_shading_sigma}
-    if args.albedo_detail_sigma_px is not None:
-        if info.kind != "diffusion" or not 0 < args.albedo_detail_sigma_px <= 64:
-            parser.error("--albedo-detail-sigma-px needs a diffusion checkpoint and a value in (0, 64]")
-        extra["inference"] = {**extra.get("inference", {}), "albedo_detail_sigma_px": args.albedo_detail_sigma_px}
-    if args.normal_photo_weight is not None:
-        if info.kind != "diffusion" or not 0 <= args.normal_photo_weight <= 1:
-            parser.error("--normal-photo-weight needs a diffusion checkpoint and a value in [0, 1]")
-        extra["inference"] = {**extra.get("inference", {}), "normal_photo_weight": args.normal_photo_weight}
+    for key, (low, high, closed_low, _) in INFERENCE_SETTINGS.items():
+        value = getattr(args, key)
+        if value is None:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if info.kind != "diffusion" or not (low <= value if closed_low else low < value) or value > high:
+            parser.error(
+                f"{flag} needs a diffusion checkpoint and a value in {'[' if closed_low else '('}{low:g}, {high:g}]"
+            )
+        extra["inference"] = {**extra.get("inference", {}), key: value}
     card = args.card.read_text() if args.card else None
     tmp = args.destination.with_name(args.destination.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
