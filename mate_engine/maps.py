@@ -117,43 +117,60 @@ def fill_outside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
-SEAM_BAND = 1.0 / 16.0  # of the edge: how far in from each end a tileable output is blended across its wrap
-SEAM_MIN_PX = 16.0  # and at least this many pixels: a narrower switch between two textures reads as a line itself
+SEAM_REACH = 1.0 / 32.0  # of the edge: how far in from each end a tileable output's wrap correction reaches
+SEAM_MIN_PX = 16.0  # and at least this many pixels, so that the correction is a gentle slope, never a line
 
 
 def make_seamless(
     image: np.ndarray,
-    band: float | None = None,
     axes: tuple[int, ...] = (0, 1),
     value_range: tuple[float, float] | None = (0.0, 1.0),
-    min_band_px: float = 0.0,
+    reach: float | None = SEAM_REACH,
+    min_reach_px: float = SEAM_MIN_PX,
 ) -> np.ndarray:
-    """Offset-and-blend: HxW(xC) -> the same shape, wrapping around without a seam along `axes`.
+    """HxW(xC) -> the same shape, wrapping around without a seam along `axes`, with the image's layout in place.
 
-    One axis at a time, the image is blended with itself shifted by half its length, the original's weight falling
-    to 0 at both ends, so the ends come from the shifted copy, whose wrap-around is the original's continuous
-    middle, and the shifted copy's own seam (in the middle) gets no weight. `band` None: the weight is sin^2 over
-    the whole length (1 only in the middle); a fraction: it rises from 0 at each end to 1 at that share of the
-    length, or at `min_band_px` if that is farther (smoothstep, at most half the length), and the rest is the
-    original. The blend keeps the texture's contrast: deviations from the
-    mean are divided by sqrt(w^2 + (1 - w)^2), as two uncorrelated textures mixed by w and 1 - w lose that much.
-    Clipped to `value_range` (None: not clipped); float32."""
-    out = np.asarray(image, np.float64)
-    for axis in axes:
-        n = out.shape[axis]
-        shape = [1] * out.ndim
-        shape[axis] = n
-        index = np.arange(n)
-        if band is None:
-            w = np.sin(np.pi * (index + 0.5) / n) ** 2
-        else:
-            reach = min(max(band * n, min_band_px), n / 2.0)
-            t = np.clip(np.minimum(index, n - 1 - index) / max(reach, 1e-9), 0.0, 1.0)
-            w = t * t * (3.0 - 2.0 * t)
-        w = w.reshape(shape)
-        shifted = np.roll(out, n // 2, axis=axis)
-        mean = out.mean(axis=(0, 1), keepdims=True)
-        out = mean + (w * (out - mean) + (1 - w) * (shifted - mean)) / np.sqrt(w**2 + (1 - w) ** 2)
+    Periodic plus smooth (Moisan, "Periodic plus smooth image decomposition", 2011): the image is the sum of a
+    periodic image, which continues across its wrap as it does anywhere inside, and a smooth one whose discrete
+    Laplacian is zero but at the ends of `axes`, where it is the jump across the wrap. The smooth part is
+    subtracted near the ends only: faded out (smoothstep) to nothing at `reach` of the length from each end (at
+    least `min_reach_px`, at most half), so the ends are the periodic part's and the rest is the image itself.
+    `reach` None: subtracted everywhere (the periodic part). Unlike an offset-and-blend, nothing of another part
+    of the image is mixed in: the correction is a smooth change of level. Clipped to `value_range` (None: not
+    clipped); float32."""
+    x = np.asarray(image, np.float64)
+    flat = x.ndim == 2
+    if flat:
+        x = x[..., None]
+    h, w = x.shape[:2]
+    jumps = np.zeros_like(x)  # the boundary term: each end's jump to the opposite end
+    if 0 in axes:
+        step = x[-1] - x[0]
+        jumps[0] += step
+        jumps[-1] -= step
+    if 1 in axes:
+        step = x[:, -1] - x[:, 0]
+        jumps[:, 0] += step
+        jumps[:, -1] -= step
+    laplacian = (2.0 * np.cos(2.0 * np.pi * np.arange(h) / h)[:, None]
+                 + 2.0 * np.cos(2.0 * np.pi * np.arange(w) / w)[None, :] - 4.0)  # fmt: skip
+    laplacian[0, 0] = 1.0
+    spectrum = np.fft.fft2(jumps, axes=(0, 1)) / laplacian[..., None]
+    spectrum[0, 0] = 0.0  # the smooth part has zero mean: the image's level is kept
+    smooth = np.real(np.fft.ifft2(spectrum, axes=(0, 1)))
+    if reach is not None:
+        kept = np.ones((h, w))  # 1 where the image is untouched
+        for axis in axes:
+            n = (h, w)[axis]
+            index = np.arange(n)
+            span = min(max(reach * n, min_reach_px), n / 2.0)
+            t = np.clip(np.minimum(index, n - 1 - index) / max(span, 1e-9), 0.0, 1.0)
+            rise = t * t * (3.0 - 2.0 * t)
+            kept = kept * (rise[:, None] if axis == 0 else rise[None, :])
+        smooth = smooth * (1.0 - kept)[..., None]
+    out = x - smooth
+    if flat:
+        out = out[..., 0]
     if value_range is not None:
         out = np.clip(out, *value_range)
     return out.astype(np.float32)

@@ -27,8 +27,6 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
 from mate_engine.maps import (
-    SEAM_BAND,
-    SEAM_MIN_PX,
     MaterialInfo,
     MaterialMaps,
     fill_outside,
@@ -227,21 +225,22 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
 
 def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
-    both ends of: each map blended, within SEAM_BAND (at least SEAM_MIN_PX) of each end, with itself shifted by
-    half (`make_seamless`).
+    both ends of: each map's jump across the wrap smoothed away near the ends (`make_seamless`: periodic plus
+    smooth, the correction within SEAM_REACH, at least SEAM_MIN_PX, of each end).
     The predictor's albedo is the photo plus a correction and every map is read from the photo, whose opposite
     edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
-    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched."""
+    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched,
+    and near the ends the photo's layout stays in place: only a smooth change of level is added."""
     axes = tuple(a for a in (0, 1) if region.take(0, axis=a).any() and region.take(-1, axis=a).any())
     if not axes:
         return maps
 
     def blend(x: np.ndarray) -> np.ndarray:
-        return make_seamless(x, SEAM_BAND, axes, min_band_px=SEAM_MIN_PX)
+        return make_seamless(x, axes)
 
     return MaterialMaps(
         albedo=blend(maps.albedo),
-        normal=normalize_normals(make_seamless(maps.normal, SEAM_BAND, axes, None, SEAM_MIN_PX)),
+        normal=normalize_normals(make_seamless(maps.normal, axes, value_range=None)),
         roughness=blend(maps.roughness),
         height=blend(maps.height),
         metalness=None if maps.metalness is None else blend(maps.metalness),

@@ -4,7 +4,7 @@
 - `classical_maps`: a hand-made method: de-lighting by dividing out large-scale luminance, height from luminance
   detail (a band-pass of the de-lit luminance), normals from that height, roughness from local contrast.
   With `size` it works on a square crop of the region at that edge; with `tileable` it first makes the photo
-  seamless (`make_seamless`: offset-and-blend within SEAM_BAND of each edge, the rest untouched) and then filters
+  seamless (`make_seamless`: its jump across the wrap smoothed away near the edges, the rest untouched) and then filters
   with wrap-around, so every map tiles.
 - `run_classical`: the classical engine of `mate extract --engine classical` and of the service's
   `"engine": "classical"`: rectify, classical_maps at the options' size and tileability, the result as the pipeline
@@ -27,8 +27,6 @@ from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.geometry.region import centred_square, flat_fill_note
 from mate_engine.maps import (
-    SEAM_BAND,
-    SEAM_MIN_PX,
     MaterialInfo,
     MaterialMaps,
     fill_outside,
@@ -46,7 +44,8 @@ if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
-CLASSICAL_VERSION = "3"  # 3: seamless by a blend near the edges (2: over the whole length; 1: never seamless)
+CLASSICAL_VERSION = "4"  # 4: seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over
+# the whole length; 1: never seamless)
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -88,14 +87,13 @@ def classical_maps(
 
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
     tileable: seamless maps (the photo, filled outside the region with its mean, made seamless near the edges first,
-    every filter wrapping around); the mask then covers all: the fill is flat and the blend near the edges carries
-    the region's texture into the band."""
+    every filter wrapping around); the mask then covers all: the fill is flat."""
     image, mask = _checked(image, mask)
     image = fill_outside(image, mask)
     if size is not None:
         image, mask = square_crop(image, mask, size)
     if tileable:
-        image, mask = make_seamless(image, band=SEAM_BAND, min_band_px=SEAM_MIN_PX), np.ones_like(mask)
+        image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
     # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
     # Height: darker de-lit detail reads as deeper (cavities are shadowed); normals from that height.

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from scipy.ndimage import gaussian_filter
 
 from mate_engine import maps as M
 
@@ -107,24 +108,43 @@ def test_png_keeps_16_bits(tmp_path: Path) -> None:
     assert np.array_equal(M.read_image(tmp_path / "h.png"), img)
 
 
-def test_make_seamless_within_a_band_leaves_the_rest_untouched() -> None:
-    """With a band, only that share of each end is blended: opposite edges then continue each other (the step
-    across the wrap is one of the image's own steps), and the middle is the image itself, on the axes asked."""
+def test_make_seamless_corrects_only_near_the_ends_and_keeps_the_layout() -> None:
+    """Opposite edges then continue each other (the step across the wrap is one of the image's own steps), the
+    middle is the image itself, on the axes asked; near the ends only a smooth change of level is added, so the
+    image's detail stays where it was (an offset-and-blend would mix in another part of the image there)."""
     rng = np.random.default_rng(0)
     y, x = np.mgrid[0:64, 0:80]
-    image = np.clip(0.3 + 0.4 * x / 80 + 0.2 * y / 64 + 0.02 * rng.standard_normal((64, 80)), 0, 1)
-    out = M.make_seamless(image, band=1 / 8)
-    np.testing.assert_allclose(out[8:-8, 10:-10], image[8:-8, 10:-10], atol=1e-6)
+    grain = 0.05 * rng.standard_normal((64, 80))
+    image = np.clip(0.3 + 0.4 * x / 80 + 0.2 * y / 64 + grain, 0, 1)
+    out = M.make_seamless(image)  # reaches SEAM_MIN_PX (16 px) here, more than 1/32 of the edge
+    np.testing.assert_allclose(out[16:-16, 16:-16], image[16:-16, 16:-16], atol=1e-6)
     for axis in (0, 1):
         lines = np.moveaxis(out, axis, 0)
         seam, steps = np.abs(lines[0] - lines[-1]).mean(), np.abs(np.diff(lines, axis=0)).mean(axis=1)
         assert seam <= 1.5 * np.median(steps), axis
         raw = np.moveaxis(image, axis, 0)
-        assert np.abs(raw[0] - raw[-1]).mean() > 5 * np.median(steps)  # the ramp's seam, which the blend removed
-    only_rows = M.make_seamless(image, band=1 / 8, axes=(0,))
-    np.testing.assert_allclose(only_rows[8:-8], image[8:-8], atol=1e-6)  # columns' ends untouched
-    wide = M.make_seamless(image, band=1 / 8, min_band_px=20)  # reaches 20 px where 1/8 is fewer
-    np.testing.assert_allclose(wide[20:-20, 20:-20], image[20:-20, 20:-20], atol=1e-6)
-    assert not np.allclose(wide[12:20], image[12:20], atol=1e-3)
-    signed = M.make_seamless(image - 0.5, band=1 / 8, value_range=None)
+        assert np.abs(raw[0] - raw[-1]).mean() > 2 * np.median(steps)  # the ramp's seam, which was removed
+    change = out - image  # the correction: smooth, so the grain near the ends is the image's own
+    edge = (slice(1, 15), slice(1, 79))
+    assert np.corrcoef((out - gaussian_filter(out, 2))[edge].ravel(), grain[edge].ravel())[0, 1] > 0.95
+    assert np.abs(change).max() > 0.1
+    only_rows = M.make_seamless(image, axes=(0,))
+    np.testing.assert_allclose(only_rows[16:-16], image[16:-16], atol=1e-6)  # columns' ends untouched
+    wide = M.make_seamless(image, min_reach_px=24)
+    np.testing.assert_allclose(wide[24:-24, 24:-24], image[24:-24, 24:-24], atol=1e-6)
+    assert not np.allclose(wide[16:24, 1:-1], image[16:24, 1:-1], atol=1e-3)
+    signed = M.make_seamless(image - 0.5, value_range=None)
     assert signed.min() < 0  # not clipped: normals' X and Y are signed
+
+
+def test_make_seamless_changes_an_image_that_already_wraps_by_less_than_a_step() -> None:
+    """Periodic plus smooth takes the step across the wrap for a jump (the decomposition knows no neighbour beyond
+    an end), so even a tile that already wraps is smoothed at its ends, but by no more than one of its own steps."""
+    y, x = np.mgrid[0:48, 0:64]
+    tile = 0.5 + 0.2 * np.sin(2 * np.pi * 3 * x / 64) * np.cos(2 * np.pi * 2 * y / 48)
+    step = max(np.abs(np.diff(tile, axis=a)).max() for a in (0, 1))
+    for reach in (M.SEAM_REACH, None):
+        assert np.abs(M.make_seamless(tile, reach=reach) - tile).max() <= 1.2 * step
+    np.testing.assert_allclose(M.make_seamless(tile)[16:-16, 16:-16], tile[16:-16, 16:-16], atol=1e-6)
+
+

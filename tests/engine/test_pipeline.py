@@ -276,10 +276,10 @@ def test_a_tileable_extraction_wraps_around_on_every_map(
 ) -> None:
     """Every map is read from the photo (the predictor's albedo is the photo plus a correction), and a photo's
     opposite edges do not continue each other (here a lit, untiled texture that fills the region), so a tileable
-    extraction blends its maps across the wrap (`seamless_maps`): the step from the last row or column to the first
-    is an ordinary step of the map. The control, with the blend taken out, shows the seam the measure sees."""
+    extraction smooths its maps' jump across the wrap away (`seamless_maps`): the step from the last row or column
+    to the first is an ordinary step of the map. The control, with that taken out, shows the seam the measure sees."""
     from mate_engine import pipeline as P
-    from mate_engine.maps import SEAM_BAND, SEAM_MIN_PX
+    from mate_engine.maps import SEAM_MIN_PX, SEAM_REACH
     from tests.engine.evaluation.test_baselines import lit_texture, seam_and_rows
 
     folder = with_inference_setting(checkpoint, tmp_path / "detail", "albedo_detail_sigma_px", 2.0)
@@ -290,7 +290,7 @@ def test_a_tileable_extraction_wraps_around_on_every_map(
     maps = pipeline.run(req, options).maps
     monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
     control = pipeline.run(req, options).maps
-    reach = int(max(64 * SEAM_BAND, SEAM_MIN_PX))  # the blend's reach from each end
+    reach = int(max(64 * SEAM_REACH, SEAM_MIN_PX))  # the correction's reach from each end
     inner = slice(reach, -reach)
     np.testing.assert_allclose(maps.albedo[inner, inner], control.albedo[inner, inner], atol=1e-6)
     for axis in (0, 1):
