@@ -146,5 +146,3 @@ def test_make_seamless_changes_an_image_that_already_wraps_by_less_than_a_step()
     for reach in (M.SEAM_REACH, None):
         assert np.abs(M.make_seamless(tile, reach=reach) - tile).max() <= 1.2 * step
     np.testing.assert_allclose(M.make_seamless(tile)[16:-16, 16:-16], tile[16:-16, 16:-16], atol=1e-6)
-
-
