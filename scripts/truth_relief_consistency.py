@@ -1,0 +1,49 @@
+"""Do a data set's true height and true normal maps describe one relief? Per material, the normals made from the
+true height (`maps.normal_from_height`, the steepness that fits best) against the true normals: their blurred NCC
+(`metrics.structure_ncc`, X and Y) and angular error, beside the flat normal's.
+
+    .venv/bin/python scripts/truth_relief_consistency.py [--data data/eval512] [--limit 120]
+
+A material whose two maps disagree (NCC near 0) caps what any method with consistent height and normals can
+score on both at once (docs/TRAINING.md, "What would close the gap").
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+
+import numpy as np
+
+from mate_engine.evaluation.metrics import NORMAL_NCC_CHANNELS, normal_angular_error, structure_ncc
+from mate_engine.evaluation.report import load_eval_samples
+from mate_engine.maps import normal_from_height
+
+STRENGTHS = (0.1, 0.3, 1.0, 3.0)  # height range in width/100 px units (normal_from_height)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/eval512")
+    parser.add_argument("--limit", type=int, default=120)
+    args = parser.parse_args()
+    rows: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+    for sample in load_eval_samples(args.data, limit=args.limit):
+        truth = sample.truth
+        flat = np.zeros_like(truth.normal)
+        flat[..., 2] = 1.0
+        best = min(
+            (normal_angular_error(n, truth.normal), structure_ncc(n * 0.5 + 0.5, truth.normal * 0.5 + 0.5,
+                                                                   NORMAL_NCC_CHANNELS))
+            for n in (normal_from_height(truth.height, s, wrap=False) for s in STRENGTHS)
+        )  # fmt: skip
+        rows[sample.material].append((best[1], best[0], normal_angular_error(flat, truth.normal)))
+    print("| material | photos | NCC (normals of the true height, true normals) | their angle (deg) | flat's angle |")
+    print("|---|---|---|---|---|")
+    for material, values in sorted(rows.items()):
+        ncc, angle, flat_angle = np.mean(values, axis=0)
+        print(f"| {material} | {len(values)} | {ncc:.3f} | {angle:.2f} | {flat_angle:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
