@@ -121,6 +121,41 @@ SEAM_REACH = 1.0 / 32.0  # of the edge: how far in from each end a tileable outp
 SEAM_MIN_PX = 16.0  # and at least this many pixels, so that the correction is a gentle slope, never a line
 
 
+def _smooth_part(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """HxWxC: the smooth part of Moisan's decomposition of HxWxC `x` along `axes`, by one FFT: the periodic
+    Poisson solution whose Laplacian is each end's jump to the opposite end, with zero mean."""
+    h, w = x.shape[:2]
+    jumps = np.zeros_like(x)
+    if 0 in axes:
+        step = x[-1] - x[0]
+        jumps[0] += step
+        jumps[-1] -= step
+    if 1 in axes:
+        step = x[:, -1] - x[:, 0]
+        jumps[:, 0] += step
+        jumps[:, -1] -= step
+    laplacian = (2.0 * np.cos(2.0 * np.pi * np.arange(h) / h)[:, None]
+                 + 2.0 * np.cos(2.0 * np.pi * np.arange(w) / w)[None, :] - 4.0)  # fmt: skip
+    laplacian[0, 0] = 1.0
+    spectrum = np.fft.fft2(jumps, axes=(0, 1)) / laplacian[..., None]
+    spectrum[0, 0] = 0.0  # zero mean: the image's level is kept
+    return np.asarray(np.real(np.fft.ifft2(spectrum, axes=(0, 1))))
+
+
+def _near_the_ends(shape: tuple[int, ...], axes: tuple[int, ...], reach: float, min_reach_px: float) -> np.ndarray:
+    """HxW weight: 1 at the ends of `axes`, falling (smoothstep) to 0 at `reach` of the length from each end (at
+    least `min_reach_px`, at most half the length)."""
+    kept = np.ones(shape[:2])  # 1 where the image is left as it is
+    for axis in axes:
+        n = shape[axis]
+        index = np.arange(n)
+        span = min(max(reach * n, min_reach_px), n / 2.0)
+        t = np.clip(np.minimum(index, n - 1 - index) / max(span, 1e-9), 0.0, 1.0)
+        rise = t * t * (3.0 - 2.0 * t)
+        kept = kept * (rise[:, None] if axis == 0 else rise[None, :])
+    return 1.0 - kept
+
+
 def make_seamless(
     image: np.ndarray,
     axes: tuple[int, ...] = (0, 1),
@@ -142,32 +177,9 @@ def make_seamless(
     flat = x.ndim == 2
     if flat:
         x = x[..., None]
-    h, w = x.shape[:2]
-    jumps = np.zeros_like(x)  # the boundary term: each end's jump to the opposite end
-    if 0 in axes:
-        step = x[-1] - x[0]
-        jumps[0] += step
-        jumps[-1] -= step
-    if 1 in axes:
-        step = x[:, -1] - x[:, 0]
-        jumps[:, 0] += step
-        jumps[:, -1] -= step
-    laplacian = (2.0 * np.cos(2.0 * np.pi * np.arange(h) / h)[:, None]
-                 + 2.0 * np.cos(2.0 * np.pi * np.arange(w) / w)[None, :] - 4.0)  # fmt: skip
-    laplacian[0, 0] = 1.0
-    spectrum = np.fft.fft2(jumps, axes=(0, 1)) / laplacian[..., None]
-    spectrum[0, 0] = 0.0  # the smooth part has zero mean: the image's level is kept
-    smooth = np.real(np.fft.ifft2(spectrum, axes=(0, 1)))
+    smooth = _smooth_part(x, axes)
     if reach is not None:
-        kept = np.ones((h, w))  # 1 where the image is untouched
-        for axis in axes:
-            n = (h, w)[axis]
-            index = np.arange(n)
-            span = min(max(reach * n, min_reach_px), n / 2.0)
-            t = np.clip(np.minimum(index, n - 1 - index) / max(span, 1e-9), 0.0, 1.0)
-            rise = t * t * (3.0 - 2.0 * t)
-            kept = kept * (rise[:, None] if axis == 0 else rise[None, :])
-        smooth = smooth * (1.0 - kept)[..., None]
+        smooth = smooth * _near_the_ends(x.shape[:2], axes, reach, min_reach_px)[..., None]
     out = x - smooth
     if flat:
         out = out[..., 0]
