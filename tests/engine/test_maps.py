@@ -114,7 +114,7 @@ def test_make_seamless_corrects_only_near_the_ends_and_keeps_the_layout() -> Non
     image's detail stays where it was (an offset-and-blend would mix in another part of the image there)."""
     rng = np.random.default_rng(0)
     y, x = np.mgrid[0:64, 0:80]
-    grain = 0.05 * rng.standard_normal((64, 80))
+    grain = 0.02 * rng.standard_normal((64, 80))
     image = np.clip(0.3 + 0.4 * x / 80 + 0.2 * y / 64 + grain, 0, 1)
     out = M.make_seamless(image)  # reaches SEAM_MIN_PX (16 px) here, more than 1/32 of the edge
     np.testing.assert_allclose(out[16:-16, 16:-16], image[16:-16, 16:-16], atol=1e-6)
@@ -123,7 +123,7 @@ def test_make_seamless_corrects_only_near_the_ends_and_keeps_the_layout() -> Non
         seam, steps = np.abs(lines[0] - lines[-1]).mean(), np.abs(np.diff(lines, axis=0)).mean(axis=1)
         assert seam <= 1.5 * np.median(steps), axis
         raw = np.moveaxis(image, axis, 0)
-        assert np.abs(raw[0] - raw[-1]).mean() > 2 * np.median(steps)  # the ramp's seam, which was removed
+        assert np.abs(raw[0] - raw[-1]).mean() > 5 * np.median(steps)  # the ramp's seam, which was removed
     change = out - image  # the correction: smooth, so the grain near the ends is the image's own
     edge = (slice(1, 15), slice(1, 79))
     assert np.corrcoef((out - gaussian_filter(out, 2))[edge].ravel(), grain[edge].ravel())[0, 1] > 0.95
