@@ -235,15 +235,15 @@ def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     if not axes:
         return maps
 
-    def blend(x: np.ndarray) -> np.ndarray:
+    def seamless(x: np.ndarray) -> np.ndarray:
         return make_seamless(x, axes)
 
     return MaterialMaps(
-        albedo=blend(maps.albedo),
+        albedo=seamless(maps.albedo),
         normal=normalize_normals(make_seamless(maps.normal, axes, value_range=None)),
-        roughness=blend(maps.roughness),
-        height=blend(maps.height),
-        metalness=None if maps.metalness is None else blend(maps.metalness),
+        roughness=seamless(maps.roughness),
+        height=seamless(maps.height),
+        metalness=None if maps.metalness is None else seamless(maps.metalness),
     )
 
 
