@@ -22,6 +22,18 @@ from mate_engine.maps import normal_from_height
 STRENGTHS = (0.1, 0.3, 1.0, 3.0)  # height range in width/100 px units (normal_from_height)
 
 
+def best_fit(height: np.ndarray, normal: np.ndarray) -> tuple[float, float]:
+    """(NCC, angle in degrees) of the normals made from HxW `height` against HxWx3 `normal`, at the strength of
+    STRENGTHS whose angle is smallest."""
+    fits = []
+    for strength in STRENGTHS:
+        made = normal_from_height(height, strength, wrap=False)
+        ncc = structure_ncc(made * 0.5 + 0.5, normal * 0.5 + 0.5, NORMAL_NCC_CHANNELS)
+        fits.append((normal_angular_error(made, normal), ncc))
+    angle, ncc = min(fits)
+    return ncc, angle
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/eval512")
@@ -30,14 +42,9 @@ def main() -> None:
     rows: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
     for sample in load_eval_samples(args.data, limit=args.limit):
         truth = sample.truth
-        flat = np.zeros_like(truth.normal)
-        flat[..., 2] = 1.0
-        best = min(
-            (normal_angular_error(n, truth.normal), structure_ncc(n * 0.5 + 0.5, truth.normal * 0.5 + 0.5,
-                                                                   NORMAL_NCC_CHANNELS))
-            for n in (normal_from_height(truth.height, s, wrap=False) for s in STRENGTHS)
-        )  # fmt: skip
-        rows[sample.material].append((best[1], best[0], normal_angular_error(flat, truth.normal)))
+        flat = normal_from_height(np.zeros_like(truth.height), wrap=False)
+        ncc, angle = best_fit(truth.height, truth.normal)
+        rows[sample.material].append((ncc, angle, normal_angular_error(flat, truth.normal)))
     print("| material | photos | NCC (normals of the true height, true normals) | their angle (deg) | flat's angle |")
     print("|---|---|---|---|---|")
     for material, values in sorted(rows.items()):
