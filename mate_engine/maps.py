@@ -134,12 +134,13 @@ def _smooth_part(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
         step = x[:, -1] - x[:, 0]
         jumps[:, 0] += step
         jumps[:, -1] -= step
+    # real input: the half spectrum along the columns (rfft2) is all there is to solve
     laplacian = (2.0 * np.cos(2.0 * np.pi * np.arange(h) / h)[:, None]
-                 + 2.0 * np.cos(2.0 * np.pi * np.arange(w) / w)[None, :] - 4.0)  # fmt: skip
+                 + 2.0 * np.cos(2.0 * np.pi * np.arange(w // 2 + 1) / w)[None, :] - 4.0)  # fmt: skip
     laplacian[0, 0] = 1.0
-    spectrum = np.fft.fft2(jumps, axes=(0, 1)) / laplacian[..., None]
+    spectrum = np.fft.rfft2(jumps, axes=(0, 1)) / laplacian[..., None]
     spectrum[0, 0] = 0.0  # zero mean: the image's level is kept
-    return np.asarray(np.real(np.fft.ifft2(spectrum, axes=(0, 1))))
+    return np.asarray(np.fft.irfft2(spectrum, s=(h, w), axes=(0, 1)))
 
 
 def _near_the_ends(shape: tuple[int, ...], axes: tuple[int, ...], reach: float, min_reach_px: float) -> np.ndarray:
