@@ -643,3 +643,22 @@ def read_material_zip(path: str | os.PathLike[str]) -> tuple[MaterialMaps, dict[
             if f"{name}.png" in zf.namelist():
                 files[name] = decode_image(zf.read(f"{name}.png"), name)
     return decode_maps(files, meta.get("normal_convention", "opengl")), meta
+
+
+def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
+    """The HxW maps with every pixel outside the HxW bool `region` (the letterbox's band around it) set to the
+    region's mean albedo, roughness, height (and metalness) and a flat normal. What a model or a filter makes there
+    is no material's (a grey, or the photo's fill divided by extrapolated light), a border the tile repeats; the
+    region's mean is the flat fill the tile note promises (docs/EXTRACT.md, "How it works"). A region that fills
+    the frame leaves the maps as they are."""
+    if region.all() or not region.any():
+        return maps
+    normal = maps.normal.copy()
+    normal[~region] = (0.0, 0.0, 1.0)
+    return MaterialMaps(
+        albedo=fill_outside(maps.albedo, region),
+        normal=normal,
+        roughness=fill_outside(maps.roughness, region),
+        height=fill_outside(maps.height, region),
+        metalness=None if maps.metalness is None else fill_outside(maps.metalness, region),
+    )

@@ -30,9 +30,11 @@ from mate_engine.maps import (
     MaterialInfo,
     MaterialMaps,
     fill_outside,
+    linear_to_srgb,
     make_seamless,
     normal_from_height,
     normalize_normals,
+    region_mean_fill,
 )
 from mate_engine.models.codec import (
     Codec,
@@ -46,7 +48,7 @@ from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
-from mate_engine.relief import read_relief
+from mate_engine.relief import delit_linear, read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
@@ -180,27 +182,21 @@ def finished_albedo(
     return albedo
 
 
-def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
-    """The HxW maps with every pixel outside the HxW bool `region` (`OutputFrame.region`: the letterbox's band)
-    set to the region's mean albedo, roughness, height (and metalness) and a flat normal. The model's own fill
-    there is a grey of no material's colour, a border the tile repeats; the region's mean is the flat fill the
-    tile note promises (docs/EXTRACT.md, "How it works"). A region that fills the frame leaves the maps as they are."""
-    if region.all() or not region.any():
-        return maps
-    normal = maps.normal.copy()
-    normal[~region] = (0.0, 0.0, 1.0)
-    return MaterialMaps(
-        albedo=fill_outside(maps.albedo, region),
-        normal=normal,
-        roughness=fill_outside(maps.roughness, region),
-        height=fill_outside(maps.height, region),
-        metalness=None if maps.metalness is None else fill_outside(maps.metalness, region),
-    )
-
-
 def _slopes(normal: np.ndarray) -> np.ndarray:
     """HxWx2: the surface's slopes (x / z, y / z) of HxWx3 unit normals."""
     return normal[..., :2] / np.maximum(normal[..., 2:3], 1e-6)
+
+
+def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
+    """HxWx3 albedo (sRGB) mixed with the frame's photo de-lit as the classical baseline de-lights it (its
+    large-scale luminance over the region divided out, `relief.delit_linear`), by `weight` (1: the de-lit photo
+    alone). The model's own de-lighting is finer (`delit_albedo`) and takes a material's broad changes of colour
+    for light; the photo's keeps them (docs/TRAINING.md, "Albedo mixed with the de-lit photo")."""
+    if weight == 0.0:
+        return albedo
+    region = frame.region
+    photo = linear_to_srgb(delit_linear(fill_outside(frame.photo, region), region, tileable=False).astype(np.float32))
+    return ((1.0 - weight) * albedo + weight * photo).astype(albedo.dtype)
 
 
 def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
@@ -278,6 +274,10 @@ class ExtractionPipeline:
         # model's normals as made. Chosen per model on held-out photos (docs/TRAINING.md).
         relief = inference.get("normal_photo_weight")
         self.normal_photo_weight = None if relief is None else float(relief)
+        # The share of the albedo taken from the de-lit photo (`photo_albedo`), after the albedo's own
+        # post-processing; None: the model's albedo alone. Chosen per model on held-out photos (docs/TRAINING.md).
+        photo_share = inference.get("albedo_photo_weight")
+        self.albedo_photo_weight = None if photo_share is None else float(photo_share)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -436,6 +436,8 @@ class ExtractionPipeline:
             maps.albedo = finished_albedo(
                 maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
             )
+            if self.albedo_photo_weight is not None:
+                maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
             if self.normal_photo_weight is not None:
                 maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
             if options.tileable:
@@ -459,6 +461,7 @@ class ExtractionPipeline:
                         "albedo_shading_sigma": self.albedo_shading_sigma,
                         "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
                         "normal_photo_weight": self.normal_photo_weight,
+                        "albedo_photo_weight": self.albedo_photo_weight,
                         "region_share": round(region_share, 4),
                         "tile_note": tile_note,
                         "reference_mode": self.model.config.reference_mode,

@@ -18,13 +18,16 @@ from mate_engine.checkpoint import read_checkpoint, read_checkpoint_config, writ
 from mate_engine.errors import InputError
 
 # The pipeline's inference settings a shipped diffusion checkpoint can record: (lowest, highest, lowest allowed, what
-# it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading").
+# it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading", "Albedo mixed
+# with the de-lit photo").
 INFERENCE_SETTINGS: dict[str, tuple[float, float, bool, str]] = {
     "albedo_shading_sigma": (0.0, 1.0, False, "the blur (a fraction of the output edge) of the shading the pipeline "
                              "divides out of the albedo"),
     "albedo_detail_sigma_px": (0.0, 64.0, False, "the blur (pixels) of the albedo's change of the photo, so finer "
                                "detail is the photo's"),
     "normal_photo_weight": (0.0, 1.0, True, "the share of the normals' slopes taken from the photo's own relief"),
+    "albedo_photo_weight": (0.0, 1.0, True, "the share of the albedo taken from the photo, de-lit as the classical "
+                            "baseline de-lights it"),
 }  # fmt: skip
 
 

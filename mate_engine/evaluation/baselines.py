@@ -33,6 +33,7 @@ from mate_engine.maps import (
     linear_to_srgb,
     make_seamless,
     normal_from_height,
+    region_mean_fill,
 )
 from mate_engine.options import check_options
 from mate_engine.relief import read_relief
@@ -44,8 +45,9 @@ if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
-CLASSICAL_VERSION = "4"  # 4: seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over
-# the whole length; 1: never seamless)
+# 5: the band outside the region flat, the region's mean; 4: seamless by periodic plus smooth near the edges (3: an
+# offset-and-blend there; 2: over the whole length; 1: never seamless)
+CLASSICAL_VERSION = "5"
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +89,8 @@ def classical_maps(
 
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
     tileable: seamless maps (the photo, filled outside the region with its mean, made seamless near the edges first,
-    every filter wrapping around); the mask then covers all: the fill is flat."""
+    every filter wrapping around); the mask then covers all: the fill is flat. Outside the region every map is the
+    region's mean (a flat normal), as the diffusion engine's is (`maps.region_mean_fill`)."""
     image, mask = _checked(image, mask)
     image = fill_outside(image, mask)
     if size is not None:
@@ -109,7 +112,7 @@ def classical_maps(
     contrast = local_std / max(float(np.percentile(local_std[mask], 95)), 1e-6)
     roughness = np.clip(0.35 + 0.55 * contrast, 0.05, 1.0).astype(np.float32)
 
-    return MaterialMaps(albedo=albedo, normal=normal, roughness=roughness, height=height)
+    return region_mean_fill(MaterialMaps(albedo=albedo, normal=normal, roughness=roughness, height=height), mask)
 
 
 def run_classical(

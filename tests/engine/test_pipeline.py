@@ -223,6 +223,35 @@ def test_a_checkpoint_can_have_the_albedo_delit(
         np.testing.assert_array_equal(a.maps.height, b.maps.height)
 
 
+def test_a_checkpoint_can_mix_the_albedo_with_the_delit_photo(
+    checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """inference.albedo_photo_weight: after its own post-processing the albedo is mixed with the output frame's
+    photo de-lit as the classical baseline de-lights it (relief.delit_linear); weight 1 is that photo alone, the
+    other maps are untouched and the info records the weight. (The seam step after it is taken out here.)"""
+    from mate_engine import pipeline as P
+    from mate_engine.maps import fill_outside, linear_to_srgb
+    from mate_engine.relief import delit_linear
+
+    monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
+    plain = ExtractionPipeline.load(checkpoint)
+    options = ExtractOptions(size=32, steps=2, seed=3, tileable=False)
+    made = plain.run(request(), options)
+    frame = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=False))
+    photo = linear_to_srgb(delit_linear(fill_outside(frame.photo, frame.region), frame.region, False))
+    assert made.info.extra["engine"]["albedo_photo_weight"] is None
+    for weight in (1.0, 0.25):
+        folder = with_inference_setting(checkpoint, tmp_path / f"photo{weight}", "albedo_photo_weight", weight)
+        mixed = ExtractionPipeline.load(folder).run(request(), options)
+        assert mixed.info.extra["engine"]["albedo_photo_weight"] == weight
+        expected = (1 - weight) * made.maps.albedo + weight * photo
+        region = frame.region
+        np.testing.assert_allclose(mixed.maps.albedo[region], expected[region], atol=1e-5)
+        np.testing.assert_array_equal(mixed.maps.height, made.maps.height)
+    assert not np.allclose(photo[region], made.maps.albedo[region], atol=1e-2)  # the mix is not a no-op here
+    assert P.photo_albedo(made.maps.albedo, frame, 0.0) is made.maps.albedo
+
+
 def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: ExtractionPipeline) -> None:
     """A rectangle region (32x44 here): letterboxed, a tileable output would hold a flat band that repeats as a
     stripe; so a tileable output is the region's centred 32 px square, and a non-tileable one keeps it whole."""

@@ -61,6 +61,22 @@ def test_classical_accepts_an_empty_mask_and_a_partial_one() -> None:
     assert np.isfinite(classical_maps(photo, mask).albedo).all()
 
 
+def test_classical_fills_outside_the_region_with_its_mean() -> None:
+    # the photo under a ramp, a region that leaves a band: outside it every map is the region's mean (a flat
+    # normal), not the fill divided by light extrapolated from the region; inside, the ramp is still taken out
+    photo, _, _ = lit_bumps(48)
+    mask = np.zeros((48, 48), bool)
+    mask[8:40, 4:44] = True
+    maps = classical_maps(photo, mask)
+    for name in ("albedo", "roughness", "height"):
+        x = getattr(maps, name)
+        np.testing.assert_allclose(x[~mask], np.broadcast_to(x[mask].mean(0), x[~mask].shape), atol=1e-6)
+        assert float(np.ptp(x[mask])) > 0.05, name
+    np.testing.assert_array_equal(maps.normal[~mask], np.broadcast_to((0.0, 0.0, 1.0), maps.normal[~mask].shape))
+    lum = srgb_to_linear(maps.albedo)[..., 0]
+    assert 0.7 < lum[8:40, 4:18].mean() / lum[8:40, 30:44].mean() < 1.3
+
+
 def seam_and_rows(x: np.ndarray, axis: int) -> tuple[float, np.ndarray]:
     """(mean step across the wrap-around between the last and the first line, mean step between neighbouring lines)
     along `axis` of an HxW(xC) map."""
