@@ -12,7 +12,7 @@ each of `--correction-weights` scales the model's change of the photo by that we
 the photo detail at `--correction-detail-px` (default: the checkpoint's own), then de-lights at
 `--detail-shading-sigma` (does trusting the model less help?).
 Each variant then gets the band outside an irregular region filled with the region's mean, as the pipeline
-does after its post-processing (`pipeline.region_mean_fill`). Every variant, and the classical and identity
+does after its post-processing (`maps.region_mean_fill`). Every variant, and the classical and identity
 baselines, is scored by `mate eval`'s `evaluate` (on the default
 geometry path: registered into the truth's frame). Choose on photos the reported tables do not use
 (docs/TRAINING.md, "Albedo de-lighting" and "Photo detail"), then ship with `scripts/ship_weights.py
@@ -31,9 +31,9 @@ from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified
-from mate_engine.maps import MaterialMaps
+from mate_engine.maps import MaterialMaps, region_mean_fill
 from mate_engine.models.depth_net import load_depth_provider
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo, region_mean_fill
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo
 
 CachedRun = Callable[[EvalSample, RectifyRequest], tuple[MaterialMaps, OutputFrame]]
 

@@ -14,9 +14,9 @@ import torch
 from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
 from mate_engine.geometry.inputs import RectifyRequest
-from mate_engine.maps import MaterialMaps, read_material_zip, write_material_zip
+from mate_engine.maps import MaterialMaps, read_material_zip, region_mean_fill, write_material_zip
 from mate_engine.models.codec import encode_condition, output_square
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, region_mean_fill, resolve_device
+from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
 from tests.engine.models.test_codec import tiny_vae_folder
 
 STAGES = ["rectifying", "encoding", "sampling", "decoding", "packaging"]
