@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -48,7 +49,7 @@ from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
 from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
-from mate_engine.relief import delit_linear, read_relief
+from mate_engine.relief import PhotoRelief, read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
@@ -137,6 +138,12 @@ class OutputFrame:
     photo: np.ndarray  # SxSx3 float64 in [0, 1]
     region: np.ndarray  # SxS bool: the region (the whole square for a filled tileable output)
 
+    @cached_property
+    def relief(self) -> PhotoRelief:
+        """The classical baseline's reading of the photo over the region (`relief.read_relief`, not wrapping:
+        the de-lit photo and its relief), made once for the albedo's and the normals' use of it."""
+        return read_relief(fill_outside(self.photo, self.region), self.region, tileable=False)
+
     @classmethod
     def of(cls, image: torch.Tensor, mask: torch.Tensor) -> OutputFrame:
         """From `condition_tensors`' (1x3xSxS, 1x1xSxS)."""
@@ -189,13 +196,12 @@ def _slopes(normal: np.ndarray) -> np.ndarray:
 
 def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
     """HxWx3 albedo (sRGB) mixed with the frame's photo de-lit as the classical baseline de-lights it (its
-    large-scale luminance over the region divided out, `relief.delit_linear`), by `weight` (1: the de-lit photo
+    large-scale luminance over the region divided out: `OutputFrame.relief`), by `weight` (1: the de-lit photo
     alone). The model's own de-lighting is finer (`delit_albedo`) and takes a material's broad changes of colour
     for light; the photo's keeps them (docs/TRAINING.md, "Albedo mixed with the de-lit photo")."""
     if weight == 0.0:
         return albedo
-    region = frame.region
-    photo = linear_to_srgb(delit_linear(fill_outside(frame.photo, region), region, tileable=False).astype(np.float32))
+    photo = linear_to_srgb(frame.relief.albedo_linear.astype(np.float32))
     return ((1.0 - weight) * albedo + weight * photo).astype(albedo.dtype)
 
 
@@ -206,8 +212,7 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
     direction field is taken, so how steep the normals are stays the model's (docs/TRAINING.md, "Normals from the
     photo's shading")."""
     region = frame.region
-    height = read_relief(fill_outside(frame.photo, region), region, tileable=False).height
-    photo = normal_from_height(height, 1.0, wrap=False)
+    photo = normal_from_height(frame.relief.height, 1.0, wrap=False)
     head, relief = _slopes(normal), _slopes(photo)
 
     def mean_tilt(slopes: np.ndarray) -> float:
