@@ -32,11 +32,17 @@ def log_luminance(albedo_linear: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(albedo_linear @ LUMA.astype(np.float64), 1e-4))
 
 
+def luminance_band(log_lum: np.ndarray, mask: np.ndarray, tileable: bool) -> np.ndarray:
+    """HxW band-pass of the HxW log luminance over the HxW bool `mask`: between a pixel and DETAIL_SIGMA of the
+    shorter side, the scale of bumps that read as relief."""
+    side = float(min(mask.shape))
+    return blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
+
+
 def luminance_height(log_lum: np.ndarray, mask: np.ndarray, tileable: bool) -> np.ndarray:
     """HxW height in [0, 1] (float32) from the HxW log luminance of a de-lit albedo (`log_luminance`): its band-pass
-    over the HxW bool `mask`, the 1st to 99th percentile inside the mask stretched to [0, 1]."""
-    side = float(min(mask.shape))
-    detail = blur(log_lum, 1.0, tileable) - masked_blur(log_lum, mask, DETAIL_SIGMA * side, tileable)
+    (`luminance_band`), the 1st to 99th percentile inside the mask stretched to [0, 1]."""
+    detail = luminance_band(log_lum, mask, tileable)
     lo, hi = np.percentile(detail[mask], [1, 99])
     return np.clip((detail - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
 

@@ -22,8 +22,7 @@ from mate_engine.evaluation.metrics import NORMAL_NCC_CHANNELS, resize_maps, str
 from mate_engine.evaluation.report import frame_is_cut, load_eval_samples, output_frame
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.maps import MaterialMaps, normal_from_height
-from mate_engine.relief import DETAIL_SIGMA, read_relief
-from mate_engine.shading import blur, masked_blur
+from mate_engine.relief import luminance_band, read_relief
 
 AZIMUTHS = 16
 CROSS_WEIGHT = 0.1  # the integration's regulariser: how much of |k|^2 stands in where k is across the azimuth
@@ -32,9 +31,7 @@ CROSS_WEIGHT = 0.1  # the integration's regulariser: how much of |k|^2 stands in
 def detail(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """HxW de-lit log-luminance band-pass of the HxWx3 image over the HxW mask (the classical reading's), 0 outside."""
     relief = read_relief(fill_outside(image, mask), mask, False)
-    side = float(min(mask.shape))
-    band = blur(relief.log_luminance, 1.0, False) - masked_blur(relief.log_luminance, mask, DETAIL_SIGMA * side, False)
-    return np.where(mask, band, 0.0)
+    return np.where(mask, luminance_band(relief.log_luminance, mask, False), 0.0)
 
 
 def slope_height(band: np.ndarray, azimuth: float) -> np.ndarray:
@@ -70,7 +67,7 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=24)
     args = parser.parse_args()
     samples = load_eval_samples(args.data, limit=args.skip + args.limit)[args.skip :]
-    rows: dict[str, list[tuple[float, float, float, float]]] = defaultdict(list)
+    rows: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
     print("| photo | material | cavities | best azimuth (deg) | its NCC | dominant axis (deg) | NCC there, +/- |")
     print("|---|---|---|---|---|---|---|")
     for sample in samples:
@@ -85,7 +82,7 @@ def main() -> None:
         best = int(np.argmax(by_azimuth))
         axis = dominant_axis(band, mask)
         at_axis = normal_ncc(slope_height(band, axis), sample.truth)
-        rows[sample.material].append((cavities, by_azimuth[best], abs(at_axis), at_axis))
+        rows[sample.material].append((cavities, by_azimuth[best], abs(at_axis)))
         print(f"| {sample.name} | {sample.material} | {cavities:+.3f} | {360 * best / AZIMUTHS:.1f} | "
               f"{by_azimuth[best]:+.3f} | {np.degrees(axis):.1f} | {at_axis:+.3f} |")  # fmt: skip
     print("\n| material | photos | cavities | best azimuth (a ceiling) | dominant axis, the right sign |")

@@ -20,7 +20,7 @@ import numpy as np
 from mate_engine.evaluation.metrics import NORMAL_NCC_CHANNELS, normal_angular_error, structure_ncc
 from mate_engine.evaluation.report import load_eval_samples
 from mate_engine.maps import normal_from_height, srgb_to_linear
-from mate_engine.shading import LUMA
+from mate_engine.relief import log_luminance
 
 STRENGTHS = (0.1, 0.3, 1.0, 3.0)  # height range in width/100 px units (normal_from_height)
 
@@ -47,8 +47,7 @@ def main() -> None:
         truth = sample.truth
         flat = normal_from_height(np.zeros_like(truth.height), wrap=False)
         ncc, angle = best_fit(truth.height, truth.normal)
-        log_lum = np.log(np.maximum(srgb_to_linear(truth.albedo) @ LUMA, 1e-4))
-        with_albedo = structure_ncc(truth.height[..., None], log_lum[..., None])
+        with_albedo = structure_ncc(truth.height[..., None], log_luminance(srgb_to_linear(truth.albedo))[..., None])
         rows[sample.material].append((ncc, angle, normal_angular_error(flat, truth.normal), with_albedo))
     print(
         "| material | photos | NCC (normals of the true height, true normals) | their angle (deg) | flat's angle "
