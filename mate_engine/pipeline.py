@@ -36,6 +36,7 @@ from mate_engine.maps import (
     normal_from_height,
     normalize_normals,
     region_mean_fill,
+    srgb_to_linear,
 )
 from mate_engine.models.codec import (
     Codec,
@@ -53,7 +54,7 @@ from mate_engine.relief import PhotoRelief, read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
-from mate_engine.shading import divide_out_shading, masked_blur
+from mate_engine.shading import divide_out_shading, local_moments, masked_blur, restandardised
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
@@ -205,6 +206,21 @@ def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.nd
     return ((1.0 - weight) * albedo + weight * photo).astype(albedo.dtype)
 
 
+def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float) -> np.ndarray:
+    """HxWx3 albedo (sRGB) whose structure is the frame's photo's and whose local level and contrast are the
+    model's: each channel of the photo, in linear light, standardised over the region within a Gaussian of `sigma`
+    times the edge, is given `albedo`'s local mean and spread at that blur (`shading.restandardised`). Light that
+    scales or adds to the photo slowly drops out with the photo's own level; what the material's albedo is there
+    (a dark polished marble under a bright reflection) is the model's reading (docs/TRAINING.md, "The photo's
+    structure at the model's level"). Not wrapping around, even for a tileable output: the photo does not tile
+    (the seam step after this makes the output tile). Outside the region, the albedo as made."""
+    region, blur_px = frame.region, sigma * albedo.shape[0]
+    level = local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px)
+    photo = restandardised(srgb_to_linear(frame.photo), region, blur_px, level=level)
+    out = np.where(region[..., None], linear_to_srgb(photo.astype(np.float32)), albedo)
+    return out.astype(albedo.dtype)
+
+
 def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
     """HxWx3 unit normals whose slopes are the model's mixed with the photo's own relief by `weight` (1: the
     photo's alone), at the model's mean tilt over the region. The photo's relief is the classical baseline's reading
@@ -283,6 +299,10 @@ class ExtractionPipeline:
         # post-processing; None: the model's albedo alone. Chosen per model on held-out photos (docs/TRAINING.md).
         photo_share = inference.get("albedo_photo_weight")
         self.albedo_photo_weight = None if photo_share is None else float(photo_share)
+        # The albedo's structure taken from the photo at the model's local level and contrast, both at this blur (a
+        # fraction of the output's edge; `photo_structure_albedo`), after the steps above; None: not done.
+        structure = inference.get("albedo_structure_sigma")
+        self.albedo_structure_sigma = None if structure is None else float(structure)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -443,6 +463,8 @@ class ExtractionPipeline:
             )
             if self.albedo_photo_weight is not None:
                 maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
+            if self.albedo_structure_sigma is not None:
+                maps.albedo = photo_structure_albedo(maps.albedo, frame, self.albedo_structure_sigma)
             if self.normal_photo_weight is not None:
                 maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
             if options.tileable:
@@ -467,6 +489,7 @@ class ExtractionPipeline:
                         "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
                         "normal_photo_weight": self.normal_photo_weight,
                         "albedo_photo_weight": self.albedo_photo_weight,
+                        "albedo_structure_sigma": self.albedo_structure_sigma,
                         "region_share": round(region_share, 4),
                         "tile_note": tile_note,
                         "reference_mode": self.model.config.reference_mode,

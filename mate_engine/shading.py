@@ -52,7 +52,9 @@ def shading_field(linear: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool
     """HxW: the luminance of linear HxWx3 `linear` blurred over `mask` at `sigma` pixels, divided by its mean inside
     the mask (so dividing it out keeps the region's mean brightness)."""
     luminance = np.maximum(linear.astype(np.float64) @ LUMA.astype(np.float64), MIN_LUMINANCE)
-    shading = masked_blur(luminance, mask, sigma, wrap)
+    # Beyond the kernel's reach of the mask the blur has nothing to average and gives 0; floored, dividing by it
+    # stays finite there (the band outside a region is filled afterwards, but must not be inf or NaN meanwhile).
+    shading = np.maximum(masked_blur(luminance, mask, sigma, wrap), MIN_LUMINANCE)
     return shading / max(float(shading[mask].mean()), MIN_LUMINANCE)
 
 
@@ -63,3 +65,45 @@ def divide_out_shading(albedo: np.ndarray, mask: np.ndarray | None, sigma: float
     linear = srgb_to_linear(np.clip(albedo, 0.0, 1.0)).astype(np.float64)
     delit = np.clip(linear / shading_field(linear, m, sigma, wrap)[..., None], 0.0, 1.0)
     return np.asarray(linear_to_srgb(delit.astype(np.float32)), np.float32)
+
+
+# The blur (a fraction of the shorter side) of the local level and contrast that `restandardised` takes off: the
+# scale below which the photo's layout is kept (docs/TRAINING.md, "The photo's structure at the model's level").
+STRUCTURE_SIGMA = 0.06
+# A channel's local spread is floored at this share of its mean over the region: a plain patch keeps its own faint
+# spread instead of having its noise stretched to the region's contrast.
+STRUCTURE_SPREAD_FLOOR = 0.25
+
+
+def local_moments(
+    linear: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """(HxWx3 mean, HxWx3 standard deviation) of each channel of HxWx3 `linear`, over the HxW bool `mask` within a
+    Gaussian of `sigma` pixels (wrapping around when `wrap`)."""
+    w = mask.astype(np.float64)
+    x = linear.astype(np.float64) * w[..., None]
+    weight = np.maximum(blur(w, sigma, wrap), 1e-6)[..., None]  # masked_blur's normaliser, shared by the six blurs
+    mean = np.stack([blur(x[..., c], sigma, wrap) for c in range(3)], axis=-1) / weight
+    square = np.stack([blur(x[..., c] * linear[..., c], sigma, wrap) for c in range(3)], axis=-1) / weight
+    return mean, np.sqrt(np.maximum(square - mean**2, 0.0))
+
+
+def restandardised(
+    linear: np.ndarray,
+    mask: np.ndarray,
+    sigma: float,
+    wrap: bool = False,
+    level: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """HxWx3 linear image (float64 in [0, 1]) whose every channel is `linear`'s local structure (its departure from
+    the local mean, over the local spread, both at `sigma` pixels over `mask`) set at `level`: HxWx3 (mean, spread),
+    e.g. another image's `local_moments`; None: the channel's mean local mean and spread over the mask. Light that
+    scales the photo slowly (shading) or adds to it slowly (a broad highlight) changes the local mean and spread,
+    not the structure, so it drops out."""
+    mean, spread = local_moments(linear, mask, sigma, wrap)
+    typical = spread[mask].mean(axis=0)
+    spread = np.maximum(spread, STRUCTURE_SPREAD_FLOOR * typical + 1e-6)
+    if level is None:
+        level = (np.broadcast_to(mean[mask].mean(axis=0), mean.shape), np.broadcast_to(typical, mean.shape))
+    out = (linear.astype(np.float64) - mean) / spread * level[1] + level[0]
+    return np.clip(out, 0.0, 1.0)

@@ -19,7 +19,7 @@ from mate_engine.errors import InputError
 
 # The pipeline's inference settings a shipped diffusion checkpoint can record: (lowest, highest, lowest allowed, what
 # it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading", "Albedo mixed
-# with the de-lit photo").
+# with the de-lit photo", "The photo's structure at the model's level").
 INFERENCE_SETTINGS: dict[str, tuple[float, float, bool, str]] = {
     "albedo_shading_sigma": (0.0, 1.0, False, "the blur (a fraction of the output edge) of the shading the pipeline "
                              "divides out of the albedo"),
@@ -28,6 +28,8 @@ INFERENCE_SETTINGS: dict[str, tuple[float, float, bool, str]] = {
     "normal_photo_weight": (0.0, 1.0, True, "the share of the normals' slopes taken from the photo's own relief"),
     "albedo_photo_weight": (0.0, 1.0, True, "the share of the albedo taken from the photo, de-lit as the classical "
                             "baseline de-lights it"),
+    "albedo_structure_sigma": (0.0, 1.0, False, "the blur (a fraction of the output edge) below which the albedo's "
+                               "structure is the photo's, at the model's local level and contrast"),
 }  # fmt: skip
 
 
@@ -47,6 +49,10 @@ def main() -> None:
             "--" + key.replace("_", "-"), type=float, default=None,
             help=f"diffusion: {what}, recorded as inference.{key}, in {_interval(low, high, closed_low)}",
         )  # fmt: skip
+    parser.add_argument(
+        "--clear", action="append", default=[], choices=sorted(INFERENCE_SETTINGS), metavar="SETTING",
+        help="diffusion: drop this inference setting (repeatable), e.g. one a newer setting replaces",
+    )  # fmt: skip
     parser.add_argument(
         "--inference-from", type=Path, default=None,
         help="diffusion: start from the inference settings of this checkpoint folder (e.g. the shipped one), "
@@ -78,6 +84,10 @@ def main() -> None:
                 f"{flag} needs a diffusion checkpoint and a value in {'[' if closed_low else '('}{low:g}, {high:g}]"
             )
         extra["inference"] = {**extra.get("inference", {}), key: value}
+    for key in args.clear:
+        if info.kind != "diffusion":
+            parser.error("--clear needs a diffusion checkpoint")
+        extra["inference"] = {k: v for k, v in extra.get("inference", {}).items() if k != key}
     card = args.card.read_text() if args.card else None
     tmp = args.destination.with_name(args.destination.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)

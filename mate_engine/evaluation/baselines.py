@@ -1,8 +1,10 @@
 """Two photo-to-maps methods that need no model, the floor every learned model must clear (docs/DESIGN.md section 5).
 
 - `identity_maps`: the rectified crop as albedo, a flat normal, constant roughness and flat height.
-- `classical_maps`: a hand-made method: de-lighting by dividing out large-scale luminance, height from luminance
-  detail (a band-pass of the de-lit luminance), normals from that height, roughness from local contrast.
+- `classical_maps`: a hand-made method: the albedo the photo's local structure (each channel's local level and
+  contrast taken off and set to the region's typical ones, so slow light, multiplied or added, drops out), height
+  from luminance detail (a band-pass of the luminance with large-scale luminance divided out), normals from that
+  height, roughness from local contrast.
   With `size` it works on a square crop of the region at that edge; with `tileable` it first makes the photo
   seamless (`make_seamless`: its jump across the wrap smoothed away near the edges, the rest untouched) and then filters
   with wrap-around, so every map tiles.
@@ -34,10 +36,11 @@ from mate_engine.maps import (
     make_seamless,
     normal_from_height,
     region_mean_fill,
+    srgb_to_linear,
 )
 from mate_engine.options import check_options
 from mate_engine.relief import read_relief
-from mate_engine.shading import blur
+from mate_engine.shading import STRUCTURE_SIGMA, blur, restandardised
 
 if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
     from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
@@ -45,9 +48,11 @@ if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
-# 5: the band outside the region flat, the region's mean; 4: seamless by periodic plus smooth near the edges (3: an
-# offset-and-blend there; 2: over the whole length; 1: never seamless)
-CLASSICAL_VERSION = "5"
+# 6: the albedo the photo's structure at the region's typical local level (`shading.restandardised`), not the
+# photo with its large-scale luminance divided out; 5: the band outside the region flat, the region's mean; 4:
+# seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over the whole length; 1: never
+# seamless)
+CLASSICAL_VERSION = "6"
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -98,10 +103,12 @@ def classical_maps(
     if tileable:
         image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
-    # De-lighting: the large-scale luminance is taken as shading; dividing it out keeps the mean brightness.
-    # Height: darker de-lit detail reads as deeper (cavities are shadowed); normals from that height.
+    # Albedo: the photo's local structure at the region's typical level and contrast, so slow light drops out.
+    # Height: darker detail of the photo with its large-scale luminance divided out reads as deeper (cavities are
+    # shadowed); normals from that height.
+    structure = restandardised(srgb_to_linear(image), mask, STRUCTURE_SIGMA * side, tileable)
+    albedo = linear_to_srgb(structure.astype(np.float32))
     relief = read_relief(image, mask, tileable)
-    albedo = linear_to_srgb(relief.albedo_linear.astype(np.float32))
     height, log_lum = relief.height, relief.log_luminance
     normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
 

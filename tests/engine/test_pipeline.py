@@ -252,6 +252,36 @@ def test_a_checkpoint_can_mix_the_albedo_with_the_delit_photo(
     assert P.photo_albedo(made.maps.albedo, frame, 0.0) is made.maps.albedo
 
 
+def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
+    checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """inference.albedo_structure_sigma: after its own post-processing the albedo becomes the output frame's photo
+    restandardised at the albedo's local level and contrast (`shading.restandardised` with the albedo's
+    `local_moments`), not wrapping around even when tileable (the photo does not tile; the seam step after it,
+    taken out here, makes the output tile); the other maps are untouched and the info records the setting."""
+    from mate_engine import pipeline as P
+    from mate_engine.maps import linear_to_srgb, srgb_to_linear
+    from mate_engine.shading import local_moments, restandardised
+
+    monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
+    plain = ExtractionPipeline.load(checkpoint)
+    folder = with_inference_setting(checkpoint, tmp_path / "structure", "albedo_structure_sigma", 0.25)
+    structured = ExtractionPipeline.load(folder)
+    for tileable in (False, True):
+        options = ExtractOptions(size=32, steps=2, seed=3, tileable=tileable)
+        made, taken = plain.run(request(), options), structured.run(request(), options)
+        assert made.info.extra["engine"]["albedo_structure_sigma"] is None
+        assert taken.info.extra["engine"]["albedo_structure_sigma"] == 0.25
+        frame = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=tileable))
+        region = frame.region
+        level = local_moments(srgb_to_linear(made.maps.albedo), region, 0.25 * 32)
+        expected = linear_to_srgb(restandardised(srgb_to_linear(frame.photo), region, 0.25 * 32, level=level))
+        np.testing.assert_allclose(taken.maps.albedo[region], expected[region], atol=1e-4)
+        assert not np.allclose(taken.maps.albedo[region], made.maps.albedo[region], atol=1e-2)
+        np.testing.assert_array_equal(taken.maps.height, made.maps.height)
+        np.testing.assert_array_equal(taken.maps.normal, made.maps.normal)
+
+
 def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: ExtractionPipeline) -> None:
     """A rectangle region (32x44 here): letterboxed, a tileable output would hold a flat band that repeats as a
     stripe; so a tileable output is the region's centred 32 px square, and a non-tileable one keeps it whole."""
@@ -452,3 +482,12 @@ def test_ship_weights_can_take_another_checkpoints_inference_settings(checkpoint
     for folder in (bare, tmp_path / "nowhere"):
         refused = ship(str(checkpoint), str(tmp_path / "out2"), "--inference-from", str(folder))
         assert refused.returncode == 2 and "--inference-from" in refused.stderr and not (tmp_path / "out2").exists()
+    # --clear drops a setting that a newer one replaces, and only that one
+    cleared = ship(str(tmp_path / "out"), str(tmp_path / "out3"), "--clear", "normal_photo_weight",
+                   "--albedo-structure-sigma", "0.06")  # fmt: skip
+    assert cleared.returncode == 0, cleared.stderr
+    after = json.loads((tmp_path / "out3" / "config.json").read_text())["inference"]
+    assert "normal_photo_weight" not in after and after["albedo_structure_sigma"] == 0.06
+    assert {k: v for k, v in inference.items() if k != "normal_photo_weight"} == {
+        k: v for k, v in after.items() if k != "albedo_structure_sigma"
+    }
