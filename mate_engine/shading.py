@@ -67,9 +67,6 @@ def divide_out_shading(albedo: np.ndarray, mask: np.ndarray | None, sigma: float
     return np.asarray(linear_to_srgb(delit.astype(np.float32)), np.float32)
 
 
-# The blur (a fraction of the shorter side) of the local level and contrast that `restandardised` takes off: the
-# scale below which the photo's layout is kept (docs/TRAINING.md, "The photo's structure at the model's level").
-STRUCTURE_SIGMA = 0.06
 # A channel's local spread is floored at this share of its mean over the region: a plain patch keeps its own faint
 # spread instead of having its noise stretched to the region's contrast.
 STRUCTURE_SPREAD_FLOOR = 0.25

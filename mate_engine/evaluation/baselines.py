@@ -40,7 +40,7 @@ from mate_engine.maps import (
 )
 from mate_engine.options import check_options
 from mate_engine.relief import read_relief
-from mate_engine.shading import STRUCTURE_SIGMA, blur, restandardised
+from mate_engine.shading import blur, restandardised
 
 if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
     from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
@@ -48,6 +48,9 @@ if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
 CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
+# Of the shorter side: the window whose local level and contrast the albedo's structure is taken off
+# (`shading.restandardised`; docs/TRAINING.md, "The photo's structure at the model's level").
+STRUCTURE_SIGMA = 0.06
 # 6: the albedo the photo's structure at the region's typical local level (`shading.restandardised`), not the
 # photo with its large-scale luminance divided out; 5: the band outside the region flat, the region's mean; 4:
 # seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over the whole length; 1: never

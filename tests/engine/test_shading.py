@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
@@ -86,8 +88,6 @@ def test_a_wide_blur_through_the_fft_is_the_mirrored_gaussian() -> None:
 def test_far_outside_a_small_region_the_result_stays_finite() -> None:
     """Pixels beyond the blur's reach of the region (4 sigmas) have no shading to divide by: they come back finite
     and in [0, 1], with no division warning, and the region is de-lit as before."""
-    import warnings
-
     albedo = linear_to_srgb(texture(160, 160))
     mask = np.zeros(albedo.shape[:2], bool)
     mask[:24, :24] = True  # the far corner is about 190 px away: beyond 4 x 12 px
