@@ -206,19 +206,20 @@ def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.nd
     return ((1.0 - weight) * albedo + weight * photo).astype(albedo.dtype)
 
 
-def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float) -> np.ndarray:
-    """HxWx3 albedo (sRGB) whose structure is the frame's photo's and whose local level and contrast are the
-    model's: each channel of the photo, in linear light, standardised over the region within a Gaussian of `sigma`
-    times the edge, is given `albedo`'s local mean and spread at that blur (`shading.restandardised`). Light that
-    scales or adds to the photo slowly drops out with the photo's own level; what the material's albedo is there
-    (a dark polished marble under a bright reflection) is the model's reading (docs/TRAINING.md, "The photo's
-    structure at the model's level"). Not wrapping around, even for a tileable output: the photo does not tile
-    (the seam step after this makes the output tile). Outside the region, the albedo as made."""
+def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float, weight: float = 1.0) -> np.ndarray:
+    """HxWx3 albedo (sRGB) mixed, by `weight` (1: it alone), with one whose structure is the frame's photo's and
+    whose local level and contrast are the model's: each channel of the photo, in linear light, standardised over
+    the region within a Gaussian of `sigma` times the edge, is given `albedo`'s local mean and spread at that blur
+    (`shading.restandardised`). Light that scales or adds to the photo slowly drops out with the photo's own
+    level; what the material's albedo is there (a dark polished marble under a bright reflection) is the model's
+    reading (docs/TRAINING.md, "The photo's structure at the model's level"). Not wrapping around, even for a
+    tileable output: the photo does not tile (the seam step after this makes the output tile). Outside the region,
+    the albedo as made."""
     region, blur_px = frame.region, sigma * albedo.shape[0]
     level = local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px)
     photo = restandardised(srgb_to_linear(frame.photo), region, blur_px, level=level)
-    out = np.where(region[..., None], linear_to_srgb(photo.astype(np.float32)), albedo)
-    return out.astype(albedo.dtype)
+    structured = (1.0 - weight) * albedo + weight * linear_to_srgb(photo.astype(np.float32))
+    return np.where(region[..., None], structured, albedo).astype(albedo.dtype)
 
 
 def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) -> np.ndarray:
@@ -303,6 +304,8 @@ class ExtractionPipeline:
         # fraction of the output's edge; `photo_structure_albedo`), after the steps above; None: not done.
         structure = inference.get("albedo_structure_sigma")
         self.albedo_structure_sigma = None if structure is None else float(structure)
+        # Its share of the albedo (1 when unset: the structured albedo alone); the rest is the albedo as it was.
+        self.albedo_structure_weight = float(inference.get("albedo_structure_weight", 1.0))
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -464,7 +467,9 @@ class ExtractionPipeline:
             if self.albedo_photo_weight is not None:
                 maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
             if self.albedo_structure_sigma is not None:
-                maps.albedo = photo_structure_albedo(maps.albedo, frame, self.albedo_structure_sigma)
+                maps.albedo = photo_structure_albedo(
+                    maps.albedo, frame, self.albedo_structure_sigma, self.albedo_structure_weight
+                )
             if self.normal_photo_weight is not None:
                 maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
             if options.tileable:
@@ -490,6 +495,7 @@ class ExtractionPipeline:
                         "normal_photo_weight": self.normal_photo_weight,
                         "albedo_photo_weight": self.albedo_photo_weight,
                         "albedo_structure_sigma": self.albedo_structure_sigma,
+                        "albedo_structure_weight": self.albedo_structure_weight,
                         "region_share": round(region_share, 4),
                         "tile_note": tile_note,
                         "reference_mode": self.model.config.reference_mode,

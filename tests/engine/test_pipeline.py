@@ -280,6 +280,15 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
         assert not np.allclose(taken.maps.albedo[region], made.maps.albedo[region], atol=1e-2)
         np.testing.assert_array_equal(taken.maps.height, made.maps.height)
         np.testing.assert_array_equal(taken.maps.normal, made.maps.normal)
+        assert taken.info.extra["engine"]["albedo_structure_weight"] == 1.0
+    # inference.albedo_structure_weight: that share of the structured albedo, the rest the albedo as made
+    halves = with_inference_setting(folder, tmp_path / "structure_half", "albedo_structure_weight", 0.5)
+    options = ExtractOptions(size=32, steps=2, seed=3, tileable=False)
+    made, taken, half = (p.run(request(), options) for p in (plain, structured, ExtractionPipeline.load(halves)))
+    region = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=False)).region
+    expected_half = 0.5 * made.maps.albedo + 0.5 * taken.maps.albedo
+    np.testing.assert_allclose(half.maps.albedo[region], expected_half[region], atol=1e-5)
+    assert half.info.extra["engine"]["albedo_structure_weight"] == 0.5
 
 
 def test_a_tileable_output_of_a_filled_region_is_its_centred_square(pipeline: ExtractionPipeline) -> None:
