@@ -305,7 +305,9 @@ class ExtractionPipeline:
         structure = inference.get("albedo_structure_sigma")
         self.albedo_structure_sigma = None if structure is None else float(structure)
         # Its share of the albedo (1 when unset: the structured albedo alone); the rest is the albedo as it was.
-        self.albedo_structure_weight = float(inference.get("albedo_structure_weight", 1.0))
+        # None without the step, so material.json does not record a share of a step that did not run.
+        share = inference.get("albedo_structure_weight", 1.0)
+        self.albedo_structure_weight = None if structure is None else float(share)
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -466,7 +468,7 @@ class ExtractionPipeline:
             )
             if self.albedo_photo_weight is not None:
                 maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
-            if self.albedo_structure_sigma is not None:
+            if self.albedo_structure_sigma is not None and self.albedo_structure_weight is not None:
                 maps.albedo = photo_structure_albedo(
                     maps.albedo, frame, self.albedo_structure_sigma, self.albedo_structure_weight
                 )

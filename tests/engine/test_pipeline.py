@@ -271,6 +271,7 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
         options = ExtractOptions(size=32, steps=2, seed=3, tileable=tileable)
         made, taken = plain.run(request(), options), structured.run(request(), options)
         assert made.info.extra["engine"]["albedo_structure_sigma"] is None
+        assert made.info.extra["engine"]["albedo_structure_weight"] is None
         assert taken.info.extra["engine"]["albedo_structure_sigma"] == 0.25
         frame = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=tileable))
         region = frame.region
