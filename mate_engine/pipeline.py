@@ -54,7 +54,7 @@ from mate_engine.relief import PhotoRelief, read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
-from mate_engine.shading import divide_out_shading, local_moments, masked_blur, restandardised
+from mate_engine.shading import divide_out_shading, local_moments, masked_blur, restandardised, typical_moments
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
@@ -208,15 +208,16 @@ def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.nd
 
 def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float, weight: float = 1.0) -> np.ndarray:
     """HxWx3 albedo (sRGB) mixed, by `weight` (1: it alone), with one whose structure is the frame's photo's and
-    whose local level and contrast are the model's: each channel of the photo, in linear light, standardised over
-    the region within a Gaussian of `sigma` times the edge, is given `albedo`'s local mean and spread at that blur
-    (`shading.restandardised`). Light that scales or adds to the photo slowly drops out with the photo's own
-    level; what the material's albedo is there (a dark polished marble under a bright reflection) is the model's
-    reading (docs/TRAINING.md, "The photo's structure at the model's level"). Not wrapping around, even for a
-    tileable output: the photo does not tile (the seam step after this makes the output tile). Outside the region,
-    the albedo as made."""
+    whose level and contrast are the model's typical ones over the region: each channel of the photo, in linear
+    light, standardised over the region within a Gaussian of `sigma` times the edge, is given the mean over the
+    region of `albedo`'s local mean and spread at that blur (`shading.restandardised`, `shading.typical_moments`).
+    Light that scales or adds to the photo slowly drops out with the photo's own level; the material's colour and
+    contrast are the model's reading, which does not follow the exposure. The model's local level is not used: it
+    costs structure on every held-out material (docs/TRAINING.md, "The photo's structure at the model's level").
+    Not wrapping around, even for a tileable output: the photo does not tile (the seam step after this makes the
+    output tile). Outside the region, the albedo as made."""
     region, blur_px = frame.region, sigma * albedo.shape[0]
-    level = local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px)
+    level = typical_moments(local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px), region)
     photo = restandardised(srgb_to_linear(frame.photo), region, blur_px, level=level)
     structured = (1.0 - weight) * albedo + weight * linear_to_srgb(photo.astype(np.float32))
     return np.where(region[..., None], structured, albedo).astype(albedo.dtype)
@@ -300,8 +301,8 @@ class ExtractionPipeline:
         # post-processing; None: the model's albedo alone. Chosen per model on held-out photos (docs/TRAINING.md).
         photo_share = inference.get("albedo_photo_weight")
         self.albedo_photo_weight = None if photo_share is None else float(photo_share)
-        # The albedo's structure taken from the photo at the model's local level and contrast, both at this blur (a
-        # fraction of the output's edge; `photo_structure_albedo`), after the steps above; None: not done.
+        # The albedo's structure taken from the photo, standardised at this blur (a fraction of the output's edge),
+        # at the model's typical level and contrast (`photo_structure_albedo`), after the steps above; None: not done.
         structure = inference.get("albedo_structure_sigma")
         self.albedo_structure_sigma = None if structure is None else float(structure)
         # Its share of the albedo (1 when unset: the structured albedo alone); the rest is the albedo as it was.

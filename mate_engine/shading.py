@@ -85,6 +85,16 @@ def local_moments(
     return mean, np.sqrt(np.maximum(square - mean**2, 0.0))
 
 
+def typical_moments(moments: tuple[np.ndarray, np.ndarray], mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(HxWx3 mean, HxWx3 spread) of `local_moments`, each channel's replaced everywhere by its mean over the HxW
+    bool `mask`: the region's typical local level and contrast, the same at every pixel."""
+    mean, spread = moments
+    return (
+        np.broadcast_to(mean[mask].mean(axis=0), mean.shape),
+        np.broadcast_to(spread[mask].mean(axis=0), spread.shape),
+    )
+
+
 def restandardised(
     linear: np.ndarray,
     mask: np.ndarray,
@@ -94,13 +104,13 @@ def restandardised(
 ) -> np.ndarray:
     """HxWx3 linear image (float64 in [0, 1]) whose every channel is `linear`'s local structure (its departure from
     the local mean, over the local spread, both at `sigma` pixels over `mask`) set at `level`: HxWx3 (mean, spread),
-    e.g. another image's `local_moments`; None: the channel's mean local mean and spread over the mask. Light that
+    e.g. another image's `typical_moments`; None: `linear`'s own typical moments over the mask. Light that
     scales the photo slowly (shading) or adds to it slowly (a broad highlight) changes the local mean and spread,
     not the structure, so it drops out."""
     mean, spread = local_moments(linear, mask, sigma, wrap)
-    typical = spread[mask].mean(axis=0)
-    spread = np.maximum(spread, STRUCTURE_SPREAD_FLOOR * typical + 1e-6)
+    own = typical_moments((mean, spread), mask)
+    spread = np.maximum(spread, STRUCTURE_SPREAD_FLOOR * own[1] + 1e-6)
     if level is None:
-        level = (np.broadcast_to(mean[mask].mean(axis=0), mean.shape), np.broadcast_to(typical, mean.shape))
+        level = own
     out = (linear.astype(np.float64) - mean) / spread * level[1] + level[0]
     return np.clip(out, 0.0, 1.0)

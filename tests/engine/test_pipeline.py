@@ -256,12 +256,13 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
     checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """inference.albedo_structure_sigma: after its own post-processing the albedo becomes the output frame's photo
-    restandardised at the albedo's local level and contrast (`shading.restandardised` with the albedo's
-    `local_moments`), not wrapping around even when tileable (the photo does not tile; the seam step after it,
-    taken out here, makes the output tile); the other maps are untouched and the info records the setting."""
+    restandardised at the albedo's typical level and contrast over the region (`shading.restandardised` with the
+    albedo's `typical_moments`), not wrapping around even when tileable (the photo does not tile; the seam step
+    after it, taken out here, makes the output tile); the other maps are untouched and the info records the
+    setting."""
     from mate_engine import pipeline as P
     from mate_engine.maps import linear_to_srgb, srgb_to_linear
-    from mate_engine.shading import local_moments, restandardised
+    from mate_engine.shading import local_moments, restandardised, typical_moments
 
     monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
     plain = ExtractionPipeline.load(checkpoint)
@@ -275,7 +276,7 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
         assert taken.info.extra["engine"]["albedo_structure_sigma"] == 0.25
         frame = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=tileable))
         region = frame.region
-        level = local_moments(srgb_to_linear(made.maps.albedo), region, 0.25 * 32)
+        level = typical_moments(local_moments(srgb_to_linear(made.maps.albedo), region, 0.25 * 32), region)
         expected = linear_to_srgb(restandardised(srgb_to_linear(frame.photo), region, 0.25 * 32, level=level))
         np.testing.assert_allclose(taken.maps.albedo[region], expected[region], atol=1e-4)
         assert not np.allclose(taken.maps.albedo[region], made.maps.albedo[region], atol=1e-2)
