@@ -29,7 +29,7 @@ INFERENCE_SETTINGS: dict[str, tuple[float, float, bool, str]] = {
     "albedo_photo_weight": (0.0, 1.0, True, "the share of the albedo taken from the photo, de-lit as the classical "
                             "baseline de-lights it"),
     "albedo_structure_sigma": (0.0, 1.0, False, "the blur (a fraction of the output edge) below which the albedo's "
-                               "structure is the photo's, at the model's local level and contrast"),
+                               "structure is the photo's, at the model's typical level and contrast"),
     "albedo_structure_weight": (0.0, 1.0, False, "the share of the albedo so structured (the rest: the model's "
                                 "albedo as it was)"),
 }  # fmt: skip
