@@ -115,7 +115,10 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
     aspect = quad_aspect(quad, intrinsics)
     target_area = area * sample_scale**2
     w, h = capped_size(math.sqrt(target_area * aspect), math.sqrt(target_area / aspect))
-    dst = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float32)
+    # The quad's corners are the output's outer corners, so every pixel centre lies inside the quad: mapped to the
+    # border pixels' centres instead, the border rows would be sampled on the quad's edge, half outside it, and a
+    # tileable output would repeat that sliver of the surroundings as a line along its wrap.
+    dst = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32) - 0.5
     dst_from_src = cv2.getPerspectiveTransform(quad.astype(np.float32), dst)
     warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     inside = np.ones(image.shape[:2], np.uint8)

@@ -101,6 +101,25 @@ def test_quad_is_exact_and_keeps_the_true_aspect(tilted_scene: PlaneScene) -> No
     assert lattice_residual(result.image, result.mask).rms < 0.01
 
 
+def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
+    """A quad clicked on the outline of a dark material on a white wall: the quad's corners are the output's outer
+    corners, so its border rows and columns are the material's, not half the wall's (a tileable output would
+    repeat such a sliver of the surroundings as a line along its wrap)."""
+    height, width, fine = 240, 320, 8
+    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])  # pixel centres at integers
+    outline = np.zeros((height * fine, width * fine), np.float32)
+    cv2.fillConvexPoly(outline, np.round((quad + 0.5) * fine - 0.5).astype(np.int32), 1.0)
+    inside = cv2.resize(outline, (width, height), interpolation=cv2.INTER_AREA)  # each pixel's share inside
+    photo = (255.0 - inside * (255.0 - 40.0))[..., None].repeat(3, axis=-1)  # material 40, wall 255, edges mixed
+    result = rectify_quad(photo.astype(np.uint8), quad, Intrinsics.resolve(width, height, 60.0))
+    material = 40.0 / 255.0
+    borders = [result.image[0], result.image[-1], result.image[:, 0], result.image[:, -1]]
+    # Sampled on the quad's edge the worst border is 0.43 above the material's level; half a pixel in, only the
+    # photo's own mixed edge pixels reach it (0.18 above).
+    assert max(float(np.mean(b)) for b in borders) < material + 0.25
+    assert float(np.mean(result.image[2:-2, 2:-2])) == pytest.approx(material, abs=0.01)
+
+
 def test_quad_area_follows_sample_scale(tilted_scene: PlaneScene) -> None:
     quad = tilted_scene.quad(1.0, 0.75)
     one = rectify_quad(tilted_scene.image, quad, tilted_scene.intrinsics, 1.0)
