@@ -108,6 +108,36 @@ def quad_aspect(quad: np.ndarray, intrinsics: Intrinsics) -> float:
     return width / max(height, 1e-12)
 
 
+# Pixels: how far inside its outline a quad is sampled. The photo's pixels along the outline mix the material with
+# what lies beyond it (a lens's blur and anti-aliasing), and a tileable output keeps its border rows in place.
+QUAD_OUTLINE_PX = 1.0
+
+
+def inset_quad(quad: np.ndarray, by_px: float) -> np.ndarray:
+    """4x2 convex quad with every edge moved `by_px` pixels inward (adjacent edges' lines intersected); the quad
+    itself when that would leave an edge shorter than twice `by_px`."""
+    x, y = quad[:, 0], quad[:, 1]
+    inward_sign = 1.0 if float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)) > 0 else -1.0
+    points, directions = [], []
+    for i in range(4):  # edge i runs from corner i to corner i + 1
+        d = quad[(i + 1) % 4] - quad[i]
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        points.append(quad[i] + by_px * inward_sign * np.array([-d[1], d[0]]))
+        directions.append(d)
+    corners = []
+    for i in range(4):  # corner i is where edge i - 1 meets edge i
+        (p1, d1), (p2, d2) = (points[i - 1], directions[i - 1]), (points[i], directions[i])
+        cross = float(d1[0] * d2[1] - d1[1] * d2[0])
+        if abs(cross) < 1e-9:
+            return quad
+        t = float((p2 - p1)[0] * d2[1] - (p2 - p1)[1] * d2[0]) / cross
+        corners.append(p1 + t * d1)
+    inner = np.array(corners, np.float64)
+    if float(np.linalg.norm(np.roll(inner, -1, axis=0) - inner, axis=1).min()) <= 2.0 * by_px:
+        return quad
+    return inner
+
+
 def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0) -> Rectified:
     """Warp the quad (4x2, TL, TR, BR, BL) to a rectangle of its true aspect and about sample_scale^2 x its pixel
     area. Pixels whose source lies outside the photo are outside the mask. image: HxWx3 uint8."""
@@ -115,11 +145,11 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
     aspect = quad_aspect(quad, intrinsics)
     target_area = area * sample_scale**2
     w, h = capped_size(math.sqrt(target_area * aspect), math.sqrt(target_area / aspect))
-    # The quad's corners are the output's outer corners, so every pixel centre lies inside the quad: mapped to the
-    # border pixels' centres instead, the border rows would be sampled on the quad's edge, half outside it, and a
-    # tileable output would repeat that sliver of the surroundings as a line along its wrap.
+    # The quad less its outline's pixels (QUAD_OUTLINE_PX) fills the output to its outer corners, so every pixel is
+    # sampled inside the material: sampled on the quad's edge, the border rows were half what lies beyond it, and a
+    # tileable output repeated that sliver as a line along its wrap.
     dst = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32) - 0.5
-    dst_from_src = cv2.getPerspectiveTransform(quad.astype(np.float32), dst)
+    dst_from_src = cv2.getPerspectiveTransform(inset_quad(quad, QUAD_OUTLINE_PX).astype(np.float32), dst)
     warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     inside = np.ones(image.shape[:2], np.uint8)
     mask = cv2.warpPerspective(inside, dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)

@@ -119,3 +119,33 @@ def test_classical_engine_needs_no_model(files: dict[str, Path], tmp_path: Path)
     with zipfile.ZipFile(out) as zf:
         meta = json.loads(zf.read("material.json"))
     assert meta["model"]["name"] == "classical" and meta["format"] == "mate-material/1"
+
+
+def test_a_tileable_quad_of_a_material_on_a_wall_has_no_line_along_its_wrap(tmp_path: Path) -> None:
+    """A quad clicked on the outline of a textured material against a bright wall (the web page's default tool):
+    the tileable albedo's steps next to its ends are no larger than its steps inside, so the tile repeats no line
+    of the wall (docs/RECTIFY.md, "How it works": the quad's corners are the output's outer corners)."""
+    height, width, fine = 240, 320, 8
+    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])
+    outline = np.zeros((height * fine, width * fine), np.float32)
+    cv2.fillConvexPoly(outline, np.round((quad + 0.5) * fine - 0.5).astype(np.int32), 1.0)
+    inside = cv2.resize(outline, (width, height), interpolation=cv2.INTER_AREA)[..., None]  # share of each pixel
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.random((height, width, 3)).astype(np.float32), (0, 0), 2.0)
+    material = 60.0 + 400.0 * (texture - texture.mean())  # dark, textured
+    photo = np.clip(inside * material + (1.0 - inside) * 240.0, 0, 255).astype(np.uint8)
+    image = tmp_path / "wall.png"
+    cv2.imwrite(str(image), photo)
+    out = tmp_path / "tile.zip"
+    corners = ",".join(f"{v:g}" for v in quad.ravel())
+    code, err = run(image, "-o", out, "--quad", corners, "--engine", "classical", "--size", "128")
+    assert code == 0, err
+    with zipfile.ZipFile(out) as zf:
+        albedo = cv2.imdecode(np.frombuffer(zf.read("albedo.png"), np.uint8), cv2.IMREAD_COLOR).astype(np.float64)
+    for axis in (0, 1):
+        tiled = np.concatenate([albedo, albedo], axis=axis)
+        steps = np.abs(np.diff(tiled, axis=axis)).mean(axis=(1 - axis, 2))
+        n = albedo.shape[axis]
+        near_the_wrap = steps[n - 3 : n + 2]  # the last two steps of one tile, the wrap, the first two of the next
+        inside_steps = steps[4 : n - 5]
+        assert near_the_wrap.max() <= inside_steps.max(), (axis, near_the_wrap, inside_steps.max())

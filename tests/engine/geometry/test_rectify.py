@@ -17,6 +17,7 @@ from mate_engine.geometry.rectify import (
     MAX_OUTPUT_EDGE,
     capped_size,
     fill_holes,
+    inset_quad,
     quad_aspect,
     rectify_depth,
     rectify_quad,
@@ -102,9 +103,9 @@ def test_quad_is_exact_and_keeps_the_true_aspect(tilted_scene: PlaneScene) -> No
 
 
 def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
-    """A quad clicked on the outline of a dark material on a white wall: the quad's corners are the output's outer
-    corners, so its border rows and columns are the material's, not half the wall's (a tileable output would
-    repeat such a sliver of the surroundings as a line along its wrap)."""
+    """A quad clicked on the outline of a dark material on a white wall, whose pixels along the outline are part
+    wall: the quad less that outline fills the output to its outer corners, so the output's border rows and
+    columns are the material's (a tileable output would repeat a sliver of the wall as a line along its wrap)."""
     height, width, fine = 240, 320, 8
     quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])  # pixel centres at integers
     outline = np.zeros((height * fine, width * fine), np.float32)
@@ -114,10 +115,19 @@ def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
     result = rectify_quad(photo.astype(np.uint8), quad, Intrinsics.resolve(width, height, 60.0))
     material = 40.0 / 255.0
     borders = [result.image[0], result.image[-1], result.image[:, 0], result.image[:, -1]]
-    # Sampled on the quad's edge the worst border is 0.43 above the material's level; half a pixel in, only the
-    # photo's own mixed edge pixels reach it (0.18 above).
-    assert max(float(np.mean(b)) for b in borders) < material + 0.25
+    # Sampled on the quad's edge the worst border is 0.43 above the material's level; with the quad's corners at
+    # the output's outer corners but the outline kept, 0.18 above (its mixed pixels).
+    assert max(float(np.mean(b)) for b in borders) < material + 0.02
     assert float(np.mean(result.image[2:-2, 2:-2])) == pytest.approx(material, abs=0.01)
+
+
+def test_inset_quad_moves_every_edge_inward_and_leaves_a_tiny_quad_alone() -> None:
+    square = np.array([[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]])  # clockwise on screen
+    inner = np.array([[11.0, 11.0], [29.0, 11.0], [29.0, 29.0], [11.0, 29.0]])
+    np.testing.assert_allclose(inset_quad(square, 1.0), inner, atol=1e-9)
+    np.testing.assert_allclose(inset_quad(square[::-1], 1.0), inner[::-1], atol=1e-9)  # either winding
+    tiny = np.array([[0.0, 0.0], [1.5, 0.0], [1.5, 1.5], [0.0, 1.5]])
+    assert inset_quad(tiny, 1.0) is tiny
 
 
 def test_quad_area_follows_sample_scale(tilted_scene: PlaneScene) -> None:
