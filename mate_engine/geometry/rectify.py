@@ -108,34 +108,30 @@ def quad_aspect(quad: np.ndarray, intrinsics: Intrinsics) -> float:
     return width / max(height, 1e-12)
 
 
-# Pixels: how far inside its outline a quad is sampled. The photo's pixels along the outline mix the material with
-# what lies beyond it (a lens's blur and anti-aliasing), and a tileable output keeps its border rows in place.
+# Pixels of the photo: how far inside its outline a quad is sampled. The photo's pixels along the outline mix the
+# material with what lies beyond it (a lens's blur, anti-aliasing), and a tileable output keeps its border rows.
 QUAD_OUTLINE_PX = 1.0
 
 
-def inset_quad(quad: np.ndarray, by_px: float) -> np.ndarray:
-    """4x2 convex quad with every edge moved `by_px` pixels inward (adjacent edges' lines intersected); the quad
-    itself when that would leave an edge shorter than twice `by_px`."""
-    x, y = quad[:, 0], quad[:, 1]
-    inward_sign = 1.0 if float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)) > 0 else -1.0
-    points, directions = [], []
-    for i in range(4):  # edge i runs from corner i to corner i + 1
-        d = quad[(i + 1) % 4] - quad[i]
-        d = d / max(float(np.linalg.norm(d)), 1e-12)
-        points.append(quad[i] + by_px * inward_sign * np.array([-d[1], d[0]]))
-        directions.append(d)
-    corners = []
-    for i in range(4):  # corner i is where edge i - 1 meets edge i
-        (p1, d1), (p2, d2) = (points[i - 1], directions[i - 1]), (points[i], directions[i])
-        cross = float(d1[0] * d2[1] - d1[1] * d2[0])
-        if abs(cross) < 1e-9:
-            return quad
-        t = float((p2 - p1)[0] * d2[1] - (p2 - p1)[1] * d2[0]) / cross
-        corners.append(p1 + t * d1)
-    inner = np.array(corners, np.float64)
-    if float(np.linalg.norm(np.roll(inner, -1, axis=0) - inner, axis=1).min()) <= 2.0 * by_px:
-        return quad
-    return inner
+def _largest_stretch(homography: np.ndarray, point: np.ndarray) -> float:
+    """How many output pixels one photo pixel at `point` (2,) becomes under `homography` (3x3), in the direction
+    it is stretched most: the largest singular value of the map's Jacobian there."""
+    p = homography @ np.array([point[0], point[1], 1.0])
+    jacobian = (homography[:2, :2] * p[2] - np.outer(p[:2], homography[2, :2])) / p[2] ** 2
+    return float(np.linalg.svd(jacobian, compute_uv=False)[0])
+
+
+def quad_homography(quad: np.ndarray, w: int, h: int, outline_px: float = QUAD_OUTLINE_PX) -> np.ndarray:
+    """3x3 homography from the photo to a w x h output of `quad` (4x2 TL, TR, BR, BL) that leaves the quad's
+    outline out: the quad's corners are the output's outer corners (half a pixel beyond its border pixels'
+    centres), pushed further out, alike on both axes so the aspect holds, until every border pixel is sampled at
+    least `outline_px` photo pixels inside the quad."""
+    outer = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float64) - 0.5
+    exact = cv2.getPerspectiveTransform(quad.astype(np.float32), outer.astype(np.float32))
+    margin = outline_px * max(_largest_stretch(exact, corner) for corner in quad)  # output pixels
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    grown = centre + (1.0 + 2.0 * margin / min(w, h)) * (outer - centre)
+    return cv2.getPerspectiveTransform(quad.astype(np.float32), grown.astype(np.float32))
 
 
 def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0) -> Rectified:
@@ -145,11 +141,9 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
     aspect = quad_aspect(quad, intrinsics)
     target_area = area * sample_scale**2
     w, h = capped_size(math.sqrt(target_area * aspect), math.sqrt(target_area / aspect))
-    # The quad less its outline's pixels (QUAD_OUTLINE_PX) fills the output to its outer corners, so every pixel is
-    # sampled inside the material: sampled on the quad's edge, the border rows were half what lies beyond it, and a
-    # tileable output repeated that sliver as a line along its wrap.
-    dst = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32) - 0.5
-    dst_from_src = cv2.getPerspectiveTransform(inset_quad(quad, QUAD_OUTLINE_PX).astype(np.float32), dst)
+    # Sampled on the quad's edge, the border rows were half what lies beyond it, and a tileable output repeated that
+    # sliver as a line along its wrap; so the outline is left out (`quad_homography`).
+    dst_from_src = quad_homography(quad, w, h)
     warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     inside = np.ones(image.shape[:2], np.uint8)
     mask = cv2.warpPerspective(inside, dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)

@@ -17,8 +17,8 @@ from mate_engine.geometry.rectify import (
     MAX_OUTPUT_EDGE,
     capped_size,
     fill_holes,
-    inset_quad,
     quad_aspect,
+    quad_homography,
     rectify_depth,
     rectify_quad,
     rectify_request,
@@ -121,13 +121,26 @@ def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
     assert float(np.mean(result.image[2:-2, 2:-2])) == pytest.approx(material, abs=0.01)
 
 
-def test_inset_quad_moves_every_edge_inward_and_leaves_a_tiny_quad_alone() -> None:
-    square = np.array([[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]])  # clockwise on screen
-    inner = np.array([[11.0, 11.0], [29.0, 11.0], [29.0, 29.0], [11.0, 29.0]])
-    np.testing.assert_allclose(inset_quad(square, 1.0), inner, atol=1e-9)
-    np.testing.assert_allclose(inset_quad(square[::-1], 1.0), inner[::-1], atol=1e-9)  # either winding
-    tiny = np.array([[0.0, 0.0], [1.5, 0.0], [1.5, 1.5], [0.0, 1.5]])
-    assert inset_quad(tiny, 1.0) is tiny
+def test_the_quad_homography_leaves_the_outline_out_and_keeps_the_aspect() -> None:
+    """Every border pixel of the output is sampled at least a photo pixel inside the quad, and the map stays the
+    quad's exact homography up to a scale about the output's centre (the same on both axes)."""
+    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])
+    w, h = 190, 150
+    to_output = quad_homography(quad, w, h)
+    ys, xs = np.mgrid[0:h, 0:w]
+    border = (ys == 0) | (ys == h - 1) | (xs == 0) | (xs == w - 1)
+    points = np.stack([xs[border], ys[border], np.ones(border.sum())], axis=1) @ np.linalg.inv(to_output).T
+    points = points[:, :2] / points[:, 2:]
+    edges = np.roll(quad, -1, axis=0) - quad
+    inward = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1)[:, None]  # clockwise
+    depth = np.einsum("pkc,kc->pk", points[:, None, :] - quad[None], inward).min(axis=1)  # photo pixels inside
+    assert depth.min() >= 1.0 - 1e-6 and depth.min() < 2.5
+    outer = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32) - 0.5
+    exact = cv2.getPerspectiveTransform(quad.astype(np.float32), outer)
+    relative = to_output @ np.linalg.inv(exact)
+    relative /= relative[2, 2]
+    assert relative[0, 0] == pytest.approx(relative[1, 1], rel=1e-6) and abs(relative[0, 1]) < 1e-6
+    assert np.abs(relative[2, :2]).max() < 1e-9
 
 
 def test_quad_area_follows_sample_scale(tilted_scene: PlaneScene) -> None:
