@@ -141,8 +141,8 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
     aspect = quad_aspect(quad, intrinsics)
     target_area = area * sample_scale**2
     w, h = capped_size(math.sqrt(target_area * aspect), math.sqrt(target_area / aspect))
-    # Sampled on the quad's edge, the border rows were half what lies beyond it, and a tileable output repeated that
-    # sliver as a line along its wrap; so the outline is left out (`quad_homography`).
+    # The outline is left out: sampled on the quad's edge, the border rows would be half what lies beyond it, and a
+    # tileable output would repeat that sliver as a line along its wrap.
     dst_from_src = quad_homography(quad, w, h)
     warped = cv2.warpPerspective(image, dst_from_src, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     inside = np.ones(image.shape[:2], np.uint8)
