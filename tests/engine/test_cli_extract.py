@@ -15,6 +15,7 @@ from click.testing import CliRunner
 
 from mate_engine import checkpoint as C
 from mate_engine.cli import engine
+from tests.engine.geometry.conftest import WALL_QUAD, quad_coverage
 
 
 @pytest.fixture(autouse=True)
@@ -125,11 +126,8 @@ def test_a_tileable_quad_of_a_material_on_a_wall_has_no_line_along_its_wrap(tmp_
     """A quad clicked on the outline of a textured material against a bright wall (the web page's default tool):
     the tileable albedo's steps next to its ends are no larger than its steps inside, so the tile repeats no line
     of the wall (docs/RECTIFY.md, "How it works": the quad's corners are the output's outer corners)."""
-    height, width, fine = 240, 320, 8
-    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])
-    outline = np.zeros((height * fine, width * fine), np.float32)
-    cv2.fillConvexPoly(outline, np.round((quad + 0.5) * fine - 0.5).astype(np.int32), 1.0)
-    inside = cv2.resize(outline, (width, height), interpolation=cv2.INTER_AREA)[..., None]  # share of each pixel
+    height, width, quad = 240, 320, WALL_QUAD
+    inside = quad_coverage(height, width, quad)
     rng = np.random.default_rng(3)
     texture = cv2.GaussianBlur(rng.random((height, width, 3)).astype(np.float32), (0, 0), 2.0)
     material = 60.0 + 400.0 * (texture - texture.mean())  # dark, textured

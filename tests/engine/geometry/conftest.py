@@ -1,11 +1,21 @@
 """Analytic plane scenes shared by the geometry tests (rendered once per session, small)."""
 
+import cv2
 import numpy as np
 import pytest
 
 from mate_engine.geometry.plane_scene import PlaneScene, dot_texture, render_plane
 
 SPACING = 0.25  # plane units between dots
+WALL_QUAD = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])  # in a 320x240 photo
+
+
+def quad_coverage(height: int, width: int, quad: np.ndarray, fine: int = 8) -> np.ndarray:
+    """HxWx1 float32: each pixel's share inside the 4x2 `quad` (pixel centres at integers), drawn `fine` times finer
+    and averaged down, as a camera's pixels along an outline mix the two sides."""
+    outline = np.zeros((height * fine, width * fine), np.float32)
+    cv2.fillConvexPoly(outline, np.round((quad + 0.5) * fine - 0.5).astype(np.int32), 1.0)
+    return cv2.resize(outline, (width, height), interpolation=cv2.INTER_AREA)[..., None]
 
 
 @pytest.fixture(scope="session")

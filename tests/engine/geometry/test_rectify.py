@@ -24,7 +24,7 @@ from mate_engine.geometry.rectify import (
     rectify_request,
     splat_nearest,
 )
-from tests.engine.geometry.conftest import relative_from_metric, true_relative_shift
+from tests.engine.geometry.conftest import WALL_QUAD, quad_coverage, relative_from_metric, true_relative_shift
 
 
 def request_for(scene: PlaneScene, **kw) -> RectifyRequest:
@@ -106,12 +106,9 @@ def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
     """A quad clicked on the outline of a dark material on a white wall, whose pixels along the outline are part
     wall: the quad less that outline fills the output to its outer corners, so the output's border rows and
     columns are the material's (a tileable output would repeat a sliver of the wall as a line along its wrap)."""
-    height, width, fine = 240, 320, 8
-    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])  # pixel centres at integers
-    outline = np.zeros((height * fine, width * fine), np.float32)
-    cv2.fillConvexPoly(outline, np.round((quad + 0.5) * fine - 0.5).astype(np.int32), 1.0)
-    inside = cv2.resize(outline, (width, height), interpolation=cv2.INTER_AREA)  # each pixel's share inside
-    photo = (255.0 - inside * (255.0 - 40.0))[..., None].repeat(3, axis=-1)  # material 40, wall 255, edges mixed
+    height, width, quad = 240, 320, WALL_QUAD
+    inside = quad_coverage(height, width, quad)
+    photo = (255.0 - inside * (255.0 - 40.0)).repeat(3, axis=-1)  # material 40, wall 255, edges mixed
     result = rectify_quad(photo.astype(np.uint8), quad, Intrinsics.resolve(width, height, 60.0))
     material = 40.0 / 255.0
     borders = [result.image[0], result.image[-1], result.image[:, 0], result.image[:, -1]]
@@ -124,7 +121,7 @@ def test_a_quad_on_the_materials_edge_takes_nothing_from_beyond_it() -> None:
 def test_the_quad_homography_leaves_the_outline_out_and_keeps_the_aspect() -> None:
     """Every border pixel of the output is sampled at least a photo pixel inside the quad, and the map stays the
     quad's exact homography up to a scale about the output's centre (the same on both axes)."""
-    quad = np.array([[70.0, 50.0], [250.0, 40.0], [270.0, 200.0], [60.0, 190.0]])
+    quad = WALL_QUAD
     w, h = 190, 150
     to_output = quad_homography(quad, w, h)
     ys, xs = np.mgrid[0:h, 0:w]
