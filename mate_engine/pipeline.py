@@ -27,6 +27,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
+from mate_engine.highlights import repair_highlights
 from mate_engine.maps import (
     MaterialInfo,
     MaterialMaps,
@@ -436,13 +437,13 @@ class ExtractionPipeline:
         clock = _StageClock(progress, should_cancel, sync=self.device.type == "cuda")
         with clock.stage("rectifying"):
             rectified = rectify_request(request, depth_provider=self.depth_provider)
+            highlights = repair_highlights(rectified.image, rectified.mask)
+            photo = dataclasses.replace(rectified, image=highlights.image)  # what every map is read from
         with clock.stage("encoding"):
-            image, mask = self.condition_tensors(
-                rectified, options.reference_size or self.reference_size, options.tileable
-            )
+            image, mask = self.condition_tensors(photo, options.reference_size or self.reference_size, options.tileable)
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
-            out_image, out_mask = self.condition_tensors(rectified, options.size, options.tileable)
+            out_image, out_mask = self.condition_tensors(photo, options.size, options.tileable)
             frame = OutputFrame.of(out_image, out_mask)  # also what the albedo's post-processing compares against
             concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
@@ -501,6 +502,7 @@ class ExtractionPipeline:
                         "albedo_structure_weight": self.albedo_structure_weight,
                         "region_share": round(region_share, 4),
                         "tile_note": tile_note,
+                        "highlights": highlights.record(),
                         "reference_mode": self.model.config.reference_mode,
                         "rectify": {
                             "method": rectified.method,
@@ -513,7 +515,7 @@ class ExtractionPipeline:
                 },
             )
         info.timings_ms = dict(clock.timings_ms)
-        notes = [*rectified.notes, *([tile_note] if tile_note else [])]
+        notes = [*rectified.notes, *([highlights.note] if highlights.note else []), *([tile_note] if tile_note else [])]
         return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
 
 

@@ -28,6 +28,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
 from mate_engine.geometry.region import centred_square, flat_fill_note
+from mate_engine.highlights import repair_highlights
 from mate_engine.maps import (
     MaterialInfo,
     MaterialMaps,
@@ -51,11 +52,12 @@ CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
 # Of the shorter side: the window whose local level and contrast the albedo's structure is taken off
 # (`shading.restandardised`; docs/TRAINING.md, "The photo's structure at the model's level").
 STRUCTURE_SIGMA = 0.06
-# 6: the albedo the photo's structure at the region's typical local level (`shading.restandardised`), not the
-# photo with its large-scale luminance divided out; 5: the band outside the region flat, the region's mean; 4:
+# 7: the photo's specular highlights filled first (`highlights.repair_highlights`); 6: the albedo the photo's
+# structure at the region's typical local level (`shading.restandardised`), not the photo with its large-scale
+# luminance divided out; 5: the band outside the region flat, the region's mean; 4:
 # seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over the whole length; 1: never
 # seamless)
-CLASSICAL_VERSION = "6"
+CLASSICAL_VERSION = "7"
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -91,15 +93,24 @@ def identity_maps(image: np.ndarray, mask: np.ndarray | None = None) -> Material
 
 
 def classical_maps(
-    image: np.ndarray, mask: np.ndarray | None = None, *, size: int | None = None, tileable: bool = False
+    image: np.ndarray,
+    mask: np.ndarray | None = None,
+    *,
+    size: int | None = None,
+    tileable: bool = False,
+    highlights: bool = True,
 ) -> MaterialMaps:
     """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW).
 
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
     tileable: seamless maps (the photo, filled outside the region with its mean, made seamless near the edges first,
     every filter wrapping around); the mask then covers all: the fill is flat. Outside the region every map is the
-    region's mean (a flat normal), as the diffusion engine's is (`maps.region_mean_fill`)."""
+    region's mean (a flat normal), as the diffusion engine's is (`maps.region_mean_fill`).
+    highlights: fill the photo's specular highlights first (`highlights.repair_highlights`, as the diffusion
+    engine does); False when the caller already has."""
     image, mask = _checked(image, mask)
+    if highlights:
+        image = repair_highlights(image, mask).image
     image = fill_outside(image, mask)
     if size is not None:
         image, mask = square_crop(image, mask, size)
@@ -143,11 +154,14 @@ def run_classical(
     report("rectifying", 0, 1)
     start = time.perf_counter()
     rectified = rectify_request(request, depth_provider=depth_provider)
+    repaired = repair_highlights(rectified.image, rectified.mask)
     rectify_ms = (time.perf_counter() - start) * 1000.0
     report("rectifying", 1, 1)
     report("decoding", 0, 1)  # the stage in which the diffusion engine makes its maps
     start = time.perf_counter()
-    maps = classical_maps(rectified.image, rectified.mask, size=options.size, tileable=options.tileable)
+    maps = classical_maps(
+        repaired.image, rectified.mask, size=options.size, tileable=options.tileable, highlights=False
+    )
     region_share = _square_share(rectified.mask)
     tile_note = flat_fill_note(region_share, options.tileable)
     info = MaterialInfo(
@@ -164,6 +178,7 @@ def run_classical(
                 "tileable_requested": options.tileable,  # kept from version 1, which ignored it
                 "region_share": round(region_share, 4),
                 "tile_note": tile_note,
+                "highlights": repaired.record(),
                 "rectify": {
                     "method": rectified.method,
                     "d_shift": rectified.d_shift,
@@ -174,7 +189,7 @@ def run_classical(
         },
     )
     report("decoding", 1, 1)
-    notes = [*rectified.notes, *([tile_note] if tile_note else [])]
+    notes = [*rectified.notes, *([repaired.note] if repaired.note else []), *([tile_note] if tile_note else [])]
     return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
 
 

@@ -501,7 +501,9 @@ function showRectifyNote(material) {
   const reason = rectify.reason ? ` (${rectify.reason})` : "";
   // the engine's note when the region does not fill the tile (material.json: engine.tile_note)
   const tile = material.engine.tile_note ? ` Tile: ${material.engine.tile_note}.` : "";
-  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.${tile}`;
+  // filled specular highlights, or an overexposed photo (material.json: engine.highlights.note)
+  const highlights = material.engine.highlights?.note ? ` Highlights: ${material.engine.highlights.note}.` : "";
+  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.${tile}${highlights}`;
 }
 
 function objectUrl(blob) {

@@ -13,6 +13,7 @@ import pytest
 from PIL import Image
 from playwright.sync_api import FloatRect, Page, expect
 
+from tests.engine.test_highlights import marble, with_highlight
 from tests.web.conftest import API_KEY, BrowserPage, Server
 
 pytestmark = pytest.mark.browser
@@ -249,6 +250,24 @@ def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
     page.get_by_role("button", name="Extract").click()
     expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
     expect(page.locator("#rectify-note")).to_contain_text(re.compile(r"Tile: the region covers \d+% of the tile"))
+
+
+@pytest.mark.slow
+def test_a_filled_highlight_is_noted(web: BrowserPage, mate_server: Server, tmp_path: Path) -> None:
+    """A glossy photo with a clipped highlight inside the quad: the page says it was filled, from material.json's
+    engine.highlights.note."""
+    photo = with_highlight(marble(6), (90.0, 80.0), 9.0, 4.0)
+    path = tmp_path / "glossy.png"
+    Image.fromarray(np.round(photo * 255).astype(np.uint8)).save(path)
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, path)
+    for fx, fy in [(0.05, 0.05), (0.95, 0.05), (0.95, 0.95), (0.05, 0.95)]:
+        click_at(page, box, fx, fy)
+    set_options(page, size=64, steps=2)
+    page.get_by_role("button", name="Extract").click()
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    expect(page.locator("#rectify-note")).to_contain_text("Highlights: filled 1 specular highlight")
 
 
 def test_an_erased_mask_is_refused_next_to_the_region_tools(

@@ -1,0 +1,214 @@
+"""Specular highlights in a rectified photo: found, and filled from another part of the region.
+
+On a glossy surface (polished stone, glazed tile, varnish, metal) the light's mirror image can clip the photo's
+channels: there the material's structure is gone, and a glow around the clipped core lifts the level. Every map is
+read from the photo, so without a repair the highlight stays in all of them: a smooth pale patch in the albedo with
+no veins or grain, a bump in the height (docs/EXTRACT.md, "Highlights").
+
+A highlight is a clipped core (some channel at or above CLIP_LEVEL) that is large and thick enough not to be the
+material's own (a sparkle, a thin bright vein), with its rim (near-clipped pixels next to it). Only that is filled:
+in the glow around it the material's structure is still in the photo, under light that adds to it, which the
+albedo's restandardisation takes out as it takes out any slow light. The hole is filled with the part of the
+region whose surroundings match the hole's surroundings best (an FFT correlation over every offset, on a copy at
+most SEARCH_EDGE px), at the level of those surroundings, blended in over a feather; where no part of the region is
+free to fill it, it is inpainted smoothly (OpenCV's Telea). A photo clipped over more than MAX_HOLE_SHARE of its
+region is overexposed, not highlighted: it is left alone, with a note.
+
+Arrays are numpy: images HxWx3 float in [0, 1] (sRGB-encoded), masks HxW bool.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.signal import fftconvolve
+
+from mate_engine.maps import linear_to_srgb, srgb_to_linear
+from mate_engine.shading import masked_blur
+
+CLIP_LEVEL = 0.97  # sRGB: a channel at or above this has lost the material's structure
+MIN_CORE_SHARE = 0.001  # of the region: smaller clipped specks are the material's own sparkle
+MIN_CORE_RADIUS = 0.008  # of the region's side (at least 2 px): the core's inscribed radius; thinner is a bright vein
+SHOULDER_LEVEL = 0.9  # sRGB: the core's rim down to this (its contrast squeezed flat) is filled with it ...
+SHOULDER_REACH = 0.012  # ... within this share of the region's side (at least 2 px) of the core
+FEATHER = 0.012  # of the region's side (at least 2 px): the fill fades into the photo over this
+MAX_HOLE_SHARE = 0.25  # of the region: clipped beyond this the photo is overexposed; nothing is repaired
+SEARCH_EDGE = 384  # the source of each fill is searched on a copy whose longest edge is at most this
+
+
+@dataclass
+class HighlightRepair:
+    """The photo with its highlights filled, and what was done (for material.json and the user's note)."""
+
+    image: np.ndarray  # HxWx3 float32 in [0, 1], sRGB: the photo, its highlights filled
+    hole: np.ndarray  # HxW bool: the pixels filled
+    share: float  # of the region filled (0 when nothing was)
+    methods: list[str] = field(default_factory=list)  # per highlight: "transplant" or "inpaint"
+    note: str | None = None
+
+    def record(self) -> dict[str, object]:
+        """What material.json holds under `engine.highlights`."""
+        return {
+            "repaired_share": round(self.share, 4),
+            "highlights": len(self.methods),
+            "methods": self.methods,
+            "note": self.note,
+        }
+
+
+def region_side(mask: np.ndarray) -> float:
+    """The side of a square of the region's area: the length the thresholds above are shares of."""
+    return math.sqrt(max(float(mask.sum()), 1.0))
+
+
+def _px(share: float, side: float) -> float:
+    return max(2.0, share * side)
+
+
+def highlight_holes(image: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarray], float]:
+    """(the holes, one HxW bool per highlight, largest first; the region's share clipped). image HxWx3 [0, 1] sRGB,
+    mask HxW bool."""
+    area = float(mask.sum())
+    clipped = (image.max(axis=-1) >= CLIP_LEVEL) & mask
+    clipped_share = float(clipped.sum()) / max(area, 1.0)
+    if not clipped.any() or clipped_share > MAX_HOLE_SHARE:
+        return [], clipped_share
+    side = region_side(mask)
+    shoulder = (image.max(axis=-1) >= SHOULDER_LEVEL) & mask
+    count, cores = cv2.connectedComponents(clipped.astype(np.uint8), connectivity=8)
+    radius = cv2.distanceTransform(np.pad(clipped, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    reach = _px(SHOULDER_REACH, side)
+    chosen = np.zeros_like(clipped)
+    for label in range(1, count):
+        core = cores == label
+        if core.sum() >= MIN_CORE_SHARE * area and radius[core].max() >= _px(MIN_CORE_RADIUS, side):
+            chosen |= core
+    if not chosen.any():
+        return [], clipped_share
+    near = cv2.distanceTransform((~chosen).astype(np.uint8), cv2.DIST_L2, 5) <= reach
+    count, zones = cv2.connectedComponents((chosen | (shoulder & near)).astype(np.uint8), connectivity=8)
+    holes = [zones == z for z in range(1, count)]
+    return sorted(holes, key=lambda h: -int(h.sum())), clipped_share
+
+
+def _correlate(a: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """sum over the kernel's window of kernel * a, at every placement wholly inside `a` ('valid')."""
+    return np.asarray(fftconvolve(a, kernel[::-1, ::-1], mode="valid"), np.float64)
+
+
+def best_source(image: np.ndarray, free: np.ndarray, hole: np.ndarray, ring: np.ndarray) -> tuple[int, int] | None:
+    """The offset (dy, dx) that moves the hole and its ring wholly onto `free` pixels (inside the region, no hole)
+    with the least squared difference between the ring's pixels and those it lands on; None when none is free.
+    All HxW (image HxWx3), on the search copy."""
+    support = hole | ring
+    ys, xs = np.nonzero(support)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    if y1 - y0 >= free.shape[0] or x1 - x0 >= free.shape[1]:
+        return None
+    kernel_support = support[y0:y1, x0:x1].astype(np.float64)
+    kernel_ring = ring[y0:y1, x0:x1].astype(np.float64)
+    blocked = _correlate((~free).astype(np.float64), kernel_support)  # blocked pixels under each placement
+    cost = np.zeros_like(blocked)
+    for c in range(image.shape[2]):
+        channel = image[..., c].astype(np.float64)
+        target = channel[y0:y1, x0:x1] * kernel_ring
+        cost += _correlate(channel**2, kernel_ring) - 2.0 * _correlate(channel, target)
+    cost[blocked > 0.5] = np.inf
+    if not np.isfinite(cost).any():
+        return None
+    py, px = np.unravel_index(int(np.argmin(cost)), cost.shape)
+    return int(py - y0), int(px - x0)
+
+
+def _search_copy(
+    image: np.ndarray, free: np.ndarray, hole: np.ndarray, ring: np.ndarray
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(scale, image, free, hole, ring) on a copy at most SEARCH_EDGE px: free pixels only where all of the copy's
+    pixel was free, hole and ring wherever any of it was."""
+    scale = min(1.0, SEARCH_EDGE / max(free.shape))
+    if scale == 1.0:
+        return 1.0, image, free, hole, ring
+    size = (max(1, round(free.shape[1] * scale)), max(1, round(free.shape[0] * scale)))
+
+    def share(x: np.ndarray) -> np.ndarray:
+        return np.asarray(cv2.resize(x.astype(np.float32), size, interpolation=cv2.INTER_AREA))
+
+    small = np.asarray(cv2.resize(image.astype(np.float32), size, interpolation=cv2.INTER_AREA))
+    # eroded a pixel: the offset, scaled back, is rounded
+    free_small = cv2.erode((share(free) > 0.999).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return scale, small, free_small, share(hole) > 0.0, share(ring) > 0.0
+
+
+def _shifted(image: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """image moved so that out[y, x] = image[y + dy, x + dx] (edges repeated where that leaves the image)."""
+    h, w = image.shape[:2]
+    yi = np.clip(np.arange(h) + dy, 0, h - 1)
+    xi = np.clip(np.arange(w) + dx, 0, w - 1)
+    return image[yi[:, None], xi[None, :]]
+
+
+def level_matched(source: np.ndarray, image: np.ndarray, hole: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """`source` (HxWx3 sRGB) plus, in linear light, the smooth field that takes its level to the photo's on the
+    hole's ring, spread across the hole: the glow around a highlight is slow light, like the rest of the photo's
+    shading, and the later steps take it out alike; a fill at the source's own level would leave a dark patch in
+    the glow instead."""
+    src, img = srgb_to_linear(source).astype(np.float64), srgb_to_linear(image).astype(np.float64)
+    reach = max(2.0, 0.5 * math.sqrt(float(hole.sum()) / math.pi))  # about half the hole's radius
+    field = np.stack([masked_blur(img[..., c] - src[..., c], ring, reach) for c in range(3)], axis=-1)
+    return np.asarray(linear_to_srgb(np.clip(src + field, 0.0, 1.0).astype(np.float32)), np.float32)
+
+
+def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, str]:
+    """(image with `hole` filled, the method): the best-matching free part of the region moved in and blended over
+    the feather, else a smooth inpainting. `holes`: every highlight's pixels (no source may take from them)."""
+    side = region_side(mask)
+    feather = _px(FEATHER, side)
+    outside = cv2.distanceTransform((~hole).astype(np.uint8), cv2.DIST_L2, 5)
+    ring = (outside > 0) & (outside <= 2.0 * feather) & mask
+    blocked_by_holes = cv2.dilate(holes.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    free = mask & ~blocked_by_holes
+    scale, small, small_free, small_hole, small_ring = _search_copy(image, free, hole, ring)
+    offset = best_source(small, small_free, small_hole, small_ring) if small_hole.any() else None
+    alpha = np.clip(1.0 - outside / feather, 0.0, 1.0)[..., None]  # 1 in the hole, 0 a feather beyond it
+    if offset is not None:
+        dy, dx = round(offset[0] / scale), round(offset[1] / scale)
+        source = _shifted(image, dy, dx)
+        taken = _shifted(free[..., None], dy, dx)[..., 0]
+        if taken[(alpha[..., 0] > 0) & mask].all():
+            source = level_matched(source, image, hole, ring)
+            return (alpha * source + (1.0 - alpha) * image).astype(np.float32), "transplant"
+    eight_bit = np.round(np.clip(image, 0, 1) * 255).astype(np.uint8)
+    radius = max(3, round(feather))
+    painted = cv2.inpaint(eight_bit, hole.astype(np.uint8), radius, cv2.INPAINT_TELEA).astype(np.float32) / 255.0
+    return (alpha * painted + (1.0 - alpha) * image).astype(np.float32), "inpaint"
+
+
+def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None) -> HighlightRepair:
+    """The photo (HxWx3 float [0, 1], sRGB) with the specular highlights inside `mask` (HxW bool; None: all)
+    filled (module docstring). Pixels beyond a feather of every hole are returned unchanged."""
+    image = np.asarray(image, np.float32)
+    region = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    if not region.any():
+        return HighlightRepair(image, np.zeros_like(region), 0.0)
+    holes, clipped_share = highlight_holes(image, region)
+    if not holes:
+        note = None
+        if clipped_share > MAX_HOLE_SHARE:
+            note = (
+                f"{100 * clipped_share:.0f}% of the region is clipped to white: the photo is overexposed there and"
+                " its structure is lost (take it darker)"
+            )
+        return HighlightRepair(image, np.zeros_like(region), 0.0, note=note)
+    every = np.logical_or.reduce(holes)
+    out, methods = image, []
+    for hole in holes:
+        out, method = fill_hole(out, region, hole, every)
+        methods.append(method)
+    share = float((every & region).sum()) / float(region.sum())
+    how = "from elsewhere in the region" if "inpaint" not in methods else "smoothly where nothing else was free"
+    plural = "s" if len(holes) > 1 else ""
+    note = f"filled {len(holes)} specular highlight{plural} ({100 * share:.1f}% of the region) {how}"
+    return HighlightRepair(out, every, share, methods, note)
