@@ -98,12 +98,18 @@ def test_mate_extract_fills_a_highlight_and_says_so(tmp_path: Path) -> None:
     image = tmp_path / "glossy.png"
     cv2.imwrite(str(image), np.round(photo[..., ::-1] * 255).astype(np.uint8))
     out = tmp_path / "glossy.zip"
-    result = CliRunner().invoke(engine, ["extract", str(image), "-o", str(out), "--engine", "classical"])
+    args = ["extract", str(image), "-o", str(out), "--engine", "classical", "--rectify", "none", "--size", str(SIZE)]
+    result = CliRunner().invoke(engine, args)
     assert result.exit_code == 0, result.output
     assert "filled 1 specular highlight" in result.output
     with zipfile.ZipFile(out) as zf:
         meta = json.loads(zf.read("material.json"))
-        albedo = cv2.imdecode(np.frombuffer(zf.read("albedo.png"), np.uint8), cv2.IMREAD_COLOR)
+        encoded = np.frombuffer(zf.read("albedo.png"), np.uint8)
+    albedo = np.asarray(cv2.imdecode(encoded, cv2.IMREAD_COLOR), np.float32)[..., ::-1] / 255.0
     record = meta["engine"]["highlights"]
     assert record["highlights"] == 1 and record["methods"] == ["transplant"] and record["repaired_share"] > 0.005
-    assert (albedo >= 250).all(axis=-1).sum() == 0  # no white patch left in the albedo
+    # the albedo (in the photo's frame: the whole photo, not rectified) has the material's texture where the
+    # highlight was, not a flat patch
+    inner = cv2.erode((photo.min(axis=-1) >= 0.99).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    assert inner.sum() > 50
+    assert detail(albedo)[inner].mean() > 0.5 * detail(albedo)[~inner].mean()
