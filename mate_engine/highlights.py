@@ -5,14 +5,14 @@ channels: there the material's structure is gone, and a glow around the clipped 
 read from the photo, so without a repair the highlight stays in all of them: a smooth pale patch in the albedo with
 no veins or grain, a bump in the height (docs/EXTRACT.md, "Highlights").
 
-A highlight is a clipped core (some channel at or above CLIP_LEVEL) that is large and thick enough not to be the
-material's own (a sparkle, a thin bright vein), with its rim (near-clipped pixels next to it). Only that is filled:
-in the glow around it the material's structure is still in the photo, under light that adds to it, which the
-albedo's restandardisation takes out as it takes out any slow light. The hole is filled with the part of the
-region whose surroundings match the hole's surroundings best (an FFT correlation over every offset, on a copy at
-most SEARCH_EDGE px), at the level of those surroundings, blended in over a feather; where no part of the region is
-free to fill it, it is inpainted smoothly (OpenCV's Telea). A photo clipped over more than MAX_HOLE_SHARE of its
-region is overexposed, not highlighted: it is left alone, with a note.
+A highlight is a clipped, near-white core (some channel at or above CLIP_LEVEL, none below CORE_LEAST) that is large
+and thick enough not to be the material's own (a sparkle, a thin bright vein), with its rim (near-clipped pixels
+next to it). Only that is filled: in the glow around it the material's structure is still in the photo, under light
+that adds to it, which the albedo's restandardisation takes out as it takes out any slow light. The hole is filled
+with the part of the region whose surroundings match the hole's surroundings best (an FFT correlation over every
+offset, on a copy at most SEARCH_EDGE px), at the level of those surroundings, blended in over a feather; where no
+part of the region is free to fill it, it is inpainted smoothly (OpenCV's Telea). A photo clipped over more than
+MAX_HOLE_SHARE of its region is overexposed, not highlighted: it is left alone, with a note.
 
 Arrays are numpy: images HxWx3 float in [0, 1] (sRGB-encoded), masks HxW bool.
 """
@@ -30,6 +30,9 @@ from mate_engine.maps import linear_to_srgb, srgb_to_linear
 from mate_engine.shading import masked_blur
 
 CLIP_LEVEL = 0.97  # sRGB: a channel at or above this has lost the material's structure
+# sRGB: every channel of a highlight's core at least this: the mirror image of the light is near white, while a
+# bright saturated colour (a red brick in sunlight) clips one channel and keeps its texture in the others
+CORE_LEAST = 0.8
 MIN_CORE_SHARE = 0.001  # of the region: smaller clipped specks are the material's own sparkle
 MIN_CORE_RADIUS = 0.008  # of the region's side (at least 2 px): the core's inscribed radius; thinner is a bright vein
 SHOULDER_LEVEL = 0.9  # sRGB: the core's rim down to this (its contrast squeezed flat) is filled with it ...
@@ -72,7 +75,7 @@ def highlight_holes(image: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarra
     """(the holes, one HxW bool per highlight, largest first; the region's share clipped). image HxWx3 [0, 1] sRGB,
     mask HxW bool."""
     area = float(mask.sum())
-    clipped = (image.max(axis=-1) >= CLIP_LEVEL) & mask
+    clipped = (image.max(axis=-1) >= CLIP_LEVEL) & (image.min(axis=-1) >= CORE_LEAST) & mask
     clipped_share = float(clipped.sum()) / max(area, 1.0)
     if not clipped.any() or clipped_share > MAX_HOLE_SHARE:
         return [], clipped_share

@@ -70,6 +70,14 @@ def test_the_materials_own_bright_specks_and_thin_veins_are_left_alone() -> None
     assert np.array_equal(repair.image, photo)
 
 
+def test_a_bright_saturated_colour_that_clips_one_channel_is_left_alone() -> None:
+    photo = marble(7)
+    photo[40:120, 30:130, 0] = 1.0  # red clipped over a large patch; green and blue keep the texture
+    repair = repair_highlights(photo)
+    assert repair.note is None and not repair.hole.any()
+    assert np.array_equal(repair.image, photo)
+
+
 def test_only_highlights_inside_the_region_are_filled() -> None:
     photo = with_highlight(marble(2), (150.0, 150.0), 10.0, 4.0)
     mask = np.zeros((SIZE, SIZE), bool)
