@@ -645,6 +645,30 @@ def read_material_zip(path: str | os.PathLike[str]) -> tuple[MaterialMaps, dict[
     return decode_maps(files, meta.get("normal_convention", "opengl")), meta
 
 
+def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
+    """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
+    both ends of: each map's jump across the wrap smoothed away near the ends (`make_seamless`: periodic plus
+    smooth, the correction within SEAM_REACH, at least SEAM_MIN_PX, of each end).
+    Both engines read every map from the photo (the predictor's albedo is the photo plus a correction), whose
+    opposite edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
+    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched,
+    and near the ends the photo's layout stays in place: only a smooth change of level is added."""
+    axes = tuple(a for a in (0, 1) if region.take(0, axis=a).any() and region.take(-1, axis=a).any())
+    if not axes:
+        return maps
+
+    def seamless(x: np.ndarray) -> np.ndarray:
+        return make_seamless(x, axes)
+
+    return MaterialMaps(
+        albedo=seamless(maps.albedo),
+        normal=normalize_normals(make_seamless(maps.normal, axes, value_range=None)),
+        roughness=seamless(maps.roughness),
+        height=seamless(maps.height),
+        metalness=None if maps.metalness is None else seamless(maps.metalness),
+    )
+
+
 def region_mean_fill(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
     """The HxW maps with every pixel outside the HxW bool `region` (the letterbox's band around it) set to the
     region's mean albedo, roughness, height (and metalness) and a flat normal. What a model or a filter makes there

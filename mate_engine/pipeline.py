@@ -33,10 +33,10 @@ from mate_engine.maps import (
     MaterialMaps,
     fill_outside,
     linear_to_srgb,
-    make_seamless,
     normal_from_height,
     normalize_normals,
     region_mean_fill,
+    seamless_maps,
     srgb_to_linear,
 )
 from mate_engine.models.codec import (
@@ -241,30 +241,6 @@ def photo_relief_normals(normal: np.ndarray, frame: OutputFrame, weight: float) 
     mixed = (1.0 - weight) * head + weight * relief * (tilt / max(mean_tilt(relief), 1e-9))
     mixed *= tilt / max(mean_tilt(mixed), 1e-9)
     return normalize_normals(np.concatenate([mixed, np.ones_like(mixed[..., :1])], axis=-1))
-
-
-def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
-    """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
-    both ends of: each map's jump across the wrap smoothed away near the ends (`make_seamless`: periodic plus
-    smooth, the correction within SEAM_REACH, at least SEAM_MIN_PX, of each end).
-    The predictor's albedo is the photo plus a correction and every map is read from the photo, whose opposite
-    edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
-    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched,
-    and near the ends the photo's layout stays in place: only a smooth change of level is added."""
-    axes = tuple(a for a in (0, 1) if region.take(0, axis=a).any() and region.take(-1, axis=a).any())
-    if not axes:
-        return maps
-
-    def seamless(x: np.ndarray) -> np.ndarray:
-        return make_seamless(x, axes)
-
-    return MaterialMaps(
-        albedo=seamless(maps.albedo),
-        normal=normalize_normals(make_seamless(maps.normal, axes, value_range=None)),
-        roughness=seamless(maps.roughness),
-        height=seamless(maps.height),
-        metalness=None if maps.metalness is None else seamless(maps.metalness),
-    )
 
 
 class ExtractionPipeline:

@@ -5,9 +5,9 @@
   contrast taken off and set to the region's typical ones, so slow light, multiplied or added, drops out), height
   from luminance detail (a band-pass of the luminance with large-scale luminance divided out), normals from that
   height, roughness from local contrast.
-  With `size` it works on a square crop of the region at that edge; with `tileable` it first makes the photo
-  seamless (`make_seamless`: its jump across the wrap smoothed away near the edges, the rest untouched) and then filters
-  with wrap-around, so every map tiles.
+  With `size` it works on a square crop of the region at that edge; with `tileable` each map's jump across the wrap
+  is then smoothed away near the edges (`maps.seamless_maps`, periodic plus smooth, the rest untouched), so every
+  map tiles, as the diffusion engine's do.
 - `run_classical`: the classical engine of `mate extract --engine classical` and of the service's
   `"engine": "classical"`: rectify, classical_maps at the options' size and tileability, the result as the pipeline
   gives it.
@@ -34,9 +34,9 @@ from mate_engine.maps import (
     MaterialMaps,
     fill_outside,
     linear_to_srgb,
-    make_seamless,
     normal_from_height,
     region_mean_fill,
+    seamless_maps,
     srgb_to_linear,
 )
 from mate_engine.options import check_options
@@ -52,12 +52,14 @@ CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
 # Of the shorter side: the window whose local level and contrast the albedo's structure is taken off
 # (`shading.restandardised`; docs/TRAINING.md, "The photo's structure at the model's level").
 STRUCTURE_SIGMA = 0.06
-# 7: the photo's specular highlights filled first (`highlights.repair_highlights`); 6: the albedo the photo's
+# 8: tileable maps made as untiled ones and then made seamless (`maps.seamless_maps`, as the diffusion engine's), not
+# from a seamless photo with its flat fill taken for material and every filter wrapping around; 7: the photo's
+# specular highlights filled first (`highlights.repair_highlights`); 6: the albedo the photo's
 # structure at the region's typical local level (`shading.restandardised`), not the photo with its large-scale
 # luminance divided out; 5: the band outside the region flat, the region's mean; 4:
 # seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over the whole length; 1: never
 # seamless)
-CLASSICAL_VERSION = "7"
+CLASSICAL_VERSION = "8"
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -103,8 +105,9 @@ def classical_maps(
     """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW).
 
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
-    tileable: seamless maps (the photo, filled outside the region with its mean, made seamless near the edges first,
-    every filter wrapping around); the mask then covers all: the fill is flat. Outside the region every map is the
+    tileable: seamless maps: each map, made from the region as for an untiled one, has its jump across the wrap
+    smoothed away near the ends along every axis the region spans (`maps.seamless_maps`, the diffusion engine's
+    step), the rest untouched. Outside the region every map is the
     region's mean (a flat normal), as the diffusion engine's is (`maps.region_mean_fill`).
     highlights: fill the photo's specular highlights first (`highlights.repair_highlights`, as the diffusion
     engine does); False when the caller already has."""
@@ -114,26 +117,27 @@ def classical_maps(
     image = fill_outside(image, mask)
     if size is not None:
         image, mask = square_crop(image, mask, size)
-    if tileable:
-        image, mask = make_seamless(image), np.ones_like(mask)
     side = float(min(mask.shape))
     # Albedo: the photo's local structure at the region's typical level and contrast, so slow light drops out.
     # Height: darker detail of the photo with its large-scale luminance divided out reads as deeper (cavities are
     # shadowed); normals from that height.
-    structure = restandardised(srgb_to_linear(image), mask, STRUCTURE_SIGMA * side, tileable)
+    structure = restandardised(srgb_to_linear(image), mask, STRUCTURE_SIGMA * side)
     albedo = linear_to_srgb(structure.astype(np.float32))
-    relief = read_relief(image, mask, tileable)
+    relief = read_relief(image, mask, False)
     height, log_lum = relief.height, relief.log_luminance
-    normal = normal_from_height(height, strength=NORMAL_STRENGTH, wrap=tileable)
+    normal = normal_from_height(height, strength=NORMAL_STRENGTH)
 
     # Roughness: strong local contrast means a rough, broken surface; smooth regions read as glossier.
     sigma = max(CONTRAST_SIGMA * side, 1.0)
-    mean = blur(log_lum, sigma, tileable)
-    local_std = np.sqrt(np.maximum(blur(log_lum**2, sigma, tileable) - mean**2, 0.0))
+    mean = blur(log_lum, sigma)
+    local_std = np.sqrt(np.maximum(blur(log_lum**2, sigma) - mean**2, 0.0))
     contrast = local_std / max(float(np.percentile(local_std[mask], 95)), 1e-6)
     roughness = np.clip(0.35 + 0.55 * contrast, 0.05, 1.0).astype(np.float32)
 
-    return region_mean_fill(MaterialMaps(albedo=albedo, normal=normal, roughness=roughness, height=height), mask)
+    maps = MaterialMaps(albedo=albedo, normal=normal, roughness=roughness, height=height)
+    if tileable:  # as the diffusion engine does: the region's maps, their jump across the wrap smoothed away
+        maps = seamless_maps(maps, mask)
+    return region_mean_fill(maps, mask)
 
 
 def run_classical(

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
-from mate_engine.maps import make_seamless, srgb_to_linear
+from mate_engine.maps import SEAM_MIN_PX, SEAM_REACH, make_seamless, srgb_to_linear
 
 
 def lit_bumps(size: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -110,6 +110,24 @@ def test_classical_honours_size_and_tileable() -> None:
             seam, rows = seam_and_rows(getattr(plain, name), axis)
             assert seam > 1.5 * np.median(rows), (name, axis)  # the measure sees the seam of the untreated maps
     assert tiled.albedo.std() > 0.5 * plain.albedo.std()  # the blend keeps the texture's contrast
+
+
+def test_classical_tileable_maps_are_its_untiled_maps_made_seamless_near_the_ends() -> None:
+    """As the diffusion engine's: an irregular region's flat fill is not taken for material, so away from the ends
+    (beyond the seam step's reach) the tileable maps are the untiled ones."""
+    photo = lit_texture()
+    mask = np.hypot(*(np.mgrid[0:150, 0:200] - np.array([75, 100])[:, None, None])) < 70  # a disc: letterboxed
+    mask[:, :40] = True  # and a band from the top edge to the bottom one: the columns wrap, so get a seam step
+    tiled = classical_maps(photo, mask, tileable=True)
+    plain = classical_maps(photo, mask, tileable=False)
+    reach = int(max(SEAM_MIN_PX, SEAM_REACH * 200)) + 1
+    inner = np.zeros_like(mask)
+    inner[reach:-reach, reach:-reach] = True
+    inner &= mask  # the fill outside is the region's mean, which the seam step moves a little
+    for name in ("albedo", "normal", "roughness", "height"):
+        np.testing.assert_allclose(getattr(tiled, name)[inner], getattr(plain, name)[inner], atol=1e-5, err_msg=name)
+        seam, rows = seam_and_rows(getattr(tiled, name)[:, :40], 0)
+        assert seam <= 1.5 * np.median(rows), (name, seam, np.median(rows))
 
 
 def test_make_seamless_wraps_without_a_step() -> None:
