@@ -52,9 +52,12 @@ class HighlightRepair:
     methods: list[str] = field(default_factory=list)  # per highlight: "transplant" or "inpaint"
     note: str | None = None
 
+    enabled: bool = True  # False: asked to keep the photo as it is (nothing was looked for)
+
     def record(self) -> dict[str, object]:
         """What material.json holds under `engine.highlights`."""
         return {
+            "fill": self.enabled,
             "repaired_share": round(self.share, 4),
             "highlights": len(self.methods),
             "methods": self.methods,
@@ -189,11 +192,14 @@ def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.n
     return (alpha * painted + (1.0 - alpha) * image).astype(np.float32), "inpaint"
 
 
-def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None) -> HighlightRepair:
+def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enabled: bool = True) -> HighlightRepair:
     """The photo (HxWx3 float [0, 1], sRGB) with the specular highlights inside `mask` (HxW bool; None: all)
-    filled (module docstring). Pixels beyond a feather of every hole are returned unchanged."""
+    filled (module docstring). Pixels beyond a feather of every hole are returned unchanged. `enabled` False (the
+    `fill_highlights` option): the photo as it is, nothing looked for."""
     image = np.asarray(image, np.float32)
     region = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    if not enabled:
+        return HighlightRepair(image, np.zeros_like(region), 0.0, enabled=False)
     if not region.any():
         return HighlightRepair(image, np.zeros_like(region), 0.0)
     holes, clipped_share = highlight_holes(image, region)

@@ -60,6 +60,7 @@ DEFAULTS: dict[str, Any] = {
     "steps": 20,
     "seed": 0,
     "tileable": True,
+    "fill_highlights": True,  # clipped specular highlights filled from the region before any map is read
     "normal_convention": "opengl",
     "guidance": 1.0,
     "strength": 0.0,
@@ -97,6 +98,7 @@ def describe(model_multiple: int = 1) -> dict[str, Any]:
         "steps": {"type": "integer", "default": DEFAULTS["steps"], "minimum": STEPS_MIN, "maximum": STEPS_MAX},
         "seed": {"type": "integer", "default": DEFAULTS["seed"], "minimum": SEED_MIN, "maximum": SEED_MAX},
         "tileable": {"type": "boolean", "default": DEFAULTS["tileable"]},
+        "fill_highlights": {"type": "boolean", "default": DEFAULTS["fill_highlights"]},
         "normal_convention": {
             "type": "string",
             "default": DEFAULTS["normal_convention"],
@@ -186,6 +188,8 @@ def check_options(options: Mapping[str, Any], *, model_multiple: int = 1) -> Non
         _integer("seed", get("seed"), SEED_MIN, SEED_MAX, " (2^63 - 1)")
     if "tileable" in options and not isinstance(get("tileable"), bool):
         raise InputError(f"{get('tileable')!r} is not true or false", field="tileable")
+    if "fill_highlights" in options and not isinstance(get("fill_highlights"), bool):
+        raise InputError(f"{get('fill_highlights')!r} is not true or false", field="fill_highlights")
     if "normal_convention" in options:
         _choice("normal_convention", get("normal_convention"), NORMAL_CONVENTIONS)
     if "guidance" in options:

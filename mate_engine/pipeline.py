@@ -74,6 +74,7 @@ class ExtractOptions:
     steps: int = DEFAULTS["steps"]
     seed: int = DEFAULTS["seed"]
     tileable: bool = DEFAULTS["tileable"]
+    fill_highlights: bool = DEFAULTS["fill_highlights"]  # mate_engine/highlights.py; False keeps the photo as it is
     normal_convention: NormalConvention = DEFAULTS["normal_convention"]
     guidance: float = DEFAULTS["guidance"]  # classifier-free guidance scale; 1 = no unconditional pass
     strength: float = DEFAULTS["strength"]  # share of the schedule that refines the prediction (options.py)
@@ -413,7 +414,7 @@ class ExtractionPipeline:
         clock = _StageClock(progress, should_cancel, sync=self.device.type == "cuda")
         with clock.stage("rectifying"):
             rectified = rectify_request(request, depth_provider=self.depth_provider)
-            highlights = repair_highlights(rectified.image, rectified.mask)
+            highlights = repair_highlights(rectified.image, rectified.mask, enabled=options.fill_highlights)
             photo = dataclasses.replace(rectified, image=highlights.image)  # what every map is read from
         with clock.stage("encoding"):
             image, mask = self.condition_tensors(photo, options.reference_size or self.reference_size, options.tileable)

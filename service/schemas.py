@@ -83,6 +83,11 @@ class ExtractionOptions(BaseModel):
         json_schema_extra=_bounds(options.SEED_MIN, options.SEED_MAX),
     )
     tileable: bool = Field(default=options.DEFAULTS["tileable"], description="Seamless, wrap-around maps.")
+    fill_highlights: bool = Field(
+        default=options.DEFAULTS["fill_highlights"],
+        description="Fill clipped specular highlights from elsewhere in the region before the maps are read; false "
+        "keeps the photo as it is.",
+    )
     rectify: RectifyMode = Field(
         default=options.DEFAULTS["rectify"], description="auto: quad if given, else depth if available, else none."
     )

@@ -50,6 +50,12 @@ def output_zip(path: str) -> str:
 )
 @click.option("--tileable/--no-tileable", default=DEFAULTS["tileable"], show_default=True, help="Seamless maps.")
 @click.option(
+    "--fill-highlights/--keep-highlights",
+    default=DEFAULTS["fill_highlights"],
+    show_default=True,
+    help="Fill clipped specular highlights from elsewhere in the region before reading the maps.",
+)
+@click.option(
     "--normal-convention",
     metavar="[" + "|".join(NORMAL_CONVENTIONS) + "]",
     default=DEFAULTS["normal_convention"],
@@ -112,6 +118,7 @@ def extract_command(
     steps: int,
     seed: int,
     tileable: bool,
+    fill_highlights: bool,
     normal_convention: str,
     normal_bits: int,
     normal_strength: float,
@@ -132,8 +139,8 @@ def extract_command(
 
     out_path = output_zip(output)
     options = {"engine": engine, "size": size, "steps": steps, "seed": seed, "tileable": tileable,
-               "normal_convention": normal_convention, "guidance": guidance, "strength": strength,
-               "scheduler": scheduler}  # fmt: skip
+               "fill_highlights": fill_highlights, "normal_convention": normal_convention, "guidance": guidance,
+               "strength": strength, "scheduler": scheduler}  # fmt: skip
     check_options(options)  # the contract, before any work (the pipeline adds its model's granularity once loaded)
     check_export_options(normal_bits, normal_strength, height_scale)  # before minutes of work, not after
     image_sha256 = hashlib.sha256(Path(image).read_bytes()).hexdigest() if Path(image).is_file() else ""

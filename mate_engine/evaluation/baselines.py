@@ -158,7 +158,7 @@ def run_classical(
     report("rectifying", 0, 1)
     start = time.perf_counter()
     rectified = rectify_request(request, depth_provider=depth_provider)
-    repaired = repair_highlights(rectified.image, rectified.mask)
+    repaired = repair_highlights(rectified.image, rectified.mask, enabled=options.fill_highlights)
     rectify_ms = (time.perf_counter() - start) * 1000.0
     report("rectifying", 1, 1)
     report("decoding", 0, 1)  # the stage in which the diffusion engine makes its maps

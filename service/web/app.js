@@ -28,6 +28,7 @@ const FIELD_SLOTS = {
   steps: ["opt-steps", "opt-steps-error"],
   seed: ["opt-seed", "opt-seed-error"],
   tileable: ["opt-tileable", "opt-tileable-error"],
+  fill_highlights: ["opt-highlights", "opt-highlights-error"],
   normal_convention: ["opt-normal", "opt-normal-error"],
   rectify: ["opt-rectify", "opt-rectify-error"],
   authorization: ["api-key", "api-key-error"],
@@ -260,6 +261,7 @@ function readOptions() {
     steps: numberOrRaw($("opt-steps").value),
     seed: numberOrRaw($("opt-seed").value),
     tileable: $("opt-tileable").checked,
+    fill_highlights: $("opt-highlights").checked,
     normal_convention: $("opt-normal").value,
   };
   if ($("opt-engine").value !== "diffusion") options.engine = $("opt-engine").value;

@@ -137,6 +137,7 @@ def _extract(
         steps=options.steps,
         seed=options.seed,
         tileable=options.tileable,
+        fill_highlights=options.fill_highlights,
         normal_convention=options.normal_convention,
         guidance=options.guidance,
         strength=options.strength,

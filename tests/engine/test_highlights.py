@@ -121,3 +121,18 @@ def test_mate_extract_fills_a_highlight_and_says_so(tmp_path: Path) -> None:
     inner = cv2.erode((photo.min(axis=-1) >= 0.99).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     assert inner.sum() > 50
     assert detail(albedo)[inner].mean() > 0.5 * detail(albedo)[~inner].mean()
+
+
+def test_mate_extract_keeps_a_highlight_when_asked(tmp_path: Path) -> None:
+    photo = with_highlight(marble(5), (70.0, 120.0), 9.0, 4.0)
+    image = tmp_path / "glossy.png"
+    cv2.imwrite(str(image), np.round(photo[..., ::-1] * 255).astype(np.uint8))
+    out = tmp_path / "kept.zip"
+    args = ["extract", str(image), "-o", str(out), "--engine", "classical", "--rectify", "none", "--size", str(SIZE),
+            "--keep-highlights"]  # fmt: skip
+    result = CliRunner().invoke(engine, args)
+    assert result.exit_code == 0, result.output
+    assert "specular highlight" not in result.output
+    with zipfile.ZipFile(out) as zf:
+        record = json.loads(zf.read("material.json"))["engine"]["highlights"]
+    assert record == {"fill": False, "repaired_share": 0.0, "highlights": 0, "methods": [], "note": None}

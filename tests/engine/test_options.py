@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
         ({"scheduler": "magic"}, "scheduler"),
         ({"engine": "magic"}, "engine"),
         ({"tileable": 1}, "tileable"),
+        ({"fill_highlights": "yes"}, "fill_highlights"),
         ({"d_shift": 101}, "d_shift"),
         ({"reference_size": 8}, "reference_size"),
         ({"stepz": 3}, "stepz"),

@@ -32,6 +32,7 @@ TABLE: list[tuple[dict[str, Any], bool, str | None]] = [
     ({**CLASSICAL, "size": 16}, True, None),
     ({**CLASSICAL, "size": 48}, True, None),  # a multiple of 16, not of 32 (the API's old rule)
     ({**CLASSICAL, "size": 32, "tileable": False}, True, None),
+    ({**CLASSICAL, "size": 32, "fill_highlights": False}, True, None),
     ({**CLASSICAL, "size": 32, "steps": 1000}, True, None),
     ({**CLASSICAL, "size": 32, "seed": contract.SEED_MAX}, True, None),
     ({**CLASSICAL, "size": 32, "guidance": 0.0}, True, None),  # the CLI's range, 0 to 30 (the API had 1 to 20)
@@ -62,6 +63,8 @@ def cli_args(options: dict[str, Any]) -> list[str]:
     for name, value in options.items():
         if name == "tileable":
             args.append("--tileable" if value else "--no-tileable")
+        elif name == "fill_highlights":
+            args.append("--fill-highlights" if value else "--keep-highlights")
         else:
             args += [flag_of(name), str(value)]
     return args
@@ -106,6 +109,7 @@ def test_cli_and_api_accept_and_refuse_alike(
         for material in (cli_material, api_material):
             assert material["size"] == [size, size]
             assert material["tileable"] is options.get("tileable", True)
+            assert material["engine"]["highlights"]["fill"] is options.get("fill_highlights", True)
             assert material["model"]["name"] == ("classical" if options["engine"] == "classical" else "random-tiny")
             assert material["source"]["image_sha256"] == hashlib.sha256(PHOTO).hexdigest()  # the file's bytes
         return

@@ -255,7 +255,7 @@ def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
 @pytest.mark.slow
 def test_a_filled_highlight_is_noted(web: BrowserPage, mate_server: Server, tmp_path: Path) -> None:
     """A glossy photo with a clipped highlight inside the quad: the page says it was filled, from material.json's
-    engine.highlights.note."""
+    engine.highlights.note; with "Fill highlights" unticked the job asks to keep it."""
     photo = with_highlight(marble(6), (90.0, 80.0), 9.0, 4.0)
     path = tmp_path / "glossy.png"
     Image.fromarray(np.round(photo * 255).astype(np.uint8)).save(path)
@@ -268,6 +268,15 @@ def test_a_filled_highlight_is_noted(web: BrowserPage, mate_server: Server, tmp_
     page.get_by_role("button", name="Extract").click()
     expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
     expect(page.locator("#rectify-note")).to_contain_text("Highlights: filled 1 specular highlight")
+    # unticked, the next job keeps the photo as it is, and the page says nothing of highlights
+    first = page.locator("#job-id").inner_text()
+    page.get_by_label("Fill highlights").uncheck()
+    page.get_by_role("button", name="Extract").click()
+    expect(page.locator("#job-id")).not_to_have_text(first, timeout=JOB_S)
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    job = mate_server.get_json(f"/v1/extractions/{page.locator('#job-id').inner_text()}")
+    assert job["options"]["fill_highlights"] is False
+    expect(page.locator("#rectify-note")).not_to_contain_text("Highlights")
 
 
 def test_an_erased_mask_is_refused_next_to_the_region_tools(
