@@ -95,8 +95,8 @@ def highlight_holes(image: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarra
     if not chosen.any():
         return [], clipped_share
     near = cv2.distanceTransform((~chosen).astype(np.uint8), cv2.DIST_L2, 5) <= reach
-    count, zones = cv2.connectedComponents((chosen | (shoulder & near)).astype(np.uint8), connectivity=8)
-    holes = [zones == z for z in range(1, count)]
+    _, zones = cv2.connectedComponents((chosen | (shoulder & near)).astype(np.uint8), connectivity=8)
+    holes = [zones == z for z in np.unique(zones[chosen])]  # a speck of rim apart from every core is not one
     return sorted(holes, key=lambda h: -int(h.sum())), clipped_share
 
 
@@ -186,7 +186,9 @@ def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.n
         if taken[(alpha[..., 0] > 0) & mask].all():
             source = level_matched(source, image, hole, ring)
             return (alpha * source + (1.0 - alpha) * image).astype(np.float32), "transplant"
-    eight_bit = np.round(np.clip(image, 0, 1) * 255).astype(np.uint8)
+    # outside the region the photo is not the material: the inpainting draws on the region's mean there instead
+    surroundings = np.where(mask[..., None], image, image[mask & ~holes].mean(axis=0))
+    eight_bit = np.round(np.clip(surroundings, 0, 1) * 255).astype(np.uint8)
     radius = max(3, round(feather))
     painted = cv2.inpaint(eight_bit, hole.astype(np.uint8), radius, cv2.INPAINT_TELEA).astype(np.float32) / 255.0
     return (alpha * painted + (1.0 - alpha) * image).astype(np.float32), "inpaint"

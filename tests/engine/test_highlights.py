@@ -12,7 +12,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from mate_engine.cli import engine
-from mate_engine.highlights import repair_highlights
+from mate_engine.highlights import highlight_holes, repair_highlights
 from mate_engine.maps import linear_to_srgb, srgb_to_linear
 
 SIZE = 192
@@ -59,6 +59,14 @@ def test_a_clipped_highlight_is_filled_with_the_regions_texture() -> None:
     # beyond a feather of the hole nothing changes
     far = cv2.distanceTransform((~repair.hole).astype(np.uint8), cv2.DIST_L2, 5) > 6
     assert np.array_equal(repair.image[far], photo[far])
+
+
+def test_a_near_clipped_speck_beside_a_highlight_is_not_a_highlight_of_its_own() -> None:
+    photo = marble(8)
+    photo[80:100, 80:100] = 1.0  # a clipped core
+    photo[90, 101] = 0.93  # a near-clipped pixel within the rim's reach (2 px), not touching the core
+    holes, _ = highlight_holes(photo, np.ones((SIZE, SIZE), bool))
+    assert len(holes) == 1 and holes[0][85, 85] and not holes[0][90, 101]
 
 
 def test_the_materials_own_bright_specks_and_thin_veins_are_left_alone() -> None:
