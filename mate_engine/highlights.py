@@ -27,7 +27,7 @@ import numpy as np
 from scipy.signal import fftconvolve
 
 from mate_engine.maps import linear_to_srgb, srgb_to_linear
-from mate_engine.shading import masked_blur
+from mate_engine.shading import blur, masked_blur
 
 CLIP_LEVEL = 0.97  # sRGB: a channel at or above this has lost the material's structure
 # sRGB: every channel of a highlight's core at least this: the mirror image of the light is near white, while a
@@ -40,6 +40,7 @@ SHOULDER_REACH = 0.012  # ... within this share of the region's side (at least 2
 FEATHER = 0.012  # of the region's side (at least 2 px): the fill fades into the photo over this
 MAX_HOLE_SHARE = 0.25  # of the region: clipped beyond this the photo is overexposed; nothing is repaired
 SEARCH_EDGE = 384  # the source of each fill is searched on a copy whose longest edge is at most this
+FIELD_SIGMA_PX = 6.0  # the fill's smooth change of level is computed on a copy where its blur is this wide
 
 
 @dataclass
@@ -161,10 +162,30 @@ def level_matched(source: np.ndarray, image: np.ndarray, hole: np.ndarray, ring:
     hole's ring, spread across the hole: the glow around a highlight is slow light, like the rest of the photo's
     shading, and the later steps take it out alike; a fill at the source's own level would leave a dark patch in
     the glow instead."""
-    src, img = srgb_to_linear(source).astype(np.float64), srgb_to_linear(image).astype(np.float64)
     reach = max(2.0, 0.5 * math.sqrt(float(hole.sum()) / math.pi))  # about half the hole's radius
-    field = np.stack([masked_blur(img[..., c] - src[..., c], ring, reach) for c in range(3)], axis=-1)
-    return np.asarray(linear_to_srgb(np.clip(src + field, 0.0, 1.0).astype(np.float32)), np.float32)
+    ys, xs = np.nonzero(hole | ring)
+    pad = math.ceil(4.0 * reach)  # the blur's reach: beyond it the field is not needed (the fill's alpha is 0)
+    box = (slice(max(0, ys.min() - pad), ys.max() + pad + 1), slice(max(0, xs.min() - pad), xs.max() + pad + 1))
+    src, img = srgb_to_linear(source[box]).astype(np.float64), srgb_to_linear(image[box]).astype(np.float64)
+    field = _smooth_fill(img - src, ring[box], reach)
+    out = np.array(source, np.float32, copy=True)
+    out[box] = linear_to_srgb(np.clip(src + field, 0.0, 1.0).astype(np.float32))
+    return out
+
+
+def _smooth_fill(x: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
+    """HxWx3: `x` where HxW `known` holds, averaged over it by a Gaussian of `sigma` px (normalised convolution),
+    everywhere. A smooth field, so it is computed on a copy where sigma is about FIELD_SIGMA_PX and enlarged."""
+    scale = min(1.0, FIELD_SIGMA_PX / sigma)
+    if scale == 1.0:
+        return np.stack([masked_blur(x[..., c], known, sigma) for c in range(3)], axis=-1)
+    h, w = known.shape
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    weight = np.asarray(cv2.resize(known.astype(np.float32), size, interpolation=cv2.INTER_AREA), np.float64)
+    sums = np.asarray(cv2.resize((x * known[..., None]).astype(np.float32), size, interpolation=cv2.INTER_AREA))
+    small = np.stack([blur(sums[..., c].astype(np.float64), sigma * scale) for c in range(3)], axis=-1)
+    small /= np.maximum(blur(weight, sigma * scale), 1e-9)[..., None]
+    return np.asarray(cv2.resize(small.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR), np.float64)
 
 
 def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, str]:
