@@ -107,8 +107,8 @@ def classical_maps(
     size: square maps of that edge from the centred square of the region (None: the image's own size and shape).
     tileable: seamless maps: each map, made from the region as for an untiled one, has its jump across the wrap
     smoothed away near the ends along every axis the region spans (`maps.seamless_maps`, the diffusion engine's
-    step), the rest untouched. Outside the region every map is the
-    region's mean (a flat normal), as the diffusion engine's is (`maps.region_mean_fill`).
+    step), the rest untouched. Outside the region every map is the region's mean (a flat normal), as the diffusion
+    engine's is (`maps.region_mean_fill`).
     highlights: fill the photo's specular highlights first (`highlights.repair_highlights`, as the diffusion
     engine does); False when the caller already has."""
     image, mask = _checked(image, mask)
