@@ -12,7 +12,7 @@ that adds to it, which the albedo's restandardisation takes out as it takes out 
 with the part of the region whose surroundings match the hole's surroundings best (an FFT correlation over every
 offset, on a copy at most SEARCH_EDGE px), at the level of those surroundings, blended in over a feather; where no
 part of the region is free to fill it, it is inpainted smoothly (OpenCV's Telea). A photo clipped over more than
-MAX_HOLE_SHARE of its region is overexposed, not highlighted: it is left alone, with a note.
+MAX_CLIPPED_SHARE of its region is overexposed, not highlighted: it is left alone, with a note.
 
 Arrays are numpy: images HxWx3 float in [0, 1] (sRGB-encoded), masks HxW bool.
 """
@@ -38,7 +38,7 @@ MIN_CORE_RADIUS = 0.008  # of the region's side (at least 2 px): the core's insc
 SHOULDER_LEVEL = 0.9  # sRGB: the core's rim down to this (its contrast squeezed flat) is filled with it ...
 SHOULDER_REACH = 0.012  # ... within this share of the region's side (at least 2 px) of the core
 FEATHER = 0.012  # of the region's side (at least 2 px): the fill fades into the photo over this
-MAX_HOLE_SHARE = 0.25  # of the region: clipped beyond this the photo is overexposed; nothing is repaired
+MAX_CLIPPED_SHARE = 0.25  # of the region: clipped beyond this the photo is overexposed; nothing is repaired
 SEARCH_EDGE = 384  # the source of each fill is searched on a copy whose longest edge is at most this
 FIELD_SIGMA_PX = 6.0  # the fill's smooth change of level is computed on a copy where its blur is this wide
 
@@ -52,7 +52,6 @@ class HighlightRepair:
     share: float  # of the region filled (0 when nothing was)
     methods: list[str] = field(default_factory=list)  # per highlight: "transplant" or "inpaint"
     note: str | None = None
-
     enabled: bool = True  # False: asked to keep the photo as it is (nothing was looked for)
 
     def record(self) -> dict[str, object]:
@@ -81,7 +80,7 @@ def highlight_holes(image: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarra
     area = float(mask.sum())
     clipped = (image.max(axis=-1) >= CLIP_LEVEL) & (image.min(axis=-1) >= CORE_LEAST) & mask
     clipped_share = float(clipped.sum()) / max(area, 1.0)
-    if not clipped.any() or clipped_share > MAX_HOLE_SHARE:
+    if not clipped.any() or clipped_share > MAX_CLIPPED_SHARE:
         return [], clipped_share
     side = region_side(mask)
     shoulder = (image.max(axis=-1) >= SHOULDER_LEVEL) & mask
@@ -228,7 +227,7 @@ def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enab
     holes, clipped_share = highlight_holes(image, region)
     if not holes:
         note = None
-        if clipped_share > MAX_HOLE_SHARE:
+        if clipped_share > MAX_CLIPPED_SHARE:
             note = (
                 f"{100 * clipped_share:.0f}% of the region is clipped to white: the photo is overexposed there and"
                 " its structure is lost (take it darker)"
