@@ -119,6 +119,7 @@ def fill_outside(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 SEAM_REACH = 1.0 / 32.0  # of the edge: how far in from each end a tileable output's wrap correction reaches
 SEAM_MIN_PX = 16.0  # and at least this many pixels, so that the correction is a gentle slope, never a line
+SEAM_SPAN_SHARE = 0.5  # of the lines a region reaches at either end, the share it must reach at both to be seamed
 
 
 def _smooth_part(x: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
@@ -645,15 +646,27 @@ def read_material_zip(path: str | os.PathLike[str]) -> tuple[MaterialMaps, dict[
     return decode_maps(files, meta.get("normal_convention", "opengl")), meta
 
 
+def spans(region: np.ndarray, axis: int) -> bool:
+    """Whether the HxW bool `region` runs from end to end along `axis`: of the lines across that axis that it
+    reaches at either end, at least SEAM_SPAN_SHARE reach both. A letterboxed region that touches the top in a few
+    columns and the bottom in others does not: each of its ends meets the flat fill across the wrap."""
+    first, last = region.take(0, axis=axis), region.take(-1, axis=axis)
+    either = int((first | last).sum())
+    return either > 0 and int((first & last).sum()) >= SEAM_SPAN_SHARE * either
+
+
 def seamless_maps(maps: MaterialMaps, region: np.ndarray) -> MaterialMaps:
-    """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` reaches
-    both ends of: each map's jump across the wrap smoothed away near the ends (`make_seamless`: periodic plus
-    smooth, the correction within SEAM_REACH, at least SEAM_MIN_PX, of each end).
+    """Tileable HxW maps whose opposite edges continue each other along every axis the HxW bool `region` spans
+    (`spans`): each map's jump across the wrap smoothed away near the ends (`make_seamless`: periodic plus smooth,
+    the correction within SEAM_REACH, at least SEAM_MIN_PX, of each end).
     Both engines read every map from the photo (the predictor's albedo is the photo plus a correction), whose
-    opposite edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works"). An
-    axis the region does not span ends in the flat fill, which already wraps. The rest of the maps is untouched,
-    and near the ends the photo's layout stays in place: only a smooth change of level is added."""
-    axes = tuple(a for a in (0, 1) if region.take(0, axis=a).any() and region.take(-1, axis=a).any())
+    opposite edges do not meet, so without this the photo's seam is in every map (docs/EXTRACT.md, "How it works").
+    Along an axis the region does not span, its ends meet the flat fill across the wrap, as its outline meets the
+    fill inside the tile: there is no jump of one material to smooth, and smoothing the jump to whatever lies
+    outside the region would bend its ends' level (by 0.4 of the albedo's range on one held-out photo). The rest of
+    the maps is untouched, and near the ends the photo's layout stays in place: only a smooth change of level is
+    added."""
+    axes = tuple(a for a in (0, 1) if spans(region, a))
     if not axes:
         return maps
 

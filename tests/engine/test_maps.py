@@ -146,3 +146,26 @@ def test_make_seamless_changes_an_image_that_already_wraps_by_less_than_a_step()
     for reach in (M.SEAM_REACH, None):
         assert np.abs(M.make_seamless(tile, reach=reach) - tile).max() <= 1.2 * step
     np.testing.assert_allclose(M.make_seamless(tile)[16:-16, 16:-16], tile[16:-16, 16:-16], atol=1e-6)
+
+
+def test_seamless_maps_leaves_an_axis_whose_ends_the_region_reaches_on_different_lines() -> None:
+    """A letterboxed region touching the top in a few columns and the bottom in others meets the flat fill across
+    the wrap at both ends: its ends' level is left alone (smoothing their jump to what lies outside the region bent
+    it by 0.4 on a held-out photo). A region reaching both ends on the same columns is made seamless."""
+    rng = np.random.default_rng(4)
+    h, w = 64, 80
+    albedo = np.clip(0.4 + 0.05 * rng.standard_normal((h, w, 3)), 0, 1).astype(np.float32)
+    albedo[-8:] += 0.4  # a bright band at the bottom: a large jump across the wrap
+    maps = M.MaterialMaps.flat(h, w)
+    maps.albedo = np.clip(albedo, 0, 1)
+    slanted = np.zeros((h, w), bool)  # touches the top in columns 0-9, the bottom in columns 30-79
+    for row in range(h):
+        slanted[row, max(0, row // 2 - 2) : min(w, 10 + row)] = True
+    slanted[-1, 30:] = True
+    assert slanted[0].sum() and slanted[-1].sum() and not (slanted[0] & slanted[-1]).any()
+    assert not M.spans(slanted, 0)
+    np.testing.assert_array_equal(M.seamless_maps(maps, slanted).albedo, maps.albedo)
+    full = np.ones((h, w), bool)
+    assert M.spans(full, 0) and M.spans(full, 1)
+    seamed = M.seamless_maps(maps, full).albedo
+    assert np.abs(seamed[0] - seamed[-1]).mean() < 0.5 * np.abs(albedo[0] - albedo[-1]).mean()
