@@ -100,7 +100,7 @@ def classical_maps(
     *,
     size: int | None = None,
     tileable: bool = False,
-    highlights: bool = True,
+    fill_highlights: bool = True,
 ) -> MaterialMaps:
     """A hand-made photo-to-maps method on the rectified image (HxWx3 float [0, 1], sRGB) and its mask (HxW).
 
@@ -109,10 +109,10 @@ def classical_maps(
     smoothed away near the ends along every axis the region spans (`maps.seamless_maps`, the diffusion engine's
     step), the rest untouched. Outside the region every map is the region's mean (a flat normal), as the diffusion
     engine's is (`maps.region_mean_fill`).
-    highlights: fill the photo's specular highlights first (`highlights.repair_highlights`, as the diffusion
-    engine does); False when the caller already has."""
+    fill_highlights: fill the photo's specular highlights first (`highlights.repair_highlights`, as the diffusion
+    engine does; the extraction option of that name); False also when the caller already has."""
     image, mask = _checked(image, mask)
-    if highlights:
+    if fill_highlights:
         image = repair_highlights(image, mask).image
     image = fill_outside(image, mask)
     if size is not None:
@@ -164,7 +164,7 @@ def run_classical(
     report("decoding", 0, 1)  # the stage in which the diffusion engine makes its maps
     start = time.perf_counter()
     maps = classical_maps(
-        repaired.image, rectified.mask, size=options.size, tileable=options.tileable, highlights=False
+        repaired.image, rectified.mask, size=options.size, tileable=options.tileable, fill_highlights=False
     )
     region_share = _square_share(rectified.mask)
     tile_note = flat_fill_note(region_share, options.tileable)
