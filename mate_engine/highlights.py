@@ -78,12 +78,13 @@ def highlight_holes(image: np.ndarray, mask: np.ndarray) -> tuple[list[np.ndarra
     """(the holes, one HxW bool per highlight, largest first; the region's share clipped). image HxWx3 [0, 1] sRGB,
     mask HxW bool."""
     area = float(mask.sum())
-    clipped = (image.max(axis=-1) >= CLIP_LEVEL) & (image.min(axis=-1) >= CORE_LEAST) & mask
+    brightest = image.max(axis=-1)
+    clipped = (brightest >= CLIP_LEVEL) & (image.min(axis=-1) >= CORE_LEAST) & mask
     clipped_share = float(clipped.sum()) / max(area, 1.0)
     if not clipped.any() or clipped_share > MAX_CLIPPED_SHARE:
         return [], clipped_share
     side = region_side(mask)
-    shoulder = (image.max(axis=-1) >= SHOULDER_LEVEL) & mask
+    shoulder = (brightest >= SHOULDER_LEVEL) & mask
     count, cores = cv2.connectedComponents(clipped.astype(np.uint8), connectivity=8)
     radius = cv2.distanceTransform(np.pad(clipped, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
     reach = _px(SHOULDER_REACH, side)
