@@ -55,7 +55,14 @@ from mate_engine.relief import PhotoRelief, read_relief
 from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
-from mate_engine.shading import divide_out_shading, local_moments, masked_blur, restandardised, typical_moments
+from mate_engine.shading import (
+    divide_out_shading,
+    local_moments,
+    masked_blur,
+    matched_moments,
+    restandardised,
+    typical_moments,
+)
 
 # progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
 ProgressCallback = Callable[[str, int, int], None]
@@ -210,18 +217,24 @@ def photo_albedo(albedo: np.ndarray, frame: OutputFrame, weight: float) -> np.nd
 
 def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float, weight: float = 1.0) -> np.ndarray:
     """HxWx3 albedo (sRGB) mixed, by `weight` (1: it alone), with one whose structure is the frame's photo's and
-    whose level and contrast are the model's typical ones over the region: each channel of the photo, in linear
-    light, standardised over the region within a Gaussian of `sigma` times the edge, is given the mean over the
-    region of `albedo`'s local mean and spread at that blur (`shading.restandardised`, `shading.typical_moments`).
-    Light that scales or adds to the photo slowly drops out with the photo's own level; the material's colour and
-    contrast are the model's reading, which does not follow the exposure. The model's local level is not used: it
-    costs structure on every held-out material (docs/TRAINING.md, "The photo's structure at the model's level").
+    whose level and contrast are the model's typical ones over the region. Each channel of the photo, in linear
+    light, is standardised over the region within a Gaussian of `sigma` times the edge and put back at its own
+    typical local mean and spread (`shading.restandardised`): light that scales or adds to the photo slowly drops
+    out, and the photo's tone curve stays its own. Then one affine map per channel, in display values, gives it the
+    level and contrast the same structure has at the mean over the region of `albedo`'s local mean and spread
+    (`shading.typical_moments`, `shading.matched_moments`): the material's colour and contrast are the model's
+    reading, which does not follow the exposure. Set in linear light instead, a level far from the photo's own
+    bends the structure's tones through the sRGB curve; the model's local level costs structure on every held-out
+    material (docs/TRAINING.md, "The photo's structure at the model's level").
     Not wrapping around, even for a tileable output: the photo does not tile (the seam step after this makes the
     output tile). Outside the region, the albedo as made."""
     region, blur_px = frame.region, sigma * albedo.shape[0]
+    photo = srgb_to_linear(frame.photo)
     level = typical_moments(local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px), region)
-    photo = restandardised(srgb_to_linear(frame.photo), region, blur_px, level=level)
-    structured = (1.0 - weight) * albedo + weight * linear_to_srgb(photo.astype(np.float32))
+    at_level = linear_to_srgb(restandardised(photo, region, blur_px, level=level).astype(np.float32))
+    own = linear_to_srgb(restandardised(photo, region, blur_px).astype(np.float32))
+    structured_srgb = np.clip(matched_moments(own, at_level, region), 0.0, 1.0)
+    structured = (1.0 - weight) * albedo + weight * structured_srgb
     return np.where(region[..., None], structured, albedo).astype(albedo.dtype)
 
 

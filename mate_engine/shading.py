@@ -114,3 +114,17 @@ def restandardised(
         level = own
     out = (linear.astype(np.float64) - mean) / spread * level[1] + level[0]
     return np.clip(out, 0.0, 1.0)
+
+
+def matched_moments(x: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """HxWxC `x` moved by one affine map per channel so that its mean and standard deviation over the HxW bool
+    `mask` are those of HxWxC `reference` there: the reference's level and contrast, every channel's shape `x`'s
+    own. A channel flat over the mask takes the reference's mean."""
+    x64 = x.astype(np.float64)
+    out = np.empty_like(x64)
+    for c in range(x.shape[2]):
+        xc, rc = x64[..., c], reference[..., c].astype(np.float64)
+        mean, spread = xc[mask].mean(), xc[mask].std()
+        gain = rc[mask].std() / spread if spread > 1e-9 else 0.0
+        out[..., c] = (xc - mean) * gain + rc[mask].mean()
+    return out

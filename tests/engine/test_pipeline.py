@@ -256,13 +256,13 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
     checkpoint: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """inference.albedo_structure_sigma: after its own post-processing the albedo becomes the output frame's photo
-    restandardised at the albedo's typical level and contrast over the region (`shading.restandardised` with the
-    albedo's `typical_moments`), not wrapping around even when tileable (the photo does not tile; the seam step
-    after it, taken out here, makes the output tile); the other maps are untouched and the info records the
-    setting."""
+    restandardised at its own typical level and then given, by one affine map per channel in display values
+    (`shading.matched_moments`), the level and contrast it has at the albedo's `typical_moments`; not wrapping
+    around even when tileable (the photo does not tile; the seam step after it, taken out here, makes the output
+    tile); the other maps are untouched and the info records the setting."""
     from mate_engine import pipeline as P
     from mate_engine.maps import linear_to_srgb, srgb_to_linear
-    from mate_engine.shading import local_moments, restandardised, typical_moments
+    from mate_engine.shading import local_moments, matched_moments, restandardised, typical_moments
 
     monkeypatch.setattr(P, "seamless_maps", lambda maps, region: maps)
     plain = ExtractionPipeline.load(checkpoint)
@@ -276,9 +276,14 @@ def test_a_checkpoint_can_take_the_albedos_structure_from_the_photo(
         assert taken.info.extra["engine"]["albedo_structure_sigma"] == 0.25
         frame = P.OutputFrame.of(*plain.condition_tensors(made.rectified, 32, tileable=tileable))
         region = frame.region
-        level = typical_moments(local_moments(srgb_to_linear(made.maps.albedo), region, 0.25 * 32), region)
-        expected = linear_to_srgb(restandardised(srgb_to_linear(frame.photo), region, 0.25 * 32, level=level))
+        photo, blur_px = srgb_to_linear(frame.photo), 0.25 * 32
+        level = typical_moments(local_moments(srgb_to_linear(made.maps.albedo), region, blur_px), region)
+        at_level = linear_to_srgb(restandardised(photo, region, blur_px, level=level))
+        own = linear_to_srgb(restandardised(photo, region, blur_px))
+        expected = np.clip(matched_moments(own, at_level, region), 0.0, 1.0)
         np.testing.assert_allclose(taken.maps.albedo[region], expected[region], atol=1e-4)
+        for c in range(3):  # the photo's own tones, whatever the level: each channel one affine map of `own`
+            assert np.corrcoef(taken.maps.albedo[..., c][region], own[..., c][region])[0, 1] > 0.999
         assert not np.allclose(taken.maps.albedo[region], made.maps.albedo[region], atol=1e-2)
         np.testing.assert_array_equal(taken.maps.height, made.maps.height)
         np.testing.assert_array_equal(taken.maps.normal, made.maps.normal)

@@ -15,6 +15,7 @@ from mate_engine.shading import (
     blur,
     divide_out_shading,
     local_moments,
+    matched_moments,
     restandardised,
 )
 
@@ -133,3 +134,17 @@ def test_restandardising_sets_the_level_it_is_given_and_keeps_a_plain_patch_plai
     dark = restandardised(albedo, mask, 6.0, level=level)
     assert abs(float(dark.mean()) - 0.1) < 0.01 and abs(float(dark.std()) - 0.02) < 0.008
     assert ncc(dark, albedo) > 0.9
+
+
+def test_matched_moments_takes_the_references_level_and_contrast_and_keeps_the_shape() -> None:
+    x = texture(64, 64, seed=1).astype(np.float64)
+    reference = 0.6 + 0.3 * (texture(64, 64, seed=2).astype(np.float64) - 0.25)
+    mask = np.zeros(x.shape[:2], bool)
+    mask[8:56, 4:40] = True
+    out = matched_moments(x, reference, mask)
+    for c in range(3):
+        assert abs(out[..., c][mask].mean() - reference[..., c][mask].mean()) < 1e-9
+        assert abs(out[..., c][mask].std() - reference[..., c][mask].std()) < 1e-9
+        assert ncc(out[..., c][mask], x[..., c][mask]) > 1 - 1e-9  # one affine map: the shape is x's
+    flat = matched_moments(np.full_like(x, 0.4), reference, mask)  # nothing to stretch: the reference's mean
+    np.testing.assert_allclose(flat[..., 0][mask], reference[..., 0][mask].mean())
