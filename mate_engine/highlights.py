@@ -8,7 +8,8 @@ no veins or grain, a bump in the height (docs/EXTRACT.md, "Highlights").
 A highlight is a clipped, near-white core (some channel at or above CLIP_LEVEL, none below CORE_LEAST) that is large
 and thick enough not to be the material's own (a sparkle, a thin bright vein), with its rim (near-clipped pixels
 next to it). Only that is filled: in the glow around it the material's structure is still in the photo, under light
-that adds to it, which the albedo's restandardisation takes out as it takes out any slow light. The hole is filled
+that adds to it, and that light is taken out instead (`without_glow`: the lower envelope's rise near the holes,
+subtracted in linear light), as the albedo's restandardisation takes out any slow light. The hole is filled
 with the part of the region whose surroundings match the hole's surroundings best (an FFT correlation over every
 offset, on a copy at most SEARCH_EDGE px), at the level of those surroundings, blended in over a feather; where no
 part of the region is free to fill it, it is inpainted smoothly (OpenCV's Telea). A photo clipped over more than
@@ -41,18 +42,35 @@ FEATHER = 0.012  # of the region's side (at least 2 px): the fill fades into the
 MAX_CLIPPED_SHARE = 0.25  # of the region: clipped beyond this the photo is overexposed; nothing is repaired
 SEARCH_EDGE = 384  # the source of each fill is searched on a copy whose longest edge is at most this
 FIELD_SIGMA_PX = 6.0  # the fill's smooth change of level is computed on a copy where its blur is this wide
+# The glow: the light a highlight's broad reflection adds around its core. Its level is the photo's lower envelope
+# (a grey opening by a disk of GLOW_ELEMENT of the region's side, which the texture's light features do not fit,
+# then smoothed at that radius) above the envelope's median over the region; it is taken out, in linear light,
+# within GLOW_REACH of the region's side of a filled highlight, fading to nothing there (docs/EXTRACT.md,
+# "Highlights"). Farther off, a light patch is the material's.
+GLOW_ELEMENT = 0.027
+GLOW_REACH = 0.45
+GLOW_EDGE = 512  # the envelope is computed on a copy whose longest edge is at most this (it is smooth)
 
 
 @dataclass
 class HighlightRepair:
     """The photo with its highlights filled, and what was done (for material.json and the user's note)."""
 
-    image: np.ndarray  # HxWx3 float32 in [0, 1], sRGB: the photo, its highlights filled
+    image: np.ndarray  # HxWx3 float32 in [0, 1], sRGB: the photo, its highlights filled and their glow taken out
     hole: np.ndarray  # HxW bool: the pixels filled
     share: float  # of the region filled (0 when nothing was)
     methods: list[str] = field(default_factory=list)  # per highlight: "transplant" or "inpaint"
     note: str | None = None
     enabled: bool = True  # False: asked to keep the photo as it is (nothing was looked for)
+    glow: float = 0.0  # the mean linear light taken out of the region with the highlights' glow (`without_glow`)
+    # HxWx3: the photo with its highlights filled but their glow kept (None: as `image`): what a model is shown, for
+    # whom the glow is evidence of a glossy surface; the maps read from the photo read `image`
+    filled: np.ndarray | None = None
+
+    @property
+    def condition(self) -> np.ndarray:
+        """HxWx3: what a model is shown (`filled`, else `image`)."""
+        return self.image if self.filled is None else self.filled
 
     def record(self) -> dict[str, object]:
         """What material.json holds under `engine.highlights`."""
@@ -61,6 +79,7 @@ class HighlightRepair:
             "repaired_share": round(self.share, 4),
             "highlights": len(self.methods),
             "methods": self.methods,
+            "glow": round(self.glow, 4),
             "note": self.note,
         }
 
@@ -215,9 +234,57 @@ def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.n
     return (alpha * painted + (1.0 - alpha) * image).astype(np.float32), "inpaint"
 
 
+def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> np.ndarray:
+    """HxWx3 linear light that the highlights' glow adds to the sRGB `image` (HxWx3 [0, 1]) over the region `mask`
+    (HxW bool), near the filled `holes` (HxW bool): the lower envelope's excess over its median (module constants),
+    fading linearly from the holes to nothing at GLOW_REACH of the region's side; 0 outside the region. The envelope
+    is the level under the texture: a glossy surface's reflection lifts it, the material's own light features do
+    not, being narrower than the opening's disk."""
+    h, w = mask.shape
+    scale = min(1.0, GLOW_EDGE / max(h, w))
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    shrunk = np.asarray(cv2.resize(np.asarray(image, np.float32), size, interpolation=cv2.INTER_AREA), np.float32)
+    small = srgb_to_linear(np.clip(shrunk, 0.0, 1.0)).astype(np.float32)  # the envelope is smooth: shrunk first
+    small_region = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    small_holes = cv2.resize(holes.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    if not small_region.any():
+        return np.zeros((h, w, 3), np.float32)
+    side = region_side(small_region)
+    radius = _px(GLOW_ELEMENT, side)
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * round(radius) + 1, 2 * round(radius) + 1))
+    away = cv2.distanceTransform((~small_holes).astype(np.uint8), cv2.DIST_L2, 5)
+    fade = np.clip(1.0 - away / (GLOW_REACH * side), 0.0, 1.0) * small_region
+    excess = np.zeros_like(small)
+    for c in range(3):
+        # outside the region the photo is not the material: its mean there, so the region's edge is no envelope
+        channel = np.where(small_region, small[..., c], small[..., c][small_region].mean()).astype(np.float32)
+        envelope = cv2.GaussianBlur(cv2.morphologyEx(channel, cv2.MORPH_OPEN, disk), (0, 0), radius)
+        excess[..., c] = np.maximum(envelope - np.median(envelope[small_region]), 0.0) * fade
+    glow = np.asarray(cv2.resize(excess, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
+    return np.where(mask[..., None], glow, 0.0).astype(np.float32)
+
+
+def without_glow(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, float]:
+    """(the sRGB HxWx3 `image` with the highlights' glow taken out over the region `mask`, the mean linear light taken
+    out of the region): `glow_light` subtracted in linear light. Pixels beyond GLOW_REACH of every hole, and outside
+    the region, are returned unchanged."""
+    glow = glow_light(image, mask, holes)
+    changed = glow.max(axis=-1) > 0
+    if not changed.any():
+        return image, 0.0
+    ys, xs = np.nonzero(changed)
+    box = np.s_[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]  # the sRGB curve only where light is taken out
+    linear = srgb_to_linear(np.clip(image[box], 0.0, 1.0)).astype(np.float32)
+    out = np.asarray(linear_to_srgb(np.clip(linear - glow[box], 0.0, 1.0)), np.float32)
+    result = np.asarray(image, np.float32).copy()
+    result[box] = np.where(changed[box][..., None], out, result[box])
+    return result, float(glow[mask].mean())
+
+
 def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enabled: bool = True) -> HighlightRepair:
     """The photo (HxWx3 float [0, 1], sRGB) with the specular highlights inside `mask` (HxW bool; None: all)
-    filled (module docstring). Pixels beyond a feather of every hole are returned unchanged. `enabled` False (the
+    filled and their glow taken out (module docstring). Pixels beyond GLOW_REACH of every hole, and outside the
+    region, are returned unchanged. `enabled` False (the
     `fill_highlights` option): the photo as it is, nothing looked for."""
     image = np.asarray(image, np.float32)
     region = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
@@ -239,8 +306,11 @@ def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enab
     for hole in holes:
         out, method = fill_hole(out, region, hole, every)
         methods.append(method)
+    filled, (out, glow) = out, without_glow(out, region, every)
     share = float((every & region).sum()) / float(region.sum())
     how = "from elsewhere in the region" if "inpaint" not in methods else "smoothly where nothing else was free"
     plural = "s" if len(holes) > 1 else ""
     note = f"filled {len(holes)} specular highlight{plural} ({100 * share:.1f}% of the region) {how}"
-    return HighlightRepair(out, every, share, methods, note)
+    if glow > 0.0:
+        note += f", and took out the light of {'their' if plural else 'its'} glow"
+    return HighlightRepair(out, every, share, methods, note, glow=glow, filled=filled)

@@ -428,13 +428,15 @@ class ExtractionPipeline:
         with clock.stage("rectifying"):
             rectified = rectify_request(request, depth_provider=self.depth_provider)
             highlights = repair_highlights(rectified.image, rectified.mask, enabled=options.fill_highlights)
-            photo = dataclasses.replace(rectified, image=highlights.image)  # what every map is read from
+            photo = dataclasses.replace(rectified, image=highlights.condition)  # what the model is shown
+            read = dataclasses.replace(rectified, image=highlights.image)  # what the maps' post-processing reads
         with clock.stage("encoding"):
             image, mask = self.condition_tensors(photo, options.reference_size or self.reference_size, options.tileable)
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
             out_image, out_mask = self.condition_tensors(photo, options.size, options.tileable)
-            frame = OutputFrame.of(out_image, out_mask)  # also what the albedo's post-processing compares against
+            # what the albedo's post-processing compares against and the normals' relief is read from
+            frame = OutputFrame.of(*self.condition_tensors(read, options.size, options.tileable))
             concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
                 concat_latent, concat_mask = encode_condition(self.codec, out_image, out_mask)

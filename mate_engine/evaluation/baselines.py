@@ -52,14 +52,15 @@ CONTRAST_SIGMA = 0.02  # of the shorter side: the window of local contrast
 # Of the shorter side: the window whose local level and contrast the albedo's structure is taken off
 # (`shading.restandardised`; docs/TRAINING.md, "The photo's structure at the model's level").
 STRUCTURE_SIGMA = 0.06
-# 8: tileable maps made as untiled ones and then made seamless (`maps.seamless_maps`, as the diffusion engine's), not
-# from a seamless photo with its flat fill taken for material and every filter wrapping around; 7: the photo's
+# 9: the glow around a filled highlight taken out too (`highlights.without_glow`); 8: tileable maps made as untiled
+# ones and then made seamless (`maps.seamless_maps`, as the diffusion engine's), not from a seamless photo with its
+# flat fill taken for material and every filter wrapping around; 7: the photo's
 # specular highlights filled first (`highlights.repair_highlights`); 6: the albedo the photo's
 # structure at the region's typical local level (`shading.restandardised`), not the photo with its large-scale
 # luminance divided out; 5: the band outside the region flat, the region's mean; 4:
 # seamless by periodic plus smooth near the edges (3: an offset-and-blend there; 2: over the whole length; 1: never
 # seamless)
-CLASSICAL_VERSION = "8"
+CLASSICAL_VERSION = "9"
 
 
 def _checked(image: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:

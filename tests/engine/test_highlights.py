@@ -12,7 +12,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from mate_engine.cli import engine
-from mate_engine.highlights import highlight_holes, repair_highlights
+from mate_engine.highlights import GLOW_REACH, highlight_holes, repair_highlights
 from mate_engine.maps import linear_to_srgb, srgb_to_linear
 
 SIZE = 192
@@ -56,9 +56,30 @@ def test_a_clipped_highlight_is_filled_with_the_regions_texture() -> None:
     assert not (repair.image[core].max(axis=-1) >= 0.97).any()
     # texture in the hole, about as much as elsewhere: the material, not a smooth patch
     assert detail(repair.image)[inner].mean() > 0.5 * detail(base)[~repair.hole].mean()
-    # beyond a feather of the hole nothing changes
-    far = cv2.distanceTransform((~repair.hole).astype(np.uint8), cv2.DIST_L2, 5) > 6
-    assert np.array_equal(repair.image[far], photo[far])
+    # beyond a feather of the hole light is only taken out (the glow), and beyond the glow's reach nothing changes
+    away = cv2.distanceTransform((~repair.hole).astype(np.uint8), cv2.DIST_L2, 5)
+    near = away > 6
+    assert (srgb_to_linear(repair.image[near]) <= srgb_to_linear(photo[near]) + 1e-6).all()
+    far = away > GLOW_REACH * SIZE + 2
+    assert far.sum() > 1000 and np.array_equal(repair.image[far], photo[far])
+
+
+def test_the_glow_around_a_filled_highlight_is_taken_out_and_its_texture_kept() -> None:
+    """A broad reflection clips at its centre and lifts the level all round it: the core is filled, and the light
+    the glow adds around it is taken out in linear light, so the albedo read there is not a pale patch."""
+    base = marble(1)
+    photo = with_highlight(base, (96.0, 96.0), 16.0, 3.0)
+    repair = repair_highlights(photo)
+    assert repair.methods and repair.glow > 0.0 and repair.note is not None and "glow" in repair.note
+    assert repair.record()["glow"] == round(repair.glow, 4)
+    away = cv2.distanceTransform((~repair.hole).astype(np.uint8), cv2.DIST_L2, 5)
+    ring = (away > 6) & (away < 30)  # the glow, outside the filled core and its feather
+    lit, kept, truth = (srgb_to_linear(x[ring]).mean(axis=-1) for x in (photo, repair.image, base))
+    assert (lit - truth).mean() > 0.05  # the glow lifts the level there
+    assert abs((kept - truth).mean()) < 0.3 * (lit - truth).mean()
+    assert np.corrcoef(kept, truth)[0, 1] > np.corrcoef(lit, truth)[0, 1] + 0.05  # the veins, not the glow's slope
+    # a model is shown the photo with the core filled and the glow kept: the glow is evidence of a glossy surface
+    assert repair.filled is not None and np.array_equal(repair.condition[ring], photo[ring])
 
 
 def test_a_near_clipped_speck_beside_a_highlight_is_not_a_highlight_of_its_own() -> None:
@@ -143,4 +164,4 @@ def test_mate_extract_keeps_a_highlight_when_asked(tmp_path: Path) -> None:
     assert "specular highlight" not in result.output
     with zipfile.ZipFile(out) as zf:
         record = json.loads(zf.read("material.json"))["engine"]["highlights"]
-    assert record == {"fill": False, "repaired_share": 0.0, "highlights": 0, "methods": [], "note": None}
+    assert record == {"fill": False, "repaired_share": 0.0, "highlights": 0, "methods": [], "glow": 0.0, "note": None}
