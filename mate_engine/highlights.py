@@ -266,8 +266,9 @@ def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> np.nda
 
 def without_glow(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, float]:
     """(the sRGB HxWx3 `image` with the highlights' glow taken out over the region `mask`, the mean linear light taken
-    out of the region): `glow_light` subtracted in linear light. Pixels beyond GLOW_REACH of every hole, and outside
-    the region, are returned unchanged."""
+    out of the region): `glow_light` subtracted in linear light. Pixels outside the region, or farther from every
+    hole than GLOW_REACH of the region's side (and a pixel of the copy the glow is computed on), are returned
+    unchanged."""
     glow = glow_light(image, mask, holes)
     changed = glow.max(axis=-1) > 0
     if not changed.any():
@@ -283,8 +284,8 @@ def without_glow(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tupl
 
 def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enabled: bool = True) -> HighlightRepair:
     """The photo (HxWx3 float [0, 1], sRGB) with the specular highlights inside `mask` (HxW bool; None: all)
-    filled and their glow taken out (module docstring). Pixels beyond GLOW_REACH of every hole, and outside the
-    region, are returned unchanged. `enabled` False (the
+    filled and their glow taken out (module docstring). Pixels farther than GLOW_REACH of the region's side from
+    every hole are returned unchanged. `enabled` False (the
     `fill_highlights` option): the photo as it is, nothing looked for."""
     image = np.asarray(image, np.float32)
     region = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
