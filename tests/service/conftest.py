@@ -79,6 +79,16 @@ class Deployment:
     def job_dirs(self) -> set[str]:
         return {p.name for p in self.artifact_dir.iterdir()} if self.artifact_dir.is_dir() else set()
 
+    def jobs(self) -> tuple[set[str], set[str]]:
+        """(job keys, artifact folders) now: compare with `left_since`."""
+        return self.job_keys(), self.job_dirs()
+
+    def left_since(self, before: tuple[set[str], set[str]]) -> tuple[set[str], set[str]]:
+        """The job keys and artifact folders that were not there at `before` (`jobs()`): what the requests in between
+        left behind. Only new ones count: earlier tests' jobs may finish, expire or be swept meanwhile."""
+        keys, dirs = self.jobs()
+        return keys - before[0], dirs - before[1]
+
     def client(self) -> httpx.Client:
         return httpx.Client(base_url=self.url, timeout=30.0)
 

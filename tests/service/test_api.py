@@ -71,13 +71,13 @@ def cancel_and_settle(client: httpx.Client, job_id: str, headers: dict[str, str]
 def test_idempotency_key_gives_the_same_job(client: httpx.Client, deployment: Deployment) -> None:
     first = submit(client, AUTH_A, SLOW, **{"Idempotency-Key": "order-42"})
     assert first.status_code == 202
-    dirs = deployment.job_dirs()
+    before = deployment.jobs()
     again = submit(client, AUTH_A, SLOW, **{"Idempotency-Key": "order-42"})
     assert again.status_code == 202
     assert again.json()["id"] == first.json()["id"]
     assert again.headers["location"] == first.headers["location"] == f"/v1/extractions/{first.json()['id']}"
     assert again.headers["idempotent-replayed"] == "true"
-    assert deployment.job_dirs() == dirs  # the replay wrote nothing
+    assert deployment.left_since(before) == (set(), set())  # the replay wrote nothing
     other_key = submit(client, AUTH_B, SLOW, **{"Idempotency-Key": "order-42"})
     assert other_key.status_code == 202 and other_key.json()["id"] != first.json()["id"]
     for response, headers in ((first, AUTH_A), (other_key, AUTH_B)):

@@ -80,14 +80,14 @@ def assert_problem(response: Any, status: int, field: str | None) -> dict[str, A
 def test_bad_input_is_refused_and_leaves_nothing(
     deployment: Deployment, name: str, parts: dict[str, Any], status: int, field: str
 ) -> None:
-    before = (deployment.job_keys(), deployment.job_dirs())
+    before = deployment.jobs()
     args = {"image": PHOTO, **parts}
     image = args.pop("image")
     files, data = multipart(image, **args)
     with deployment.client() as client:
         response = client.post("/v1/extractions", files=files, data=data, headers=AUTH_A)
     assert_problem(response, status, field)
-    assert (deployment.job_keys(), deployment.job_dirs()) == before
+    assert deployment.left_since(before) == (set(), set())
 
 
 def test_exif_rotated_photo_wants_its_mask_upright(deployment: Deployment) -> None:
@@ -103,7 +103,7 @@ def test_exif_rotated_photo_wants_its_mask_upright(deployment: Deployment) -> No
 
 
 def test_json_body_is_malformed(deployment: Deployment) -> None:
-    before = deployment.job_keys()
+    before = deployment.jobs()
     with deployment.client() as client:
         response = client.post("/v1/extractions", json={"image": "x"}, headers=AUTH_A)
         assert_problem(response, 400, "Content-Type")
@@ -126,7 +126,7 @@ def test_json_body_is_malformed(deployment: Deployment) -> None:
             headers=AUTH_A,
         )
         assert_problem(as_text, 422, "image")
-    assert deployment.job_keys() == before
+    assert deployment.left_since(before)[0] == set()
 
 
 def _raw_request(url: str, head: str, body_chunks: list[bytes]) -> tuple[int, dict[str, str], bytes]:
@@ -154,7 +154,7 @@ def _raw_request(url: str, head: str, body_chunks: list[bytes]) -> tuple[int, di
 
 def test_declared_body_over_the_limit_is_refused_before_reading(deployment: Deployment) -> None:
     limit = 32 * 1024 * 1024
-    before = (deployment.job_keys(), deployment.job_dirs())
+    before = deployment.jobs()
     head = (
         "POST /v1/extractions HTTP/1.1\r\nHost: x\r\n"
         f"Authorization: {AUTH_A['Authorization']}\r\n"
@@ -164,13 +164,13 @@ def test_declared_body_over_the_limit_is_refused_before_reading(deployment: Depl
     status, headers, _ = _raw_request(deployment.url, head, [])  # not one byte of the body is sent
     assert status == 413
     assert headers["content-type"].startswith("application/problem+json")
-    assert (deployment.job_keys(), deployment.job_dirs()) == before
+    assert deployment.left_since(before) == (set(), set())
     assert not list(deployment.artifact_dir.glob(".staging-*"))
 
 
 def test_chunked_body_over_the_limit_is_cut_off(deployment: Deployment) -> None:
     """No Content-Length: the gateway counts the bytes as they arrive and stops at the limit."""
-    before = (deployment.job_keys(), deployment.job_dirs())
+    before = deployment.jobs()
     boundary = "b0undary"
     preamble = (
         f'--{boundary}\r\nContent-Disposition: form-data; name="image"; filename="p.png"\r\n'
@@ -188,7 +188,7 @@ def test_chunked_body_over_the_limit_is_cut_off(deployment: Deployment) -> None:
     status, headers, _ = _raw_request(deployment.url, head, encoded)
     assert status == 413
     assert headers["content-type"].startswith("application/problem+json")
-    assert (deployment.job_keys(), deployment.job_dirs()) == before
+    assert deployment.left_since(before) == (set(), set())
 
 
 def test_unknown_ids_of_any_form_are_404(deployment: Deployment) -> None:
