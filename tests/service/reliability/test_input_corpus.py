@@ -145,22 +145,17 @@ def assert_problem(response: httpx.Response, status: int, field: str | None) -> 
     return body
 
 
-def kept(deployment: Deployment) -> tuple[set[str], set[str]]:
-    """What the deployment holds: job records in Redis, entries on the artefact volume (staging folders too)."""
-    return deployment.job_keys(), deployment.job_dirs()
-
-
 @pytest.mark.parametrize(("name", "parts", "status", "field"), CORPUS, ids=[c[0] for c in CORPUS])
 def test_hostile_upload_is_refused_and_nothing_is_kept(
     deployment: Deployment, name: str, parts: dict[str, Any], status: int, field: str | None
 ) -> None:
-    before = kept(deployment)
+    before = deployment.jobs()  # job records in Redis, entries on the artefact volume
     args = {"image": PHOTO, **parts}
     files, data = multipart(args.pop("image"), **args)
     with deployment.client() as client:
         response = client.post("/v1/extractions", files=files, data=data, headers=AUTH_A)
     assert_problem(response, status, field)
-    assert kept(deployment) == before
+    assert deployment.left_since(before) == (set(), set())
 
 
 def _raw_multipart(parts: list[tuple[str, str | None, bytes]], boundary: str = "xyz") -> bytes:
@@ -227,9 +222,9 @@ RAW: list[tuple[str, str | None, bytes, int]] = [
 def test_malformed_request_body_is_refused_and_nothing_is_kept(
     deployment: Deployment, name: str, content_type: str | None, body: bytes, status: int
 ) -> None:
-    before = kept(deployment)
+    before = deployment.jobs()  # job records in Redis, entries on the artefact volume
     headers = {**AUTH_A, **({"Content-Type": content_type} if content_type else {})}
     with deployment.client() as client:
         response = client.post("/v1/extractions", content=body, headers=headers)
     assert_problem(response, status, None)
-    assert kept(deployment) == before
+    assert deployment.left_since(before) == (set(), set())
