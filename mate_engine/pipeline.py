@@ -56,11 +56,12 @@ from mate_engine.runtime import flush_denormals
 from mate_engine.sampling.sampler import SamplerSettings, sample
 from mate_engine.sampling.tiling import decode_latents
 from mate_engine.shading import (
+    at_level,
     divide_out_shading,
     local_moments,
     masked_blur,
     matched_moments,
-    restandardised,
+    standardised,
     typical_moments,
 )
 
@@ -231,9 +232,10 @@ def photo_structure_albedo(albedo: np.ndarray, frame: OutputFrame, sigma: float,
     region, blur_px = frame.region, sigma * albedo.shape[0]
     photo = srgb_to_linear(frame.photo)
     level = typical_moments(local_moments(srgb_to_linear(np.clip(albedo, 0.0, 1.0)), region, blur_px), region)
-    at_level = linear_to_srgb(restandardised(photo, region, blur_px, level=level).astype(np.float32))
-    own = linear_to_srgb(restandardised(photo, region, blur_px).astype(np.float32))
-    structured_srgb = np.clip(matched_moments(own, at_level, region), 0.0, 1.0)
+    structure, own_level = standardised(photo, region, blur_px)  # the photo's blurs, once for both levels
+    at_model = linear_to_srgb(at_level(structure, level).astype(np.float32))
+    own = linear_to_srgb(at_level(structure, own_level).astype(np.float32))
+    structured_srgb = np.clip(matched_moments(own, at_model, region), 0.0, 1.0)
     structured = (1.0 - weight) * albedo + weight * structured_srgb
     return np.where(region[..., None], structured, albedo).astype(albedo.dtype)
 

@@ -95,6 +95,23 @@ def typical_moments(moments: tuple[np.ndarray, np.ndarray], mask: np.ndarray) ->
     )
 
 
+def standardised(
+    linear: np.ndarray, mask: np.ndarray, sigma: float, wrap: bool = False
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """(HxWx3 float64 local structure of HxWx3 `linear`: each channel's departure from its local mean over its local
+    spread, both at `sigma` pixels over `mask`, the spread floored at STRUCTURE_SPREAD_FLOOR of its typical value;
+    `linear`'s own `typical_moments` over the mask). `at_level` puts it back at a level."""
+    mean, spread = local_moments(linear, mask, sigma, wrap)
+    own = typical_moments((mean, spread), mask)
+    spread = np.maximum(spread, STRUCTURE_SPREAD_FLOOR * own[1] + 1e-6)
+    return (linear.astype(np.float64) - mean) / spread, own
+
+
+def at_level(structure: np.ndarray, level: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """HxWx3 linear image in [0, 1]: the `standardised` structure set at `level`, HxWx3 (mean, spread)."""
+    return np.clip(structure * level[1] + level[0], 0.0, 1.0)
+
+
 def restandardised(
     linear: np.ndarray,
     mask: np.ndarray,
@@ -102,18 +119,13 @@ def restandardised(
     wrap: bool = False,
     level: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """HxWx3 linear image (float64 in [0, 1]) whose every channel is `linear`'s local structure (its departure from
-    the local mean, over the local spread, both at `sigma` pixels over `mask`) set at `level`: HxWx3 (mean, spread),
-    e.g. another image's `typical_moments`; None: `linear`'s own typical moments over the mask. Light that
-    scales the photo slowly (shading) or adds to it slowly (a broad highlight) changes the local mean and spread,
-    not the structure, so it drops out."""
-    mean, spread = local_moments(linear, mask, sigma, wrap)
-    own = typical_moments((mean, spread), mask)
-    spread = np.maximum(spread, STRUCTURE_SPREAD_FLOOR * own[1] + 1e-6)
-    if level is None:
-        level = own
-    out = (linear.astype(np.float64) - mean) / spread * level[1] + level[0]
-    return np.clip(out, 0.0, 1.0)
+    """HxWx3 linear image (float64 in [0, 1]) whose every channel is `linear`'s local structure (`standardised`: its
+    departure from the local mean, over the local spread, both at `sigma` pixels over `mask`) set at `level`: HxWx3
+    (mean, spread), e.g. another image's `typical_moments`; None: `linear`'s own typical moments over the mask. Light
+    that scales the photo slowly (shading) or adds to it slowly (a broad highlight) changes the local mean and
+    spread, not the structure, so it drops out."""
+    structure, own = standardised(linear, mask, sigma, wrap)
+    return at_level(structure, own if level is None else level)
 
 
 def matched_moments(x: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> np.ndarray:
