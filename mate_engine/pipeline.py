@@ -437,8 +437,12 @@ class ExtractionPipeline:
             z_c, latent_mask = encode_condition(self.codec, image, mask)
             latent_edge = options.size // int(self.codec.downsample_factor)
             out_image, out_mask = self.condition_tensors(photo, options.size, options.tileable)
-            # what the albedo's post-processing compares against and the normals' relief is read from
-            frame = OutputFrame.of(*self.condition_tensors(read, options.size, options.tileable))
+            # what the albedo's post-processing compares against and the normals' relief is read from: the model's
+            # condition itself unless a glow was taken out
+            if highlights.condition is highlights.image:
+                frame = OutputFrame.of(out_image, out_mask)
+            else:
+                frame = OutputFrame.of(*self.condition_tensors(read, options.size, options.tileable))
             concat_latent, concat_mask = None, None
             if self.model.config.concat_reference:  # the condition at the output's own size, not a resized latent
                 concat_latent, concat_mask = encode_condition(self.codec, out_image, out_mask)
