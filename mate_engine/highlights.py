@@ -234,13 +234,15 @@ def fill_hole(image: np.ndarray, mask: np.ndarray, hole: np.ndarray, holes: np.n
     return (alpha * painted + (1.0 - alpha) * image).astype(np.float32), "inpaint"
 
 
-def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> np.ndarray:
-    """HxWx3 linear light that the highlights' glow adds to the sRGB `image` (HxWx3 [0, 1]) over the region `mask`
-    (HxW bool), near the filled `holes` (HxW bool): the lower envelope's excess over its median (module constants),
-    fading linearly from the holes to nothing at GLOW_REACH of the region's side; 0 outside the region. The envelope
-    is the level under the texture: a glossy surface's reflection lifts it, the material's own light features do
-    not, being narrower than the opening's disk."""
+def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, tuple[slice, slice]]:
+    """(linear light that the highlights' glow adds to the sRGB `image` (HxWx3 [0, 1]) over the region `mask` (HxW
+    bool) near the filled `holes` (HxW bool), within the box it returns: the rest is 0; that box of the image, as
+    slices). The light is the lower envelope's excess over its median (module constants), fading linearly from the
+    holes to nothing at GLOW_REACH of the region's side, and 0 outside the region. The envelope is the level under
+    the texture: a glossy surface's reflection lifts it, the material's own light features do not, being narrower
+    than the opening's disk. An empty box: no glow."""
     h, w = mask.shape
+    nothing = (np.zeros((0, 0, 3), np.float32), (slice(0, 0), slice(0, 0)))
     scale = min(1.0, GLOW_EDGE / max(h, w))
     size = (max(1, round(w * scale)), max(1, round(h * scale)))
     shrunk = np.asarray(cv2.resize(np.asarray(image, np.float32), size, interpolation=cv2.INTER_AREA), np.float32)
@@ -248,7 +250,7 @@ def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> np.nda
     small_region = cv2.resize(mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
     small_holes = cv2.resize(holes.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
     if not small_region.any():
-        return np.zeros((h, w, 3), np.float32)
+        return nothing
     side = region_side(small_region)
     radius = _px(GLOW_ELEMENT, side)
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * round(radius) + 1, 2 * round(radius) + 1))
@@ -260,8 +262,16 @@ def glow_light(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> np.nda
         channel = np.where(small_region, small[..., c], small[..., c][small_region].mean()).astype(np.float32)
         envelope = cv2.GaussianBlur(cv2.morphologyEx(channel, cv2.MORPH_OPEN, disk), (0, 0), radius)
         excess[..., c] = np.maximum(envelope - np.median(envelope[small_region]), 0.0) * fade
-    glow = np.asarray(cv2.resize(excess, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
-    return np.where(mask[..., None], glow, 0.0).astype(np.float32)
+    ys, xs = np.nonzero(excess.max(axis=-1) > 0)
+    if len(ys) == 0:
+        return nothing
+    # every full-size pixel whose bilinear sample reaches a lit pixel of the copy (cv2: x_small = (x + 0.5) s - 0.5)
+    sy, sx = size[1] / h, size[0] / w
+    y0, y1 = max(0, math.floor((ys.min() - 0.5) / sy - 0.5) - 1), min(h, math.ceil((ys.max() + 1.5) / sy - 0.5) + 2)
+    x0, x1 = max(0, math.floor((xs.min() - 0.5) / sx - 0.5) - 1), min(w, math.ceil((xs.max() + 1.5) / sx - 0.5) + 2)
+    box = (slice(y0, y1), slice(x0, x1))
+    full = np.asarray(cv2.resize(excess, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
+    return np.where(mask[box][..., None], full[box], 0.0).astype(np.float32), box
 
 
 def without_glow(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tuple[np.ndarray, float]:
@@ -269,17 +279,15 @@ def without_glow(image: np.ndarray, mask: np.ndarray, holes: np.ndarray) -> tupl
     out of the region): `glow_light` subtracted in linear light. Pixels outside the region, or farther from every
     hole than GLOW_REACH of the region's side (and a pixel of the copy the glow is computed on), are returned
     unchanged."""
-    glow = glow_light(image, mask, holes)
-    changed = glow.max(axis=-1) > 0
+    glow, box = glow_light(image, mask, holes)
+    changed = glow.max(axis=-1) > 0 if glow.size else np.zeros((0, 0), bool)
     if not changed.any():
         return image, 0.0
-    ys, xs = np.nonzero(changed)
-    box = np.s_[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]  # the sRGB curve only where light is taken out
-    linear = srgb_to_linear(np.clip(image[box], 0.0, 1.0)).astype(np.float32)
-    out = np.asarray(linear_to_srgb(np.clip(linear - glow[box], 0.0, 1.0)), np.float32)
+    linear = srgb_to_linear(np.clip(image[box], 0.0, 1.0)).astype(np.float32)  # the sRGB curve only in the box
+    out = np.asarray(linear_to_srgb(np.clip(linear - glow, 0.0, 1.0)), np.float32)
     result = np.asarray(image, np.float32).copy()
-    result[box] = np.where(changed[box][..., None], out, result[box])
-    return result, float(glow[mask].mean())
+    result[box] = np.where(changed[..., None], out, result[box])
+    return result, float(glow.sum(dtype=np.float64)) / (3.0 * max(int(mask.sum()), 1))
 
 
 def repair_highlights(image: np.ndarray, mask: np.ndarray | None = None, *, enabled: bool = True) -> HighlightRepair:
