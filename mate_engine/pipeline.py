@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import cv2
 import numpy as np
@@ -27,7 +28,7 @@ from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
-from mate_engine.highlights import repair_highlights
+from mate_engine.highlights import HighlightRepair, repair_highlights
 from mate_engine.maps import (
     MaterialInfo,
     MaterialMaps,
@@ -414,6 +415,60 @@ class ExtractionPipeline:
         """The rectified photo and its region in the output's frame, at the output's size."""
         return OutputFrame.of(*self.condition_tensors(rectified, options.size, options.tileable))
 
+    def finished_maps(self, maps: MaterialMaps, frame: OutputFrame, tileable: bool) -> MaterialMaps:
+        """The decoded maps post-processed as an extraction ships them, in this order: the albedo's own
+        de-lighting and photo detail, its mix with the de-lit photo, its structure from the photo, the normals'
+        direction from the photo's relief (each step the checkpoint's setting asks for), then the seam across the
+        wrap when tileable and the region's mean outside it."""
+        maps.albedo = finished_albedo(
+            maps.albedo, frame, tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
+        )
+        if self.albedo_photo_weight is not None:
+            maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
+        if self.albedo_structure_sigma is not None and self.albedo_structure_weight is not None:
+            maps.albedo = photo_structure_albedo(
+                maps.albedo, frame, self.albedo_structure_sigma, self.albedo_structure_weight
+            )
+        if self.normal_photo_weight is not None:
+            maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
+        if tileable:
+            maps = seamless_maps(maps, frame.region)
+        return region_mean_fill(maps, frame.region)
+
+    def engine_record(
+        self,
+        options: ExtractOptions,
+        rectified: Rectified,
+        highlights: HighlightRepair,
+        region_share: float,
+        tile_note: str | None,
+    ) -> dict[str, Any]:
+        """material.json's `engine` record of one extraction: the sampler's and post-processing's settings, the
+        highlight repair and the rectification."""
+        return {
+            "engine": "diffusion",
+            "scheduler": options.scheduler,
+            "guidance": float(options.guidance),
+            "strength": self.strength(options),
+            "albedo_shading_sigma": self.albedo_shading_sigma,
+            "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
+            "normal_photo_weight": self.normal_photo_weight,
+            "albedo_photo_weight": self.albedo_photo_weight,
+            "albedo_structure_sigma": self.albedo_structure_sigma,
+            "albedo_structure_weight": self.albedo_structure_weight,
+            "region_share": round(region_share, 4),
+            "tile_note": tile_note,
+            "highlights": highlights.record(),
+            "reference_mode": self.model.config.reference_mode,
+            "rectify": {
+                "method": rectified.method,
+                "d_shift": rectified.d_shift,
+                "reason": rectified.reason,
+                "plane": rectified.plane,
+            },
+            "device": str(self.device),
+        }
+
     @torch.no_grad()
     def run(
         self,
@@ -462,21 +517,7 @@ class ExtractionPipeline:
         with clock.stage("decoding"):
             tensors = self.decode(latents, options)
         with clock.stage("packaging"):
-            maps = _to_material_maps(tensors)
-            maps.albedo = finished_albedo(
-                maps.albedo, frame, options.tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
-            )
-            if self.albedo_photo_weight is not None:
-                maps.albedo = photo_albedo(maps.albedo, frame, self.albedo_photo_weight)
-            if self.albedo_structure_sigma is not None and self.albedo_structure_weight is not None:
-                maps.albedo = photo_structure_albedo(
-                    maps.albedo, frame, self.albedo_structure_sigma, self.albedo_structure_weight
-                )
-            if self.normal_photo_weight is not None:
-                maps.normal = photo_relief_normals(maps.normal, frame, self.normal_photo_weight)
-            if options.tileable:
-                maps = seamless_maps(maps, frame.region)
-            maps = region_mean_fill(maps, frame.region)
+            maps = self.finished_maps(_to_material_maps(tensors), frame, options.tileable)
             region_share = float(frame.region.mean())  # of the output's frame
             tile_note = flat_fill_note(region_share, options.tileable)
             info = MaterialInfo(
@@ -486,31 +527,7 @@ class ExtractionPipeline:
                 normal_convention=options.normal_convention,
                 model={**self.checkpoint.model_record(), "codec": self.codec_id},
                 image_sha256=image_sha256 or hashlib.sha256(np.ascontiguousarray(request.image).tobytes()).hexdigest(),
-                extra={
-                    "engine": {
-                        "engine": "diffusion",
-                        "scheduler": options.scheduler,
-                        "guidance": float(options.guidance),
-                        "strength": self.strength(options),
-                        "albedo_shading_sigma": self.albedo_shading_sigma,
-                        "albedo_detail_sigma_px": self.albedo_detail_sigma_px,
-                        "normal_photo_weight": self.normal_photo_weight,
-                        "albedo_photo_weight": self.albedo_photo_weight,
-                        "albedo_structure_sigma": self.albedo_structure_sigma,
-                        "albedo_structure_weight": self.albedo_structure_weight,
-                        "region_share": round(region_share, 4),
-                        "tile_note": tile_note,
-                        "highlights": highlights.record(),
-                        "reference_mode": self.model.config.reference_mode,
-                        "rectify": {
-                            "method": rectified.method,
-                            "d_shift": rectified.d_shift,
-                            "reason": rectified.reason,
-                            "plane": rectified.plane,
-                        },
-                        "device": str(self.device),
-                    }
-                },
+                extra={"engine": self.engine_record(options, rectified, highlights, region_share, tile_note)},
             )
         info.timings_ms = dict(clock.timings_ms)
         notes = [*rectified.notes, *([highlights.note] if highlights.note else []), *([tile_note] if tile_note else [])]
