@@ -419,7 +419,8 @@ class ExtractionPipeline:
         """The decoded maps post-processed as an extraction ships them, in this order: the albedo's own
         de-lighting and photo detail, its mix with the de-lit photo, its structure from the photo, the normals'
         direction from the photo's relief (each step the checkpoint's setting asks for), then the seam across the
-        wrap when tileable and the region's mean outside it."""
+        wrap when tileable and the region's mean outside it. `maps` itself is left as it is."""
+        maps = dataclasses.replace(maps)
         maps.albedo = finished_albedo(
             maps.albedo, frame, tileable, self.albedo_shading_sigma, self.albedo_detail_sigma_px
         )
