@@ -30,6 +30,7 @@ from mate_engine.geometry.rectify import Rectified, rectify_request
 from mate_engine.geometry.region import flat_fill_note
 from mate_engine.highlights import HighlightRepair, repair_highlights
 from mate_engine.maps import (
+    MAP_NAMES,
     MaterialInfo,
     MaterialMaps,
     fill_outside,
@@ -303,6 +304,8 @@ class ExtractionPipeline:
         # None without the step, so material.json does not record a share of a step that did not run.
         share = inference.get("albedo_structure_weight", 1.0)
         self.albedo_structure_weight = None if structure is None else float(share)
+        # The maps a windowed predictor takes from one pass over the whole frame (`SamplerSettings`); empty: none.
+        self.predictor_whole_frame = whole_frame_maps(inference.get("predictor_whole_frame", []))
         if codec.latent_channels != model.config.latent_channels:
             raise InputError(
                 f"the codec has {codec.latent_channels} latent channels but the model was trained on "
@@ -398,6 +401,7 @@ class ExtractionPipeline:
             window=window,
             strength=self.strength(options),
             overlap=overlap,
+            predictor_whole_frame=self.predictor_whole_frame,
         )
 
     def decode(self, latents: torch.Tensor, options: ExtractOptions) -> MapTensors:
@@ -457,6 +461,7 @@ class ExtractionPipeline:
             "albedo_photo_weight": self.albedo_photo_weight,
             "albedo_structure_sigma": self.albedo_structure_sigma,
             "albedo_structure_weight": self.albedo_structure_weight,
+            "predictor_whole_frame": list(self.predictor_whole_frame),
             "region_share": round(region_share, 4),
             "tile_note": tile_note,
             "highlights": highlights.record(),
@@ -533,6 +538,14 @@ class ExtractionPipeline:
         info.timings_ms = dict(clock.timings_ms)
         notes = [*rectified.notes, *([highlights.note] if highlights.note else []), *([tile_note] if tile_note else [])]
         return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
+
+
+def whole_frame_maps(names: list[str]) -> tuple[str, ...]:
+    """A checkpoint's `inference.predictor_whole_frame`, checked: names of maps.MAP_NAMES."""
+    unknown = [n for n in names if n not in MAP_NAMES]
+    if unknown:
+        raise ValueError(f"predictor_whole_frame names unknown maps {unknown}; known: {', '.join(MAP_NAMES)}")
+    return tuple(names)
 
 
 def _load_codec_folder(folder: str | os.PathLike[str]) -> tuple[Codec, str]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mate_engine.checkpoint import read_checkpoint, read_checkpoint_config, write_checkpoint
 from mate_engine.errors import InputError
+from mate_engine.maps import MAP_NAMES
 
 # The pipeline's inference settings a shipped diffusion checkpoint can record: (lowest, highest, lowest allowed, what
 # it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading", "Albedo mixed
@@ -52,6 +53,11 @@ def main() -> None:
             help=f"diffusion: {what}, recorded as inference.{key}, in {_interval(low, high, closed_low)}",
         )  # fmt: skip
     parser.add_argument(
+        "--predictor-whole-frame", default=None, metavar="MAPS",
+        help="diffusion: comma-separated maps (of albedo, normal, roughness, height) a windowed predictor takes from "
+        "one pass over the whole frame, recorded as inference.predictor_whole_frame; '' for none",
+    )  # fmt: skip
+    parser.add_argument(
         "--clear", action="append", default=[], choices=sorted(INFERENCE_SETTINGS), metavar="SETTING",
         help="diffusion: drop this inference setting (repeatable), e.g. one a newer setting replaces",
     )  # fmt: skip
@@ -86,6 +92,11 @@ def main() -> None:
                 f"{flag} needs a diffusion checkpoint and a value in {'[' if closed_low else '('}{low:g}, {high:g}]"
             )
         extra["inference"] = {**extra.get("inference", {}), key: value}
+    if args.predictor_whole_frame is not None:
+        names = [n for n in args.predictor_whole_frame.split(",") if n]
+        if info.kind != "diffusion" or any(n not in MAP_NAMES for n in names):
+            parser.error(f"--predictor-whole-frame needs a diffusion checkpoint and maps of {', '.join(MAP_NAMES)}")
+        extra["inference"] = {**extra.get("inference", {}), "predictor_whole_frame": names}
     for key in args.clear:
         if info.kind != "diffusion":
             parser.error("--clear needs a diffusion checkpoint")

@@ -26,6 +26,7 @@ from diffusers import (
 )
 
 from mate_engine.errors import Canceled
+from mate_engine.maps import MAP_NAMES
 from mate_engine.models.dual_unet import DualUNet, NoiseScheduleConfig, ReferenceFeatures
 from mate_engine.sampling.tiling import blend_windows, circular_padding, random_shift, roll, torus_windows, unroll
 
@@ -76,6 +77,9 @@ class SamplerSettings:
     # from a zero latent (the residual's prior mean with a predictor) noised to that level. 1: from pure noise;
     # 0: no diffusion at all (the predictor's maps alone).
     strength: float = 1.0
+    # Maps (of maps.MAP_NAMES) a predictor trained on crops takes from one pass over the whole frame instead of its
+    # windows: those that need more context than a crop shows (docs/TRAINING.md, "Roughness from the whole frame").
+    predictor_whole_frame: tuple[str, ...] = ()
 
 
 def _step_kwargs(scheduler: Any, generator: torch.Generator, eta: float) -> dict[str, Any]:
@@ -218,8 +222,9 @@ def predict_maps(
     context: torch.Tensor | None = None,  # 1x(time_embed_dim): the predictor's context of the whole photo, if any
 ) -> torch.Tensor:
     """The predictor's maps, 1x(4C)xhxw. A predictor trained on crops (`predictor_window`) runs over windows of that
-    size, laid on the torus when tileable (seamless); otherwise in one window, circularly padded when tileable, or
-    over the sampler's windows so memory stays bounded by the window."""
+    size, laid on the torus when tileable (seamless), the maps of `settings.predictor_whole_frame` from a pass over
+    the whole frame; otherwise in one window, circularly padded when tileable, or over the sampler's windows so memory
+    stays bounded by the window (the whole-frame pass is the same)."""
     c = condition.shape[1]
     both = torch.cat([condition, mask], dim=1)
     align = model.config.downsample_factor
@@ -229,10 +234,29 @@ def predict_maps(
     def predict(xw: torch.Tensor) -> torch.Tensor:
         return model.predict(xw[:, :c], xw[:, c:], context)
 
-    if trained and trained < h and trained < w:  # over windows of its training crops (DualUNetConfig)
-        overlap = max(align, trained // PREDICTOR_OVERLAP_DIVISOR // align * align)
-        if settings.tileable:
-            return torus_windows(predict, both, trained, overlap, align)
-        return blend_windows(lambda xw, sy, sx: predict(xw), both, trained, overlap, align)
-    with circular_padding(model.predictor, circular):
-        return blend_windows(lambda xw, sy, sx: predict(xw), both, settings.window, settings.overlap, align)
+    def whole_frame() -> torch.Tensor:
+        with circular_padding(model.predictor, circular):
+            return blend_windows(lambda xw, sy, sx: predict(xw), both, settings.window, settings.overlap, align)
+
+    if not (trained and trained < h and trained < w):
+        return whole_frame()
+    # over windows of its training crops (DualUNetConfig)
+    overlap = max(align, trained // PREDICTOR_OVERLAP_DIVISOR // align * align)
+    if settings.tileable:
+        maps = torus_windows(predict, both, trained, overlap, align)
+    else:
+        maps = blend_windows(lambda xw, sy, sx: predict(xw), both, trained, overlap, align)
+    if settings.predictor_whole_frame:
+        maps = with_maps_from(maps, whole_frame(), settings.predictor_whole_frame)
+    return maps
+
+
+def with_maps_from(maps: torch.Tensor, other: torch.Tensor, names: tuple[str, ...]) -> torch.Tensor:
+    """1x(4C)xhxw `maps` with the latent channels of the maps `names` (of maps.MAP_NAMES, which is the latent's
+    order) taken from `other` (the same shape)."""
+    chunk = maps.shape[1] // len(MAP_NAMES)
+    out = maps.clone()
+    for name in names:
+        i = MAP_NAMES.index(name)
+        out[:, i * chunk : (i + 1) * chunk] = other[:, i * chunk : (i + 1) * chunk]
+    return out

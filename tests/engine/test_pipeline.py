@@ -187,7 +187,7 @@ def test_concat_condition_is_encoded_at_the_output_size(tmp_path: Path) -> None:
     assert not torch.allclose(seen, upsampled, atol=1e-2)  # what the pipeline did before: a blurred condition
 
 
-def with_inference_setting(checkpoint: Path, folder: Path, key: str, value: float) -> Path:
+def with_inference_setting(checkpoint: Path, folder: Path, key: str, value: float | list[str]) -> Path:
     """A copy of `checkpoint` in `folder` whose config.json sets inference[key] = value."""
     import shutil
 
@@ -221,6 +221,20 @@ def test_a_checkpoint_can_have_the_albedo_delit(
         np.testing.assert_allclose(b.maps.albedo[region], expected[region], atol=1e-5)
         assert not np.allclose(a.maps.albedo, b.maps.albedo, atol=1e-3)
         np.testing.assert_array_equal(a.maps.height, b.maps.height)
+
+
+def test_a_checkpoint_names_the_maps_its_predictor_takes_from_the_whole_frame(checkpoint: Path, tmp_path: Path) -> None:
+    """inference.predictor_whole_frame: the names reach the sampler's settings and material.json (the sampler's own
+    test checks what it does with them); a name that is not a map is refused when the checkpoint loads."""
+    folder = with_inference_setting(checkpoint, tmp_path / "whole", "predictor_whole_frame", ["roughness"])
+    pipe = ExtractionPipeline.load(folder)
+    options = ExtractOptions(size=32, steps=2, seed=3)
+    assert pipe.sampler_settings(options).predictor_whole_frame == ("roughness",)
+    assert pipe.run(request(), options).info.extra["engine"]["predictor_whole_frame"] == ["roughness"]
+    assert ExtractionPipeline.load(checkpoint).sampler_settings(options).predictor_whole_frame == ()
+    wrong = with_inference_setting(checkpoint, tmp_path / "wrong", "predictor_whole_frame", ["gloss"])
+    with pytest.raises(ValueError, match="gloss"):
+        ExtractionPipeline.load(wrong)
 
 
 def test_a_checkpoint_can_mix_the_albedo_with_the_delit_photo(
@@ -507,3 +521,11 @@ def test_ship_weights_can_take_another_checkpoints_inference_settings(checkpoint
     assert {k: v for k, v in inference.items() if k != "normal_photo_weight"} == {
         k: v for k, v in after.items() if k != "albedo_structure_sigma"
     }
+    # --predictor-whole-frame names maps, and only maps
+    whole = ship(str(tmp_path / "out"), str(tmp_path / "out4"), "--predictor-whole-frame", "roughness,height")
+    assert whole.returncode == 0, whole.stderr
+    assert json.loads((tmp_path / "out4" / "config.json").read_text())["inference"]["predictor_whole_frame"] == [
+        "roughness", "height"
+    ]  # fmt: skip
+    wrong = ship(str(tmp_path / "out"), str(tmp_path / "out5"), "--predictor-whole-frame", "gloss")
+    assert wrong.returncode == 2 and "--predictor-whole-frame" in wrong.stderr and not (tmp_path / "out5").exists()

@@ -223,6 +223,32 @@ def test_a_crop_trained_predictor_runs_over_windows_of_its_crops() -> None:
     assert DualUNetConfig.from_dict(model.config.to_dict()).predictor_window == 8
 
 
+def test_maps_asked_for_come_from_one_pass_over_the_whole_frame() -> None:
+    """predictor_whole_frame: those maps' latent channels are the whole frame's prediction (one 24 x 24 pass,
+    circularly padded when tileable, so still seamless), the others the windows' blend, unchanged."""
+    model = tiny(concat_reference=True, predictor_channels=(16, 32), predictor_window=8)
+    sizes: list[tuple[int, int]] = []
+    model.predictor.register_forward_pre_hook(lambda m, args: sizes.append(tuple(args[0].shape[-2:])))
+    condition = torch.randn(1, 4, 24, 24, generator=torch.Generator().manual_seed(2))
+    mask = torch.ones(1, 1, 24, 24)
+    chunk = model.config.map_channels // 4
+    with torch.no_grad():
+        windows = predict_maps(model, condition, mask, SamplerSettings(overlap=2), circular=True)
+        sizes.clear()
+        mixed = predict_maps(
+            model, condition, mask, SamplerSettings(overlap=2, predictor_whole_frame=("roughness",)), circular=True
+        )
+        assert (24, 24) in sizes and (8, 8) in sizes
+        model.config = DualUNetConfig.from_dict({**model.config.to_dict(), "predictor_window": 0})
+        whole = predict_maps(model, condition, mask, SamplerSettings(overlap=2), circular=True)
+    rough = slice(2 * chunk, 3 * chunk)
+    assert torch.equal(mixed[:, rough], whole[:, rough])
+    assert not torch.allclose(whole[:, rough], windows[:, rough], atol=1e-4)  # the two passes differ
+    others = [i for i in range(mixed.shape[1]) if not rough.start <= i < rough.stop]
+    assert torch.equal(mixed[:, others], windows[:, others])
+    assert seam_ratio(mixed) <= 1.2
+
+
 def test_every_predictor_window_reads_the_whole_photos_context() -> None:
     """predictor_context: the sampler computes the context once from the whole reference and gives it to every
     window, so the prediction is the windows' blend with that one context, and it changes with the reference."""
