@@ -541,10 +541,14 @@ class ExtractionPipeline:
 
 
 def whole_frame_maps(names: list[str]) -> tuple[str, ...]:
-    """A checkpoint's `inference.predictor_whole_frame`, checked: names of maps.MAP_NAMES."""
+    """A checkpoint's `inference.predictor_whole_frame`, checked: names of maps.MAP_NAMES (else an InputError about
+    the checkpoint, as every other problem of its config is)."""
     unknown = [n for n in names if n not in MAP_NAMES]
     if unknown:
-        raise ValueError(f"predictor_whole_frame names unknown maps {unknown}; known: {', '.join(MAP_NAMES)}")
+        raise InputError(
+            f"the config's predictor_whole_frame names unknown maps {unknown}; known: {', '.join(MAP_NAMES)}",
+            field="checkpoint",
+        )
     return tuple(names)
 
 

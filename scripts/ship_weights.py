@@ -16,7 +16,7 @@ from pathlib import Path
 
 from mate_engine.checkpoint import read_checkpoint, read_checkpoint_config, write_checkpoint
 from mate_engine.errors import InputError
-from mate_engine.maps import MAP_NAMES
+from mate_engine.pipeline import whole_frame_maps
 
 # The pipeline's inference settings a shipped diffusion checkpoint can record: (lowest, highest, lowest allowed, what
 # it is; docs/TRAINING.md: "Albedo de-lighting", "Photo detail", "Normals from the photo's shading", "Albedo mixed
@@ -94,8 +94,12 @@ def main() -> None:
         extra["inference"] = {**extra.get("inference", {}), key: value}
     if args.predictor_whole_frame is not None:
         names = [n for n in args.predictor_whole_frame.split(",") if n]
-        if info.kind != "diffusion" or any(n not in MAP_NAMES for n in names):
-            parser.error(f"--predictor-whole-frame needs a diffusion checkpoint and maps of {', '.join(MAP_NAMES)}")
+        try:
+            whole_frame_maps(names)
+        except InputError as err:
+            parser.error(f"--predictor-whole-frame: {err.message}")
+        if info.kind != "diffusion":
+            parser.error("--predictor-whole-frame needs a diffusion checkpoint")
         extra["inference"] = {**extra.get("inference", {}), "predictor_whole_frame": names}
     for key in args.clear:
         if info.kind != "diffusion":
