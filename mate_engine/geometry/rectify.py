@@ -46,6 +46,7 @@ class Rectified:
     notes: list[str] = field(default_factory=list)
     reason: str | None = None  # why this method (the default path's decision, for material.json and the page)
     plane: dict[str, object] | None = None  # the photo-plane estimate's evidence, when one was made
+    orientation: str | None = None  # "lines" or "camera": what the output's x follows ("plane" only)
 
     def rgba(self) -> np.ndarray:
         """hxwx4 uint8: the texture with alpha = mask (what rectified.png holds)."""
@@ -156,6 +157,9 @@ def rectify_quad(image: np.ndarray, quad: np.ndarray, intrinsics: Intrinsics, sa
 # Depth providers too coarse to rectify by: with no depth file, `auto` estimates the plane from the photo's own
 # straight edges instead (the built-in network's depth left the grid worse than no rectification; issue 13).
 PHOTO_PLANE_PROVIDERS = frozenset({"builtin"})
+# the texture's lines set the output's x unless the region then fills under this share of the square share it fills
+# along the camera's x (docs/RECTIFY.md, "Orientation")
+ORIENTATION_SHARE = 0.95
 
 
 def rectify_plane(
@@ -168,13 +172,12 @@ def rectify_plane(
 ) -> Rectified:
     """Warp the region onto the plane `normal` (3, camera frame): the region's bounding box on the plane, at about
     sample_scale^2 x its pixel area, the mask carried along; the output's x along `axis` when given (a direction of
-    the texture). image: HxWx3 uint8; mask: HxW bool."""
-    to_plane = plane_homography(normal, intrinsics, axis)
+    the texture) unless that costs the region its share of the output's square (`output_orientation`), else along
+    the camera's x. `orientation` in the result says which. image: HxWx3 uint8; mask: HxW bool."""
     ys, xs = np.nonzero(mask)
     outline, _ = region_outline(mask)
     pts = np.concatenate(outline).astype(np.float64) if outline else np.stack([xs, ys], axis=1).astype(np.float64)
-    q = np.c_[pts, np.ones(len(pts))] @ to_plane.T
-    plane_pts = q[:, :2] / q[:, 2:3]
+    orientation, to_plane, plane_pts = output_orientation(pts, normal, intrinsics, axis)
     lo, hi = plane_pts.min(axis=0), plane_pts.max(axis=0)
     area_plane = float(cv2.contourArea(plane_pts.astype(np.float32))) if len(pts) >= 3 else 0.0
     if area_plane <= 0:
@@ -187,7 +190,39 @@ def rectify_plane(
     out_mask = cv2.warpPerspective(
         mask.astype(np.uint8), dst_from_src, (w, h), flags=cv2.INTER_NEAREST, borderValue=0
     ).astype(bool)
-    return Rectified(image=warped.astype(np.float32) / 255.0, mask=out_mask, method="plane")
+    return Rectified(image=warped.astype(np.float32) / 255.0, mask=out_mask, method="plane", orientation=orientation)
+
+
+def _on_plane(pts: np.ndarray, to_plane: np.ndarray) -> np.ndarray:
+    """Nx2 image pixels -> Nx2 plane coordinates through the 3x3 homography `to_plane`."""
+    q = np.c_[pts, np.ones(len(pts))] @ to_plane.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def square_share(plane_pts: np.ndarray) -> float:
+    """The share of its bounding square that the outline `plane_pts` (Nx2, in order) encloses: how much of a
+    letterboxed output's frame the region fills (the rest is flat fill, `maps.region_mean_fill`)."""
+    extent = float((plane_pts.max(axis=0) - plane_pts.min(axis=0)).max())
+    area = abs(float(cv2.contourArea(plane_pts.astype(np.float32)))) if len(plane_pts) >= 3 else 0.0
+    return area / max(extent * extent, 1e-30)
+
+
+def output_orientation(
+    outline: np.ndarray, normal: np.ndarray, intrinsics: Intrinsics, axis: np.ndarray | None
+) -> tuple[str, np.ndarray, np.ndarray]:
+    """("lines" or "camera", the image -> plane homography, the Nx2 `outline` on the plane): the output's x along
+    the texture's line family `axis` (tiles and bricks square to the frame, as with a quad) unless the region then
+    fills under ORIENTATION_SHARE of the square share it fills with x along the camera's x. A region seen with its
+    texture's lines diagonal would otherwise come out a diamond in its square, half flat fill."""
+    camera = plane_homography(normal, intrinsics)
+    camera_pts = _on_plane(outline, camera)
+    if axis is None:
+        return "camera", camera, camera_pts
+    along = plane_homography(normal, intrinsics, axis)
+    along_pts = _on_plane(outline, along)
+    if square_share(along_pts) >= ORIENTATION_SHARE * square_share(camera_pts):
+        return "lines", along, along_pts
+    return "camera", camera, camera_pts
 
 
 def rectify_default(
@@ -212,6 +247,8 @@ def rectify_by_estimate(
         result.notes.append(f"left the region as it is (no rectification): {estimate.reason}")
     result.reason = estimate.reason
     result.plane = estimate.record()
+    if result.orientation is not None:
+        result.plane["orientation"] = result.orientation
     return result
 
 

@@ -38,6 +38,7 @@ from mate_engine.geometry.photo_plane import (
 )
 from mate_engine.geometry.plane_scene import (
     PlaneScene,
+    Texture,
     dot_centroids,
     dot_texture,
     framed_rectangle,
@@ -46,7 +47,16 @@ from mate_engine.geometry.plane_scene import (
     render_plane,
     tile_texture,
 )
-from mate_engine.geometry.rectify import rectify_default, rectify_none, rectify_plane, rectify_request
+from mate_engine.geometry.rectify import (
+    ORIENTATION_SHARE,
+    Rectified,
+    rectify_by_estimate,
+    rectify_default,
+    rectify_none,
+    rectify_plane,
+    rectify_request,
+    square_share,
+)
 from mate_engine.models.depth_net import BuiltinDepthProvider
 
 SIZE = (400, 300)
@@ -101,6 +111,47 @@ def test_output_is_square_to_the_texture_lines(tiles_50: tuple[PlaneScene, Plane
     step_i, step_j = coef[0], coef[1]  # pixels per lattice step along i and j
     assert abs(np.degrees(np.arctan2(step_i[1], step_i[0]))) < 1.5
     assert np.linalg.norm(step_i) / np.linalg.norm(step_j) == pytest.approx(1.0, abs=0.03)
+
+
+def turned(texture: Texture, degrees: float) -> Texture:
+    """`texture` turned by `degrees` within its plane."""
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return lambda alpha, beta: texture(c * alpha - s * beta, s * alpha + c * beta)
+
+
+def square_fill(rectified: Rectified) -> float:
+    """The share of the rectified texture's bounding square that its region fills (the output's letterbox)."""
+    h, w = rectified.mask.shape
+    return float(rectified.mask.sum()) / max(h, w) ** 2
+
+
+def test_square_share_of_an_outline() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    diamond = np.array([[1.0, 0.0], [2.0, 1.0], [1.0, 2.0], [0.0, 1.0]])
+    assert square_share(square) == pytest.approx(1.0)
+    assert square_share(diamond) == pytest.approx(0.5)
+    assert square_share(square * np.array([1.0, 0.5])) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("turn", [10.0, 45.0])
+def test_lines_diagonal_to_the_region_do_not_turn_it_into_a_diamond(turn: float) -> None:
+    # the whole photo of a tiled floor whose tiles run at `turn` to the camera: square to the tiles, the region
+    # (the photo's frame) comes out turned by as much inside its square, at 45 degrees a diamond in flat fill
+    photo = render_plane(*SIZE, turned(tile_texture(0.25), turn), tilt_deg=35.0, fov_deg=55.0)
+    mask = np.zeros(photo.image.shape[:2], bool)
+    mask[20:-20, 20:-20] = True
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "lines" and est.normal is not None and est.axis is not None, est.reason
+    result = rectify_by_estimate(photo.image, mask, photo.intrinsics, est)
+    camera = rectify_plane(photo.image, mask, est.normal, photo.intrinsics)
+    assert camera.orientation == "camera" and result.plane is not None
+    if turn == 10.0:  # the tiles nearly square to the frame already: they set its axes
+        assert result.orientation == "lines" and result.plane["orientation"] == "lines"
+        assert square_fill(result) >= ORIENTATION_SHARE * square_fill(camera)
+    else:
+        assert result.orientation == "camera" and result.plane["orientation"] == "camera"
+        assert square_fill(result) == pytest.approx(square_fill(camera))
+    assert square_fill(result) > 0.55  # the diamond fills 0.50
 
 
 def test_request_with_the_builtin_provider_takes_the_default_path(
