@@ -527,7 +527,7 @@ class PlaneEstimate:
     predicted_none: float | None = None  # of leaving the region as it is, if the estimate is right
     segments: tuple[int, int] = (0, 0)  # inliers of the two families
     cue: str | None = None  # "lines", "blobs", "courses", "frequency" or "texture": what the normal came from
-    axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines cue)
+    axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines, courses)
     blobs: int = 0  # texture elements used
 
     def record(self) -> dict[str, object]:
@@ -650,9 +650,7 @@ def lines_estimate(
     centre = pix.mean(axis=0)
     apart = _angle_deg(vp1[:2] - centre * vp1[2], vp2[:2] - centre * vp2[2])  # the families' directions there
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
-    x_axis, _ = plane_axes(normal)
-    d1, d2 = k_inv @ vp1, k_inv @ vp2
-    axis = max((d1 / np.linalg.norm(d1), d2 / np.linalg.norm(d2)), key=lambda d: abs(float(d @ x_axis)))
+    axis = level_axis(normal, (k_inv @ vp1, k_inv @ vp2))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines", axis=axis)
     if skew > ORTHOGONAL_TOL_DEG:
         return replace(
@@ -675,6 +673,15 @@ def lines_estimate(
         if n is not None:
             boot.append(n)
     return _judged(base, boot, mask, pix, intrinsics, f"{counts[0]} + {counts[1]} straight edges")
+
+
+def level_axis(normal: np.ndarray, directions: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """3, unit: of two directions square on the plane `normal` (a family of the texture's lines and the other, or
+    the one across it), the one nearest the camera's x projected onto the plane: the output's x, so the texture
+    comes out square to the frame without turning the region a quarter turn."""
+    x_axis, _ = plane_axes(normal)
+    units = [d / np.linalg.norm(d) for d in directions]
+    return max(units, key=lambda d: abs(float(d @ x_axis)))
 
 
 def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
@@ -1200,7 +1207,9 @@ def course_estimate(
     c = fit_rhythm(t, profile)
     normal = normal_from_course(course, vp, c, intrinsics)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
-    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=(count, 0), cue="courses")
+    along = np.linalg.inv(intrinsics.K) @ vp  # the courses' direction on the plane
+    axis = level_axis(normal, (along, np.cross(normal, along)))
+    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=(count, 0), cue="courses", axis=axis)
     if abs(c) > COURSE_C - COURSE_EDGE:  # grain or noise, not courses: the best is the most extreme perspective
         return replace(base, reason="the lines' spacing shows no even courses")
     dominant = dominant_frequency(t, profile, c)

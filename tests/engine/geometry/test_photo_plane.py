@@ -28,6 +28,7 @@ from mate_engine.geometry.photo_plane import (
     lattice_concentration,
     lines_estimate,
     merge_collinear,
+    plane_axes,
     pool_blocks,
     region_box,
     region_pixels,
@@ -357,6 +358,21 @@ def test_steep_bricks_are_recovered_from_one_family_and_its_courses() -> None:
     untouched = rectify_none(grid.image, mask)
     residual = lattice_residual(rectified.image, rectified.mask).rms
     assert residual < 0.3 * lattice_residual(untouched.image, untouched.mask).rms
+
+
+def test_the_courses_set_the_output_axes_as_the_lines_do() -> None:
+    # bricks turned 25 degrees within their plane: the camera's x projected onto it runs across the courses, the
+    # courses' own direction (the estimate's axis) along them
+    photo = render_plane(
+        *SIZE, turned(image_texture(steep_bricks(), 1.0), 25.0), tilt_deg=70.0, yaw_deg=10.0, fov_deg=55.0
+    )
+    _, _, mask = region_of(photo)
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "courses" and est.normal is not None and est.axis is not None, est.reason
+    courses = np.cos(np.radians(25.0)) * photo.rotation[:, 0] - np.sin(np.radians(25.0)) * photo.rotation[:, 1]
+    camera_x = plane_axes(est.normal)[0]
+    assert np.degrees(np.arccos(min(1.0, abs(float(est.axis @ courses))))) < 2.0
+    assert np.degrees(np.arccos(min(1.0, abs(float(camera_x @ courses))))) > 10.0
 
 
 def fine_weave() -> np.ndarray:
