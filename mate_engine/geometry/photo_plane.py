@@ -42,11 +42,15 @@ Five cues, each judged on its own evidence:
   and the second moments C of the pooled central lobe measured. The photo near a point is T(J x) (J: the local
   Jacobian image -> plane), so on the right plane J C J^T is alike in every block of a homogeneous texture; the
   estimate is the normal that makes them most alike (log spread after whitening by their mean, so only the change
-  across the region counts). Where the lobe is near the pixels' own size the measure shows the pixels, not the
-  plane, and the cue declines (MIN_LOBE). Where the texture is also isotropic on that plane (its mean lobe nearly
-  round: TEXTURE_ISOTROPIC), a second fit asks the lobes to be alike and round, a foreshortening cue far sharper on
-  steep planes; it replaces the first when the two agree and it predicts a smaller residual. The least precise
-  cue (0.2 to 5.0 degrees, median 2.6, on the benchmark's terrazzo): it is tried only when no other cue is trusted.
+  across the region counts). Where a block's lobe is near the pixels' own size it shows the pixels, not the plane,
+  and the block is left out (MIN_LOBE); with fewer than MIN_BLOCKS left the cue declines. Where the texture is also
+  isotropic on that plane (its mean lobe nearly round: TEXTURE_ISOTROPIC), a second fit asks the lobes to be alike
+  and round, a foreshortening cue far sharper on steep planes; it replaces the first when the two agree and it
+  predicts a smaller residual. Where neither is trusted, or where far blocks were left out (those left span too
+  little of the region's depth for the gradient), only the isotropic fit from the coarse scan may decide, and only
+  where the texture is round in its median block on that plane (BLOCK_ROUND): a texture elongated in different
+  directions can have a round mean on a wrong plane, not round blocks. The least precise cue (0.2 to 5.0 degrees,
+  median 2.6, on the benchmark's terrazzo): it is tried only when no other cue is trusted.
 
 Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs or windows), turned into the
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
@@ -131,6 +135,10 @@ TEXTURE_BOOTSTRAP = 12
 # planks or threads (0.25 to 1.6 on the benchmark's head-on bricks and weave; at most 0.05 on its terrazzo wherever
 # the first fit is within 10 degrees)
 TEXTURE_ISOTROPIC = 0.1
+# the isotropic fit started from the coarse scan decides only where the median block's lobe is this round on its
+# plane (at most 0.014 on the benchmark's terrazzo where it is within 2.2 degrees; at least 0.023 on every held-out
+# and training render of real materials, whose fits were 5 to 90 degrees off)
+BLOCK_ROUND = 0.015
 TEXTURE_BOOT_XATOL = 1e-3  # the isotropic fit's bootstrap refits' tolerance in tan(tilt) (about 0.06 degrees)
 COURSE_LINES = 8  # distinct lines in the strong family before its courses are measured
 COURSE_PIXELS = 60_000  # region pixels binned into the course profile (an even subsample beyond this)
@@ -1372,6 +1380,30 @@ def pool_blocks(windows: WindowCorrelations, pick: np.ndarray | None = None) -> 
     return TextureWindows(u, v, np.array(covs) / windows.scale**2)
 
 
+def resolved_blocks(blocks: TextureWindows, scale: float) -> TextureWindows:
+    """The blocks whose lobe is wider than the pixels' own blur (its minor radius at least MIN_LOBE work pixels;
+    `scale`: work pixels per full-image pixel). On a steep plane the far blocks' texture is squeezed below the
+    pixels while the near ones still show it."""
+    if len(blocks.u) == 0:
+        return blocks
+    minor = np.sqrt(np.maximum(np.linalg.eigvalsh(blocks.cov)[:, 0], 0.0)) * scale
+    return blocks.subset(minor >= MIN_LOBE)
+
+
+def block_roundness(blocks: TextureWindows, normal: np.ndarray, intrinsics: Intrinsics) -> float:
+    """The median over the blocks of each one's lobe anisotropy on the plane `normal` (J C J^T; the squared norm of
+    its log's trace-free part, as `texture_shape_costs` measures their mean's). An isotropic texture on its own
+    plane is round in every block; a texture whose blocks are elongated in different directions (veins, grain,
+    fibres) can have a round mean on a wrong plane, but not round blocks."""
+    rays = _rays(intrinsics, blocks.u, blocks.v)
+    front, normals = _in_front(normal[None], rays)
+    if not front[0]:
+        return math.inf
+    plane = congruence2(plane_jacobians(normals, intrinsics, rays), blocks.cov)  # 1xNx3
+    logs = log_spd2(plane)[0]
+    return float(np.median((logs[:, 0] - logs[:, 2]) ** 2 / 2 + logs[:, 1] ** 2))
+
+
 def texture_shape_costs(
     windows: TextureWindows, normals: np.ndarray, intrinsics: Intrinsics
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -1429,38 +1461,106 @@ def window_clusters(windows: WindowCorrelations) -> list[np.ndarray]:
 def texture_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
     """The plane that makes the texture's autocorrelation alike across the region (shape from texture), judged; or,
     where the texture is nearly round on that plane, the one that also makes it round, if the two agree and it
-    predicts a smaller residual (module docstring)."""
+    predicts a smaller residual; or, where neither is trusted, an isotropic reading round in every block (module
+    docstring). Where the far blocks are too fine for the pixels, the blocks left span less of the region's depth
+    than the gradient needs, and only that last reading may decide."""
     windows = window_correlations(image, mask)
-    blocks = pool_blocks(windows)
-    count = len(blocks.u)
-    if count < MIN_BLOCKS:
-        return PlaneEstimate(False, f"too little texture to compare across the region ({count} blocks)", cue="texture")
-    finest = float(np.sqrt(np.linalg.eigvalsh(blocks.cov)[:, 0].min())) * min(1.0, TEXTURE_EDGE / max(mask.shape))
-    if finest < MIN_LOBE:  # a lobe near the pixel's own blur has the pixels' shape, not the texture's: no measure
+    every = pool_blocks(windows)
+    if len(every.u) < MIN_BLOCKS:
         return PlaneEstimate(
-            False, f"the texture is too fine for the pixels to show its gradient ({finest:.2f} px)", cue="texture"
+            False, f"too little texture to compare across the region ({len(every.u)} blocks)", cue="texture"
         )
+    blocks = resolved_blocks(every, windows.scale)
+    count = len(blocks.u)
+    if count < MIN_BLOCKS:  # a lobe near the pixel's own blur has the pixels' shape, not the texture's: no measure
+        return PlaneEstimate(
+            False,
+            f"the texture is too fine for the pixels to show its gradient ({count} of {len(every.u)} blocks resolved)",
+            cue="texture",
+        )
+    resampled = resampled_blocks(windows)
+    fits = TextureFits(blocks, resampled, mask, pix, intrinsics)
+    if count < len(every.u):
+        round_fit = fits.round_in_blocks()
+        if round_fit.trusted:
+            return round_fit
+        return replace(
+            round_fit, reason=f"{round_fit.reason} ({count} of {len(every.u)} blocks resolved: the gradient's far "
+            "part is too fine)",
+        )  # fmt: skip
+    alike = fits.alike()
+    if alike.trusted:
+        return alike
+    round_fit = fits.round_in_blocks()
+    return round_fit if round_fit.trusted else alike
+
+
+def resampled_blocks(windows: WindowCorrelations) -> list[TextureWindows]:
+    """The bootstrap's samples: the clusters of windows resampled and pooled again (resolved blocks only)."""
     rng = np.random.default_rng(SEED)
     clusters = window_clusters(windows)
     resampled = []
-    for _ in range(TEXTURE_BOOTSTRAP):  # resample the clusters of windows and pool again: the bootstrap's samples
+    for _ in range(TEXTURE_BOOTSTRAP):
         drawn = rng.choice(len(clusters), len(clusters))
-        sample = pool_blocks(windows, np.concatenate([clusters[k] for k in drawn]))
+        sample = resolved_blocks(pool_blocks(windows, np.concatenate([clusters[k] for k in drawn])), windows.scale)
         if len(sample.u) >= MIN_BLOCKS:
             resampled.append(sample)
-    alike = _texture_fit(
-        texture_spreads, blocks, resampled, mask, pix, intrinsics, f"{count} blocks of texture gradient"
-    )
-    if alike.normal is None or texture_shape_costs(blocks, alike.normal[None], intrinsics)[1][0] > TEXTURE_ISOTROPIC:
-        return alike
-    evidence = f"{count} blocks of isotropic texture"
-    isotropic = _texture_fit(
-        isotropic_texture_spreads, blocks, resampled, mask, pix, intrinsics, evidence, alike.normal, TEXTURE_BOOT_XATOL
-    )
-    if isotropic.normal is None or alike.uncertainty_deg is None or not _agree(alike, isotropic):
-        return alike
-    trusted = [e for e in (alike, isotropic) if e.trusted]
-    return min(trusted, key=lambda e: e.predicted_residual or 0.0) if trusted else alike
+    return resampled
+
+
+class TextureFits:
+    """The texture cue's fits of one region's blocks, sharing their coarse scan."""
+
+    def __init__(
+        self,
+        blocks: TextureWindows,
+        resampled: list[TextureWindows],
+        mask: np.ndarray,
+        pix: np.ndarray,
+        intrinsics: Intrinsics,
+    ) -> None:
+        self.blocks, self.resampled, self.mask, self.pix, self.intrinsics = blocks, resampled, mask, pix, intrinsics
+        self.scan_spread, self.scan_anisotropy = texture_shape_costs(blocks, SCAN_NORMALS, intrinsics)
+        self.evidence = f"{len(blocks.u)} blocks of isotropic texture"
+
+    def _fit(
+        self, spreads: Callable[..., np.ndarray], evidence: str, start: np.ndarray | None, **kw: Any
+    ) -> PlaneEstimate:
+        return _texture_fit(spreads, self.blocks, self.resampled, self.mask, self.pix, self.intrinsics, evidence,
+                            start, **kw)  # fmt: skip
+
+    def alike(self) -> PlaneEstimate:
+        """The blocks alike on the plane (the texture gradient), judged; where the texture is nearly round on that
+        plane (TEXTURE_ISOTROPIC), the fit that also makes it round replaces it if the two agree and it predicts a
+        smaller residual."""
+        alike = self._fit(texture_spreads, f"{len(self.blocks.u)} blocks of texture gradient", None,
+                          scan=self.scan_spread)  # fmt: skip
+        assert alike.normal is not None
+        if texture_shape_costs(self.blocks, alike.normal[None], self.intrinsics)[1][0] > TEXTURE_ISOTROPIC:
+            return alike
+        isotropic = self._fit(isotropic_texture_spreads, self.evidence, alike.normal, boot_xatol=TEXTURE_BOOT_XATOL)
+        if isotropic.normal is None or alike.uncertainty_deg is None or not _agree(alike, isotropic):
+            return alike
+        trusted = [e for e in (alike, isotropic) if e.trusted]
+        return min(trusted, key=lambda e: e.predicted_residual or 0.0) if trusted else alike
+
+    def round_in_blocks(self) -> PlaneEstimate:
+        """The isotropic fit from the coarse scan, judged (its bootstrap) only where the texture is round in its
+        median block on that plane (`block_roundness`, BLOCK_ROUND): where no plane makes each block round, the
+        texture is not isotropic and the reading says nothing."""
+        costs = partial(isotropic_texture_spreads, self.blocks, intrinsics=self.intrinsics)
+        normal = fit_normal(costs, None, TEXTURE_BOOT_XATOL, scan=self.scan_spread + self.scan_anisotropy)
+        roundness = block_roundness(self.blocks, normal, self.intrinsics)
+        tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+        if not roundness <= BLOCK_ROUND:
+            return PlaneEstimate(
+                False, f"the texture is not round on any plane (its blocks' lobes {roundness:.3f} at best)",
+                normal=normal, tilt_deg=tilt, cue="texture",
+            )  # fmt: skip
+        judged = self._fit(isotropic_texture_spreads, self.evidence, normal, boot_xatol=TEXTURE_BOOT_XATOL)
+        if judged.trusted:
+            return replace(judged, reason=f"{judged.reason}, round in every block")
+        return judged
 
 
 def _texture_fit(
@@ -1473,11 +1573,12 @@ def _texture_fit(
     evidence: str,
     start: np.ndarray | None = None,
     boot_xatol: float = 1e-5,
+    scan: np.ndarray | None = None,
 ) -> PlaneEstimate:
     """The plane minimising `spreads` (`texture_spreads` or `isotropic_texture_spreads`) of the blocks (from the
-    coarse scan, or refined from `start`), refitted on each of the `resampled` blocks for its bootstrap (to
-    `boot_xatol` in tan(tilt)), judged."""
-    normal = fit_normal(partial(spreads, blocks, intrinsics=intrinsics), start)
+    coarse scan, its costs given as `scan` when known, or refined from `start`), refitted on each of the
+    `resampled` blocks for its bootstrap (to `boot_xatol` in tan(tilt)), judged."""
+    normal = fit_normal(partial(spreads, blocks, intrinsics=intrinsics), start, scan=scan)
     tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="texture")
     if not line_outside_region(normal, pix, intrinsics):

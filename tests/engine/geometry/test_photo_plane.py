@@ -12,14 +12,18 @@ from scipy.ndimage import gaussian_filter
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
+    BLOCK_ROUND,
+    MIN_BLOCKS,
     MIN_FAMILY_BALANCE,
     SEED,
     TEXTURE_ISOTROPIC,
     CourseProfile,
     EdgeFamilies,
     Segments,
+    TextureFits,
     _in_box,
     blobs_estimate,
+    block_roundness,
     dominant_frequency,
     edge_families,
     estimate_plane,
@@ -33,6 +37,8 @@ from mate_engine.geometry.photo_plane import (
     region_box,
     region_pixels,
     region_segments,
+    resampled_blocks,
+    resolved_blocks,
     texture_estimate,
     texture_shape_costs,
     window_correlations,
@@ -59,6 +65,8 @@ from mate_engine.geometry.rectify import (
     square_share,
 )
 from mate_engine.models.depth_net import BuiltinDepthProvider
+from mate_engine.synth.materials import procedural_material
+from mate_engine.synth.random import SampleRng
 
 SIZE = (400, 300)
 DOTS_ACROSS = 10
@@ -329,6 +337,58 @@ def test_the_texture_gradient_falls_back_on_a_plain_or_too_fine_texture() -> Non
     _, _, mask = region_of(photo)
     est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
     assert not est.trusted and "too fine" in est.reason
+
+
+def test_an_isotropic_texture_is_round_in_every_block_on_its_plane_only() -> None:
+    # seen head-on, each block of a tilted isotropic grain is squeezed along the tilt; on the true plane each is
+    # round up to its few grains' own unevenness
+    photo = render_plane(*SIZE, image_texture(smooth_noise(3.0), 1.0), tilt_deg=40.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    blocks = pool_blocks(window_correlations(photo.image, mask))
+    on_plane = block_roundness(blocks, photo.rotation[:, 2], photo.intrinsics)
+    head_on = block_roundness(blocks, np.array([0.0, 0.0, 1.0]), photo.intrinsics)
+    assert on_plane < 0.1 * head_on
+    assert on_plane < 2 * BLOCK_ROUND < 10 * BLOCK_ROUND < head_on
+
+
+def test_where_the_far_blocks_are_too_fine_the_near_ones_read_the_plane_if_round() -> None:
+    # noise of one blur seen at 55 degrees: the far blocks' grain is under the pixels, the near ones still show it;
+    # only an isotropic reading, round in every block, may decide from them (the gradient needs the far part)
+    photo = render_plane(*SIZE, image_texture(smooth_noise(3.0), 1.0), tilt_deg=55.0, yaw_deg=10.0, fov_deg=55.0)
+    _, _, mask = region_of(photo)
+    windows = window_correlations(photo.image, mask)
+    every = pool_blocks(windows)
+    assert MIN_BLOCKS <= len(resolved_blocks(every, windows.scale).u) < len(every.u)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None and "round in every block" in est.reason, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 5.0
+
+
+def test_steep_chips_seen_with_a_narrow_lens_are_read_round_in_every_block() -> None:
+    # the benchmark's terrazzo at 70 degrees with a 40 degree lens (bench/rectify.py): too little change of scale
+    # across the patch for the gradient, but its chips are round in every block on one plane only
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "terrazzo"))), 512, "terrazzo")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    photo = render_plane(640, 480, texture, tilt_deg=70.0, yaw_deg=-20.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(photo)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None and "round in every block" in est.reason, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 2.0
+
+
+def test_streaks_seen_head_on_are_round_in_their_blocks_on_no_plane() -> None:
+    # grain stretched four to one: a plane can squeeze its mean lobe round, not every block, so the isotropic
+    # reading declines and the region is left as it is
+    field = gaussian_filter(np.random.default_rng(0).random((256, 256)), (1.5, 6.0), mode="wrap")
+    field = (field - field.min()) / np.ptp(field)
+    photo = render_plane(*SIZE, image_texture(np.repeat(field[:, :, None], 3, axis=2), 1.0), tilt_deg=0.0, fov_deg=40.0)
+    _, _, mask = region_of(photo)
+    windows = window_correlations(photo.image, mask)
+    blocks = resolved_blocks(pool_blocks(windows), windows.scale)
+    pix = region_pixels(mask)
+    reading = TextureFits(blocks, resampled_blocks(windows), mask, pix, photo.intrinsics).round_in_blocks()
+    assert not reading.trusted and "not round on any plane" in reading.reason
+    assert not texture_estimate(photo.image, mask, pix, photo.intrinsics).trusted
 
 
 def steep_bricks() -> np.ndarray:
