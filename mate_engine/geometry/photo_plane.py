@@ -1554,7 +1554,8 @@ class TextureFits:
         tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
         if not roundness <= BLOCK_ROUND:
             return PlaneEstimate(
-                False, f"the texture is not round on any plane (its blocks' lobes {roundness:.3f} at best)",
+                False, f"the texture's blocks are not round on the plane that rounds it (median anisotropy "
+                f"{roundness:.3f}, at most {BLOCK_ROUND} for an isotropic texture)",
                 normal=normal, tilt_deg=tilt, cue="texture",
             )  # fmt: skip
         judged = self._fit(isotropic_texture_spreads, self.evidence, normal, boot_xatol=TEXTURE_BOOT_XATOL)

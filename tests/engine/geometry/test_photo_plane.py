@@ -387,7 +387,7 @@ def test_streaks_seen_head_on_are_round_in_their_blocks_on_no_plane() -> None:
     blocks = resolved_blocks(pool_blocks(windows), windows.scale)
     pix = region_pixels(mask)
     reading = TextureFits(blocks, resampled_blocks(windows), mask, pix, photo.intrinsics).round_in_blocks()
-    assert not reading.trusted and "not round on any plane" in reading.reason
+    assert not reading.trusted and "blocks are not round" in reading.reason, reading.reason
     assert not texture_estimate(photo.image, mask, pix, photo.intrinsics).trusted
 
 
