@@ -1524,10 +1524,15 @@ class TextureFits:
         self.evidence = f"{len(blocks.u)} blocks of isotropic texture"
 
     def _fit(
-        self, spreads: Callable[..., np.ndarray], evidence: str, start: np.ndarray | None, **kw: Any
+        self,
+        spreads: Callable[..., np.ndarray],
+        evidence: str,
+        start: np.ndarray | None,
+        boot_xatol: float = 1e-5,
+        scan: np.ndarray | None = None,
     ) -> PlaneEstimate:
         return _texture_fit(spreads, self.blocks, self.resampled, self.mask, self.pix, self.intrinsics, evidence,
-                            start, **kw)  # fmt: skip
+                            start, boot_xatol, scan)  # fmt: skip
 
     def alike(self) -> PlaneEstimate:
         """The blocks alike on the plane (the texture gradient), judged; where the texture is nearly round on that

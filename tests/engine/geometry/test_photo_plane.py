@@ -64,6 +64,7 @@ from mate_engine.geometry.rectify import (
     rectify_request,
     square_share,
 )
+from mate_engine.models.codec import letterbox_square
 from mate_engine.models.depth_net import BuiltinDepthProvider
 from mate_engine.synth.materials import procedural_material
 from mate_engine.synth.random import SampleRng
@@ -129,9 +130,8 @@ def turned(texture: Texture, degrees: float) -> Texture:
 
 
 def square_fill(rectified: Rectified) -> float:
-    """The share of the rectified texture's bounding square that its region fills (the output's letterbox)."""
-    h, w = rectified.mask.shape
-    return float(rectified.mask.sum()) / max(h, w) ** 2
+    """The share of the output's letterboxed square (`codec.letterbox_square`) that the rectified region fills."""
+    return float(letterbox_square(rectified.image, rectified.mask)[1].mean())
 
 
 def test_square_share_of_an_outline() -> None:
