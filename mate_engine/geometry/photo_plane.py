@@ -111,6 +111,10 @@ BLOB_TRIM = 0.8  # share of the blobs (nearest the median shape) the spread is m
 BLOB_BOOTSTRAP = 8
 BLOB_AZIMUTHS = 24  # directions of the coarse scan (tilts every 5 degrees)
 BLOB_STARTS = 4  # refined starts from the coarse scan
+# Nelder-Mead's first simplex in (p, q) = tan(tilt) (cos, sin)(azimuth): this step times (1 + tan(tilt)), about a
+# third of a scan cell. SciPy's own steps a coordinate by 5% of itself, so a start on an axis (p or q 0, as a quarter
+# of the scan's directions are) gave a flat simplex that could never leave that axis.
+SIMPLEX_STEP = 0.03
 BLOB_ALIKE = 0.02  # the blobs' spread on the plane (log-Euclidean, squared) must be below this: alike elements
 # the coarse scan's best spread above which the elements are declined unrefined: on the benchmark's alike cases
 # (refined below BLOB_ALIKE) the scan's best was at most 0.11, on its chips, bricks, planks and weaves 0.44 and up
@@ -993,8 +997,14 @@ def fit_normal(
         costs = spreads(SCAN_NORMALS) if scan is None else scan
         order = np.argsort(costs, kind="stable")[:BLOB_STARTS]
         starts = [SCAN_NORMALS[i, :2] / SCAN_NORMALS[i, 2] for i in order]
-    options = {"xatol": xatol, "fatol": 1e-10, "maxiter": 300}
-    res = min((minimize(cost, pq, method="Nelder-Mead", options=options) for pq in starts), key=lambda r: r.fun)
+
+    def refined(pq: np.ndarray) -> Any:
+        step = SIMPLEX_STEP * (1.0 + float(np.hypot(pq[0], pq[1])))
+        simplex = pq + np.array([[0.0, 0.0], [step, 0.0], [0.0, step]])
+        options = {"xatol": xatol, "fatol": 1e-10, "maxiter": 300, "initial_simplex": simplex}
+        return minimize(cost, pq, method="Nelder-Mead", options=options)
+
+    res = min((refined(pq) for pq in starts), key=lambda r: r.fun)
     return _normal_of(res.x)
 
 

@@ -28,6 +28,7 @@ from mate_engine.geometry.photo_plane import (
     edge_families,
     estimate_plane,
     find_vps,
+    fit_normal,
     frequency_estimate,
     lattice_concentration,
     lines_estimate,
@@ -374,6 +375,35 @@ def test_steep_chips_seen_with_a_narrow_lens_are_read_round_in_every_block() -> 
     est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
     assert est.trusted and est.normal is not None and "round in every block" in est.reason, est.reason
     assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 2.0
+
+
+@pytest.mark.parametrize(("start_azimuth", "azimuth"), [(90.0, 84.0), (0.0, 6.0), (180.0, 174.0)])
+def test_the_fit_leaves_a_start_on_an_axis(start_azimuth: float, azimuth: float) -> None:
+    # a start on an axis of (p, q), as a quarter of the scan's cells are: a first simplex flat along that axis could
+    # never leave it
+    def normal_at(tilt: float, az: float) -> np.ndarray:
+        t, a = np.radians(tilt), np.radians(az)
+        return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+
+    target = normal_at(60.0, azimuth)
+
+    def cost(normals: np.ndarray) -> np.ndarray:
+        return 1.0 - (normals @ target) ** 2
+
+    normal = fit_normal(cost, normal_at(60.0, start_azimuth), 1e-6)
+    assert np.degrees(np.arccos(min(1.0, float(normal @ target)))) < 0.05
+
+
+def test_chips_tilted_off_the_vertical_are_read_in_their_own_direction() -> None:
+    # the benchmark's terrazzo at 60 degrees, 55 degree lens, its plane turned 10 degrees: the isotropic fit used to
+    # stop at the scan's vertical direction, 5 degrees off
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "terrazzo"))), 512, "terrazzo")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    photo = render_plane(640, 480, texture, tilt_deg=60.0, yaw_deg=10.0, fov_deg=55.0, distance=3.0)
+    _, _, mask = region_of(photo)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 2.5
 
 
 def test_streaks_seen_head_on_are_round_in_their_blocks_on_no_plane() -> None:
