@@ -32,6 +32,11 @@ ENGINES: tuple[str, ...] = get_args(Engine)
 SCHEDULERS: tuple[str, ...] = get_args(Scheduler)  # mate_engine.sampling.sampler.SCHEDULERS implements each
 NORMAL_CONVENTIONS: tuple[str, ...] = get_args(NormalConvention)
 RECTIFY_MODES: tuple[str, ...] = get_args(RectifyMode)
+# What `rectify` "auto" does, in the words every front end shows (docs/RECTIFY.md, "Options and conventions").
+RECTIFY_AUTO = (
+    "auto: the quad if given, else the depth map, else a depth model's depth (a model folder), else the plane "
+    "estimated from the photo, or none when that estimate cannot be trusted (a note says which)."
+)
 DEPTH_MODES: tuple[str, ...] = get_args(DepthMode)
 
 SIZE_MULTIPLE = 16  # the contract's granularity: the shipped model's (a 4x codec times a 4x U-Net)

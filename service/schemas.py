@@ -88,9 +88,7 @@ class ExtractionOptions(BaseModel):
         description="Fill clipped specular highlights from elsewhere in the region before the maps are read; false "
         "keeps the photo as it is.",
     )
-    rectify: RectifyMode = Field(
-        default=options.DEFAULTS["rectify"], description="auto: quad if given, else depth if available, else none."
-    )
+    rectify: RectifyMode = Field(default=options.DEFAULTS["rectify"], description=options.RECTIFY_AUTO)
     depth_mode: DepthMode = Field(
         default=options.DEFAULTS["depth_mode"],
         description="How to read the uploaded depth: larger = farther, metric, or disparity.",

@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 import click
 
 from mate_engine.errors import InputError
-from mate_engine.options import DEFAULTS, DEPTH_MODES, RECTIFY_MODES, describe
+from mate_engine.options import DEFAULTS, DEPTH_MODES, RECTIFY_AUTO, RECTIFY_MODES, describe
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -99,7 +99,7 @@ def region_options(fn: F) -> F:
             type=click.Choice(RECTIFY_MODES),
             default="auto",
             show_default=True,
-            help="auto: quad if given, else depth if available, else none.",
+            help=RECTIFY_AUTO,
         ),
     ]
     for option in reversed(options):
