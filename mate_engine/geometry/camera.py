@@ -74,6 +74,17 @@ class Photo:
 
     rgb: np.ndarray  # HxWx3 uint8, EXIF orientation applied
     focal_35mm: float | None  # EXIF FocalLengthIn35mmFilm, when present and positive
+    opaque: np.ndarray | None = None  # HxW bool, alpha nonzero, for a cut-out (`cut_out`); else None
+
+
+def cut_out(img: Image.Image) -> np.ndarray | None:
+    """HxW bool: the pixels of nonzero alpha, when `img` has an alpha channel (or a transparent palette entry) that
+    is not the same everywhere, as a cut-out's is (`mate rectify`'s output: alpha = its region); else None. The rule
+    a mask file's alpha follows too (`region.mask_from_file`)."""
+    if img.mode not in ("RGBA", "LA", "PA", "RGBa", "La") and not (img.mode == "P" and "transparency" in img.info):
+        return None
+    alpha = np.asarray(img.convert("RGBA"), dtype=np.uint8)[..., 3]
+    return alpha > 0 if bool((alpha < alpha.max()).any()) else None
 
 
 def _exif_focal_35mm(img: Image.Image) -> float | None:
@@ -115,7 +126,9 @@ def load_photo(data: bytes, field: str = "image", max_pixels: int = MAX_PIXELS) 
     try:
         focal = _exif_focal_35mm(img)
         upright = ImageOps.exif_transpose(img)
-        rgb = _to_rgb_uint8(upright if upright is not None else img)
+        shown = upright if upright is not None else img
+        rgb = _to_rgb_uint8(shown)
+        opaque = cut_out(shown)
     except (OSError, ValueError, SyntaxError):
         raise InputError("could not decode it (truncated or corrupt file)", field=field) from None
-    return Photo(rgb=rgb, focal_35mm=focal)
+    return Photo(rgb=rgb, focal_35mm=focal, opaque=opaque)

@@ -22,6 +22,7 @@ from mate_engine.options import D_SHIFT_MAX as MAX_D_SHIFT
 from mate_engine.options import DepthMode, RectifyMode
 
 MAX_SAMPLE_SCALE = 4.0
+CUT_OUT_NOTE = "the region is the photo's opaque part (its alpha channel)"
 MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
 
 
@@ -30,7 +31,7 @@ class RectifyRequest:
     """Everything rectification needs, in memory and validated."""
 
     image: np.ndarray  # HxWx3 uint8 RGB, EXIF orientation applied
-    mask: np.ndarray  # HxW bool: the material region (the whole image when none was given)
+    mask: np.ndarray  # HxW bool: the material region (none given: the whole image, or a cut-out's opaque part)
     quad: np.ndarray | None = None  # 4x2 float64 pixel corners (TL, TR, BR, BL), or None
     depth: np.ndarray | None = None  # HxW float32 as given (see depth_mode), or None: use the depth provider
     depth_mode: DepthMode = "relative"
@@ -110,8 +111,10 @@ def load_inputs(
     field ("image", "mask", "quad", "box", "region", "depth", "depth_mode", "rectify", "d_shift", "sample_scale",
     "fov").
 
-    At most one of mask, quad and box; none means the whole image. `depth_filename` names the format of depth given
-    as bytes. A box is refined into a mask by GrabCut (its notes say when the rectangle was kept)."""
+    At most one of mask, quad and box; none means the whole image, or a cut-out's opaque part (`camera.cut_out`: a
+    photo whose alpha is not the same everywhere), with a note; a region given is used as given. `depth_filename`
+    names the format of depth given as bytes. A box is refined into a mask by GrabCut (its notes say when the
+    rectangle was kept)."""
     depth_mode, mode, d_shift, sample_scale, fov_deg = checked_options(depth_mode, mode, d_shift, sample_scale, fov_deg)
     given = [name for name, v in (("mask", mask), ("quad", quad), ("box", box)) if v is not None and v != ""]
     if len(given) > 1:
@@ -127,6 +130,9 @@ def load_inputs(
         region = mask_from_quad(quad_arr, w, h)
     elif box is not None and box != "":
         region = mask_from_box(photo.rgb, checked_box(box, w, h), notes)
+    elif photo.opaque is not None:  # a cut-out and no region: what it left opaque
+        region = photo.opaque
+        notes.append(CUT_OUT_NOTE)
     else:
         region = np.ones((h, w), bool)
     if mode == "quad" and quad_arr is None:

@@ -116,6 +116,48 @@ def test_load_inputs_whole_image_and_defaults() -> None:
     assert req.d_shift == "auto" and req.sample_scale == 1.0
 
 
+def cut_out_bytes(alpha: np.ndarray, fmt: str = "PNG") -> bytes:
+    rng = np.random.default_rng(2)
+    rgba = np.dstack([rng.integers(0, 255, (*alpha.shape, 3), dtype=np.uint8), alpha])
+    out = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(out, format=fmt)
+    return out.getvalue()
+
+
+def test_a_cut_out_with_no_region_is_its_opaque_part() -> None:
+    alpha = np.zeros((48, 64), np.uint8)
+    alpha[8:40, 20:60] = 255
+    alpha[8:40, 19] = 40  # an anti-aliased rim is the material's too
+    req = load_inputs(cut_out_bytes(alpha))
+    assert np.array_equal(req.mask, alpha > 0)
+    assert any("alpha" in note for note in req.notes)
+    # a region given is used as given
+    box = np.zeros((48, 64), np.uint8)
+    box[:, :10] = 255
+    given = load_inputs(cut_out_bytes(alpha), mask=png(box))
+    assert np.array_equal(given.mask, box > 0) and not given.notes
+    # alpha the same everywhere is no cut-out: the whole image, no note
+    opaque = load_inputs(cut_out_bytes(np.full((48, 64), 255, np.uint8)))
+    assert opaque.mask.all() and not opaque.notes
+
+
+def test_a_cut_out_palette_png_and_its_orientation() -> None:
+    alpha = np.zeros((48, 64), np.uint8)
+    alpha[:, 32:] = 255
+    img = Image.fromarray((alpha > 0).astype(np.uint8), "P")  # palette entry 0 transparent, 1 grey
+    img.putpalette([0, 0, 0, 90, 90, 90])
+    out = io.BytesIO()
+    img.save(out, format="PNG", transparency=0)
+    assert np.array_equal(load_inputs(out.getvalue()).mask, alpha > 0)
+    exif = Image.Exif()
+    exif[0x0112] = 6  # shown turned 90 degrees clockwise: the opaque right half becomes the bottom half
+    turned = io.BytesIO()
+    Image.fromarray(np.dstack([np.full((48, 64, 3), 90, np.uint8), alpha]), "RGBA").save(turned, "PNG", exif=exif)
+    photo = load_photo(turned.getvalue())
+    assert photo.opaque is not None and photo.opaque.shape == (64, 48)
+    assert photo.opaque[32:].all() and not photo.opaque[:32].any()
+
+
 def test_mask_checks(tmp_path: Path) -> None:
     mask = np.zeros((48, 64), np.uint8)
     mask[10:30, 5:40] = 255
