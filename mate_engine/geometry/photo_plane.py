@@ -122,9 +122,10 @@ BLOB_SCAN_UNALIKE = 0.5
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
 SHARPEN_ABOVE_DEG = 1.0  # a trusted edges or blobs estimate less certain than this asks the rhythm and the courses
-# the courses replace it only when they predict under this share of its residual: at shallow tilts their stated
-# uncertainty is below the edges' while their error is not (docs/RECTIFY.md); the rhythm's is its error's measure
-SHARPEN_COURSES_SHARE = 0.5
+# the courses replace it when they predict under this share of its residual (1: whenever they predict less; at
+# shallow tilts their stated uncertainty undercuts the edges' while their error does not, but stays within 0.05 on
+# the benchmark, and on real stone walls they are more often the better reading: docs/RECTIFY.md)
+SHARPEN_COURSES_SHARE = 1.0
 TEXTURE_EDGE = 640  # the texture windows are cut from a copy whose longest edge is at most this
 TEXTURE_WINDOW = 32  # work pixels a side (windows every half of this): small enough for steep, narrow regions
 TEXTURE_BLOCKS = 6  # blocks across the region's longer side, each pooling the windows in it

@@ -450,6 +450,18 @@ def test_steep_bricks_are_recovered_from_one_family_and_its_courses() -> None:
     assert residual < 0.3 * lattice_residual(untouched.image, untouched.mask).rms
 
 
+def test_loose_edges_give_way_to_courses_that_predict_less() -> None:
+    # the benchmark's bricks at 60 degrees with a 70 degree lens (bench/rectify.py): the edges are trusted but
+    # loose (2.6 degrees off, stated 1.1); the courses agree and predict a smaller residual, and are 0.8 off
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "bricks"))), 512, "bricks")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    photo = render_plane(640, 480, texture, tilt_deg=60.0, yaw_deg=10.0, fov_deg=70.0, distance=3.0)
+    _, _, mask = region_of(photo)
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "courses" and est.normal is not None, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 1.5
+
+
 def test_the_courses_set_the_output_axes_as_the_lines_do() -> None:
     # bricks turned 25 degrees within their plane: the camera's x projected onto it runs across the courses, the
     # courses' own direction (the estimate's axis) along them
