@@ -25,7 +25,7 @@ from mate_engine.errors import InputError
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider, check_depth, prepare_depth_values, z_from_depth
 from mate_engine.geometry.inputs import DepthMode, RectifyRequest
-from mate_engine.geometry.photo_plane import PlaneEstimate, estimate_plane, plane_homography
+from mate_engine.geometry.photo_plane import HEAD_ON, PlaneEstimate, estimate_plane, plane_homography
 from mate_engine.geometry.planarity import PAPER_D_SHIFT, auto_shift, cloud, fit_plane, subsample
 
 MAX_OUTPUT_EDGE = 2048  # pixels: the longest edge of a rectified texture
@@ -225,6 +225,10 @@ def output_orientation(
     return "camera", camera, camera_pts
 
 
+# What a fallback's note tells the user to do when the region may be seen at an angle (not when it is head-on).
+OBLIQUE_ADVICE = "if the surface is seen at an angle, mark four corners of a rectangle on it (a quad) to rectify it"
+
+
 def rectify_default(
     image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, sample_scale: float = 1.0
 ) -> tuple[Rectified, PlaneEstimate]:
@@ -244,7 +248,9 @@ def rectify_by_estimate(
         result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
     else:
         result = rectify_none(image, mask, sample_scale)
-        result.notes.append(f"left the region as it is (no rectification): {estimate.reason}")
+        head_on = estimate.predicted_none is not None and estimate.predicted_none < HEAD_ON
+        advice = "" if head_on else f"; {OBLIQUE_ADVICE}"
+        result.notes.append(f"left the region as it is (no rectification): {estimate.reason}{advice}")
     result.reason = estimate.reason
     result.plane = estimate.record()
     if result.orientation is not None:

@@ -56,6 +56,7 @@ from mate_engine.geometry.plane_scene import (
     tile_texture,
 )
 from mate_engine.geometry.rectify import (
+    OBLIQUE_ADVICE,
     ORIENTATION_SHARE,
     Rectified,
     rectify_by_estimate,
@@ -205,7 +206,8 @@ def test_random_texture_falls_back_to_none_with_the_reason() -> None:
     result, est = rectify_default(photo.image, mask, photo.intrinsics)
     assert not est.trusted and result.method == "none"
     assert result.reason is not None and result.reason == est.reason
-    assert result.notes == [f"left the region as it is (no rectification): {result.reason}"]
+    # the reason, and what to do about it
+    assert result.notes == [f"left the region as it is (no rectification): {result.reason}; {OBLIQUE_ADVICE}"]
     assert result.plane == est.record() and result.plane["trusted"] is False
 
 
@@ -215,6 +217,7 @@ def test_a_head_on_plane_is_left_as_it_is() -> None:
     result, est = rectify_default(photo.image, mask, photo.intrinsics)
     assert result.method == "none" and est.tilt_deg is not None and est.tilt_deg < 2.0
     assert "head-on" in est.reason
+    assert result.notes == [f"left the region as it is (no rectification): {est.reason}"]  # nothing to advise
 
 
 def test_a_plain_surface_falls_back() -> None:
