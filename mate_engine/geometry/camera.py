@@ -77,14 +77,18 @@ class Photo:
     opaque: np.ndarray | None = None  # HxW bool, alpha nonzero, for a cut-out (`cut_out`); else None
 
 
+def opaque_part(alpha: np.ndarray) -> np.ndarray | None:
+    """HxW bool: the pixels of nonzero `alpha` (HxW), when it is not the same everywhere, as a cut-out's is (`mate
+    rectify`'s output: alpha = its region); None when it is (an opaque image). A photo's alpha and a mask file's
+    alpha are read by this one rule (`cut_out`, `region.mask_from_file`)."""
+    return alpha > 0 if bool((alpha < alpha.max()).any()) else None
+
+
 def cut_out(img: Image.Image) -> np.ndarray | None:
-    """HxW bool: the pixels of nonzero alpha, when `img` has an alpha channel (or a transparent palette entry) that
-    is not the same everywhere, as a cut-out's is (`mate rectify`'s output: alpha = its region); else None. The rule
-    a mask file's alpha follows too (`region.mask_from_file`)."""
+    """`opaque_part` of `img`'s alpha channel (or its transparent palette entry); None without one."""
     if img.mode not in ("RGBA", "LA", "PA", "RGBa", "La") and not (img.mode == "P" and "transparency" in img.info):
         return None
-    alpha = np.asarray(img.convert("RGBA"), dtype=np.uint8)[..., 3]
-    return alpha > 0 if bool((alpha < alpha.max()).any()) else None
+    return opaque_part(np.asarray(img.convert("RGBA"), dtype=np.uint8)[..., 3])
 
 
 def _exif_focal_35mm(img: Image.Image) -> float | None:

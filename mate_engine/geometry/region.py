@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from mate_engine.errors import InputError
+from mate_engine.geometry.camera import opaque_part
 from mate_engine.maps import decode_image
 from mate_engine.options import MIN_BOX_SIDE, MIN_QUAD_AREA, QUAD_MARGIN  # the contract's, shared with the gateway
 
@@ -59,8 +60,8 @@ def mask_from_file(source: str | os.PathLike[str] | bytes, width: int, height: i
     mask: np.ndarray
     if arr.ndim == 2:
         mask = arr > 0
-    elif arr.shape[2] == 4 and bool((arr[..., 3] < arr[..., 3].max()).any()):
-        mask = arr[..., 3] > 0  # a cut-out: transparency marks what is not material
+    elif arr.shape[2] == 4 and (opaque := opaque_part(arr[..., 3])) is not None:
+        mask = opaque  # a cut-out: transparency marks what is not material
     else:
         mask = np.asarray((arr[..., :3] > 0).any(axis=2))
     if not mask.any():
