@@ -246,13 +246,16 @@ def rectify_by_estimate(
     if estimate.trusted and estimate.normal is not None:
         result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale, estimate.axis)
         result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
+        result.plane = estimate.record()
     else:
         result = rectify_none(image, mask, sample_scale)
-        head_on = estimate.predicted_none is not None and estimate.predicted_none < HEAD_ON
-        advice = "" if head_on else f"; {OBLIQUE_ADVICE}"
-        result.notes.append(f"left the region as it is (no rectification): {estimate.reason}{advice}")
+        result.plane = estimate.record()
+        note = f"left the region as it is (no rectification): {estimate.reason}"
+        if not (estimate.predicted_none is not None and estimate.predicted_none < HEAD_ON):
+            result.plane["advice"] = OBLIQUE_ADVICE  # material.json and the web page say it too
+            note = f"{note}; {OBLIQUE_ADVICE}"
+        result.notes.append(note)
     result.reason = estimate.reason
-    result.plane = estimate.record()
     if result.orientation is not None:
         result.plane["orientation"] = result.orientation
     return result

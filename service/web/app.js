@@ -500,7 +500,9 @@ function showRectifyNote(material) {
     depth: "rectified by depth",
     quad: "rectified by the four corners",
   };
-  const reason = rectify.reason ? ` (${rectify.reason})` : "";
+  // a fallback that may have left an oblique surface as it is says what to do (engine.rectify.plane.advice)
+  const advice = rectify.plane?.advice ? `: ${rectify.plane.advice}` : "";
+  const reason = rectify.reason ? ` (${rectify.reason})${advice}` : "";
   // the engine's note when the region does not fill the tile (material.json: engine.tile_note)
   const tile = material.engine.tile_note ? ` Tile: ${material.engine.tile_note}.` : "";
   // filled specular highlights, or an overexposed photo (material.json: engine.highlights.note)

@@ -250,6 +250,11 @@ def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
     page.get_by_role("button", name="Extract").click()
     expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
     expect(page.locator("#rectify-note")).to_contain_text(re.compile(r"Tile: the region covers \d+% of the tile"))
+    # a stroke this thin shows the plane no cue can read: left as it is, with what to do about it
+    expect(page.locator("#rectify-note")).to_contain_text(
+        "not rectified (too few straight edges for two vanishing points"
+    )
+    expect(page.locator("#rectify-note")).to_contain_text("mark four corners of a rectangle on it (a quad)")
 
 
 @pytest.mark.slow

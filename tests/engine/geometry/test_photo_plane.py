@@ -208,7 +208,7 @@ def test_random_texture_falls_back_to_none_with_the_reason() -> None:
     assert result.reason is not None and result.reason == est.reason
     # the reason, and what to do about it
     assert result.notes == [f"left the region as it is (no rectification): {result.reason}; {OBLIQUE_ADVICE}"]
-    assert result.plane == est.record() and result.plane["trusted"] is False
+    assert result.plane == {**est.record(), "advice": OBLIQUE_ADVICE} and result.plane["trusted"] is False
 
 
 def test_a_head_on_plane_is_left_as_it_is() -> None:
@@ -218,6 +218,7 @@ def test_a_head_on_plane_is_left_as_it_is() -> None:
     assert result.method == "none" and est.tilt_deg is not None and est.tilt_deg < 2.0
     assert "head-on" in est.reason
     assert result.notes == [f"left the region as it is (no rectification): {est.reason}"]  # nothing to advise
+    assert result.plane is not None and "advice" not in result.plane
 
 
 def test_a_plain_surface_falls_back() -> None:
