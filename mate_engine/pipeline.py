@@ -447,9 +447,10 @@ class ExtractionPipeline:
         highlights: HighlightRepair,
         region_share: float,
         tile_note: str | None,
+        notes: list[str],
     ) -> dict[str, Any]:
         """material.json's `engine` record of one extraction: the sampler's and post-processing's settings, the
-        highlight repair and the rectification."""
+        highlight repair, the rectification and the notes (`extraction_notes`)."""
         return {
             "engine": "diffusion",
             "scheduler": options.scheduler,
@@ -464,6 +465,7 @@ class ExtractionPipeline:
             "predictor_whole_frame": list(self.predictor_whole_frame),
             "region_share": round(region_share, 4),
             "tile_note": tile_note,
+            "notes": notes,
             "highlights": highlights.record(),
             "reference_mode": self.model.config.reference_mode,
             "rectify": {
@@ -526,6 +528,7 @@ class ExtractionPipeline:
             maps = self.finished_maps(_to_material_maps(tensors), frame, options.tileable)
             region_share = float(frame.region.mean())  # of the output's frame
             tile_note = flat_fill_note(region_share, options.tileable)
+            notes = extraction_notes(rectified, highlights.note, tile_note)
             info = MaterialInfo(
                 seed=options.seed,
                 steps=options.steps,
@@ -533,11 +536,16 @@ class ExtractionPipeline:
                 normal_convention=options.normal_convention,
                 model={**self.checkpoint.model_record(), "codec": self.codec_id},
                 image_sha256=image_sha256 or hashlib.sha256(np.ascontiguousarray(request.image).tobytes()).hexdigest(),
-                extra={"engine": self.engine_record(options, rectified, highlights, region_share, tile_note)},
+                extra={"engine": self.engine_record(options, rectified, highlights, region_share, tile_note, notes)},
             )
         info.timings_ms = dict(clock.timings_ms)
-        notes = [*rectified.notes, *([highlights.note] if highlights.note else []), *([tile_note] if tile_note else [])]
         return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
+
+
+def extraction_notes(rectified: Rectified, highlight_note: str | None, tile_note: str | None) -> list[str]:
+    """What an extraction tells its user, in order: the inputs' and the rectification's notes, the highlights', the
+    tile's. The CLI prints them; material.json keeps them as `engine.notes` (both engines)."""
+    return [*rectified.notes, *([highlight_note] if highlight_note else []), *([tile_note] if tile_note else [])]
 
 
 def whole_frame_maps(names: list[str]) -> tuple[str, ...]:

@@ -152,7 +152,7 @@ def run_classical(
     """The classical engine, with the pipeline's interface: rectify the request, make size x size maps (seamless when
     tileable) and record them as the diffusion engine does. The options are judged by the contract (no model, so
     its own granularity); seed, steps, guidance and scheduler do not apply. `image_sha256`: the uploaded file's."""
-    from mate_engine.pipeline import ExtractionResult
+    from mate_engine.pipeline import ExtractionResult, extraction_notes
 
     check_options(dataclasses.asdict(options))
     report = progress or (lambda stage, step, total: None)
@@ -169,6 +169,7 @@ def run_classical(
     )
     region_share = _square_share(rectified.mask)
     tile_note = flat_fill_note(region_share, options.tileable)
+    notes = extraction_notes(rectified, repaired.note, tile_note)
     info = MaterialInfo(
         seed=None,
         steps=None,
@@ -183,6 +184,7 @@ def run_classical(
                 "tileable_requested": options.tileable,  # kept from version 1, which ignored it
                 "region_share": round(region_share, 4),
                 "tile_note": tile_note,
+                "notes": notes,
                 "highlights": repaired.record(),
                 "rectify": {
                     "method": rectified.method,
@@ -194,7 +196,6 @@ def run_classical(
         },
     )
     report("decoding", 1, 1)
-    notes = [*rectified.notes, *([repaired.note] if repaired.note else []), *([tile_note] if tile_note else [])]
     return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
 
 

@@ -120,6 +120,8 @@ def test_classical_engine_needs_no_model(files: dict[str, Path], tmp_path: Path)
     with zipfile.ZipFile(out) as zf:
         meta = json.loads(zf.read("material.json"))
     assert meta["model"]["name"] == "classical" and meta["format"] == "mate-material/1"
+    printed = [line.removeprefix("note: ") for line in err.splitlines() if line.startswith("note: ")]
+    assert printed and meta["engine"]["notes"] == printed  # material.json keeps the notes the CLI prints
 
 
 def test_a_tileable_quad_of_a_material_on_a_wall_has_no_line_along_its_wrap(tmp_path: Path) -> None:

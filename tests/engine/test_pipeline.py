@@ -435,6 +435,7 @@ def test_a_tileable_output_that_the_region_does_not_fill_says_so(pipeline: Extra
     engine = result.info.extra["engine"]
     assert 0.75 < engine["region_share"] < 0.9  # a disc fills pi / 4 of its bounding square (0.785), give or take edges
     assert engine["tile_note"] is not None and engine["tile_note"] in result.notes
+    assert engine["notes"] == result.notes  # material.json keeps every note the CLI prints
     assert engine["tile_note"].startswith(f"the region covers {engine['region_share']:.0%} of the tile")
     filled = pipeline.run(request(), ExtractOptions(size=32, steps=1))
     assert filled.info.extra["engine"]["region_share"] == 1.0 and filled.info.extra["engine"]["tile_note"] is None
