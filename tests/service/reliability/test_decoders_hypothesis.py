@@ -23,6 +23,7 @@ from PIL import Image
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
 
+from mate_engine import options as contract
 from mate_engine.cli.common import parse_numbers as engine_parse_numbers
 from mate_engine.errors import InputError
 from mate_engine.geometry.inputs import checked_options, load_inputs
@@ -143,10 +144,12 @@ def test_options_are_in_range_or_a_400_or_422(text: str) -> None:
         return
     raw = json.loads(text) if text else {}
     assert isinstance(raw, dict) and set(raw) <= set(option_values)
-    assert 64 <= options.size <= SETTINGS.max_size and options.size % 32 == 0
-    assert 1 <= options.steps <= SETTINGS.max_steps
-    assert 0 <= options.seed < 2**32 and 1.0 <= options.guidance <= 20.0
-    assert options.d_shift == "auto" or 0.0 <= float(options.d_shift) <= 100.0
+    # in the contract's ranges (mate_engine.options) and under the deployment's caps
+    assert contract.SIZE_MIN <= options.size <= SETTINGS.max_size and options.size % contract.SIZE_MULTIPLE == 0
+    assert contract.STEPS_MIN <= options.steps <= SETTINGS.max_steps
+    assert contract.SEED_MIN <= options.seed <= contract.SEED_MAX
+    assert contract.GUIDANCE_MIN <= options.guidance <= contract.GUIDANCE_MAX
+    assert options.d_shift == "auto" or contract.D_SHIFT_MIN <= float(options.d_shift) <= contract.D_SHIFT_MAX
     # The JSON types the schema gives: no bool taken for a number, no string for a number or a bool.
     for name in ("size", "steps"):  # null: the deployment's default
         assert raw.get(name) is None or type(raw[name]) is int
