@@ -543,6 +543,11 @@ class PlaneEstimate:
     axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines, courses)
     blobs: int = 0  # texture elements used
 
+    @property
+    def head_on(self) -> bool:
+        """Leaving the region as it is would leave almost nothing to remove (`predicted_none` under HEAD_ON)."""
+        return self.predicted_none is not None and self.predicted_none < HEAD_ON
+
     def record(self) -> dict[str, object]:
         """JSON-ready evidence (material.json)."""
         out: dict[str, object] = {
@@ -588,7 +593,7 @@ def _judged(
     rect = float(np.quantile(spread, 0.9)) if spread else math.inf
     unc = float(np.quantile(spread_deg, 0.9)) if spread_deg else math.inf
     est = replace(base, uncertainty_deg=unc, predicted_residual=rect, predicted_none=none)
-    if none < HEAD_ON:
+    if est.head_on:
         return replace(est, reason=f"the region is seen nearly head-on (tilt {tilt:.1f} degrees); nothing to remove")
     if not rect <= TRUST_RATIO * none:
         return replace(
@@ -936,12 +941,27 @@ def _in_front(normals: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.nda
     return front, np.where(front[:, None], normals, np.array([0.0, 0.0, 1.0]))
 
 
+def moments_on_planes(
+    u: np.ndarray, v: np.ndarray, cov: np.ndarray, normals: np.ndarray, intrinsics: Intrinsics
+) -> tuple[np.ndarray, np.ndarray]:
+    """(K bool: the plane is in front of every point, KxNx3: the image second moments `cov` (Nx2x2, at pixels u, v)
+    carried onto each plane of normals Kx3, G C G^T as (xx, xy, yy)): the blobs' and the texture lobes' shapes on a
+    candidate plane."""
+    rays = _rays(intrinsics, u, v)
+    front, normals = _in_front(normals, rays)
+    return front, congruence2(plane_jacobians(normals, intrinsics, rays), cov)
+
+
+def log_anisotropy(logs: np.ndarray) -> np.ndarray:
+    """...x3 logs of 2x2 SPD matrices (`log_spd2`) -> ...: the squared norm of the trace-free part, 0 when round."""
+    return (logs[..., 0] - logs[..., 2]) ** 2 / 2 + logs[..., 1] ** 2
+
+
 def blob_spreads(blobs: Blobs, normals: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """K: how unlike the blobs' shapes are on each plane (normals Kx3): the trimmed mean squared log-Euclidean
     distance of their plane second moments G C G^T to the centre (inf where the plane is behind a blob)."""
-    rays = _rays(intrinsics, blobs.u, blobs.v)
-    front, normals = _in_front(normals, rays)
-    logs = log_spd2(congruence2(plane_jacobians(normals, intrinsics, rays), blobs.cov))  # KxNx3
+    front, moments = moments_on_planes(blobs.u, blobs.v, blobs.cov, normals, intrinsics)
+    logs = log_spd2(moments)  # KxNx3
     d2 = np.sum((logs - np.median(logs, axis=1, keepdims=True)) ** 2, axis=2)
     keep = d2 <= _trim_level(d2, BLOB_TRIM)  # odd blobs (two merged, a speck) must not decide
     count = keep.sum(axis=1, keepdims=True)
@@ -1406,13 +1426,8 @@ def block_roundness(blocks: TextureWindows, normal: np.ndarray, intrinsics: Intr
     its log's trace-free part, as `texture_shape_costs` measures their mean's). An isotropic texture on its own
     plane is round in every block; a texture whose blocks are elongated in different directions (veins, grain,
     fibres) can have a round mean on a wrong plane, but not round blocks."""
-    rays = _rays(intrinsics, blocks.u, blocks.v)
-    front, normals = _in_front(normal[None], rays)
-    if not front[0]:
-        return math.inf
-    plane = congruence2(plane_jacobians(normals, intrinsics, rays), blocks.cov)  # 1xNx3
-    logs = log_spd2(plane)[0]
-    return float(np.median((logs[:, 0] - logs[:, 2]) ** 2 / 2 + logs[:, 1] ** 2))
+    front, plane = moments_on_planes(blocks.u, blocks.v, blocks.cov, normal[None], intrinsics)  # 1, 1xNx3
+    return float(np.median(log_anisotropy(log_spd2(plane)[0]))) if front[0] else math.inf
 
 
 def texture_shape_costs(
@@ -1427,10 +1442,7 @@ def texture_shape_costs(
     - anisotropy: how far their mean is from round: the squared norm of the deviator (the trace-free part) of the
       mean log, 0 for an isotropic texture on its own plane, twice the square of the log of its axes' ratio
       otherwise."""
-    rays = _rays(intrinsics, windows.u, windows.v)
-    front, normals = _in_front(normals, rays)
-    g = plane_jacobians(normals, intrinsics, rays)  # KxNx2x2
-    plane = congruence2(g, windows.cov)  # KxNx3
+    front, plane = moments_on_planes(windows.u, windows.v, windows.cov, normals, intrinsics)  # K, KxNx3
     mean_log = log_spd2(plane).mean(axis=1)  # Kx3
     off = mean_log[:, 1] / math.sqrt(2.0)
     lm = np.stack([np.stack([mean_log[:, 0], off], axis=1), np.stack([off, mean_log[:, 2]], axis=1)], axis=1)
@@ -1443,7 +1455,7 @@ def texture_shape_costs(
     d2 = np.sum(logs**2, axis=2)
     keep = d2 <= _trim_level(d2, TEXTURE_TRIM)  # a window on a stain or a seam must not decide
     spread = (d2 * keep).sum(axis=1) / keep.sum(axis=1)
-    anisotropy = (mean_log[:, 0] - mean_log[:, 2]) ** 2 / 2 + mean_log[:, 1] ** 2
+    anisotropy = log_anisotropy(mean_log)
     return np.where(front, spread, math.inf), np.where(front, anisotropy, math.inf)
 
 

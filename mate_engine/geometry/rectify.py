@@ -25,7 +25,7 @@ from mate_engine.errors import InputError
 from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.depth import DepthProvider, check_depth, prepare_depth_values, z_from_depth
 from mate_engine.geometry.inputs import DepthMode, RectifyRequest
-from mate_engine.geometry.photo_plane import HEAD_ON, PlaneEstimate, estimate_plane, plane_homography
+from mate_engine.geometry.photo_plane import PlaneEstimate, estimate_plane, plane_homography
 from mate_engine.geometry.planarity import PAPER_D_SHIFT, auto_shift, cloud, fit_plane, subsample
 
 MAX_OUTPUT_EDGE = 2048  # pixels: the longest edge of a rectified texture
@@ -243,21 +243,20 @@ def rectify_by_estimate(
 ) -> Rectified:
     """The default path's decision applied to `image` (HxWx3 uint8): the estimate's plane when trusted, else none.
     Apart from `rectify_default` so that another image of the same view follows the photo's geometry exactly."""
+    record = estimate.record()
     if estimate.trusted and estimate.normal is not None:
         result = rectify_plane(image, mask, estimate.normal, intrinsics, sample_scale, estimate.axis)
         result.notes.append(f"rectified by the photo's plane: {estimate.reason}")
-        result.plane = estimate.record()
+        if result.orientation is not None:
+            record["orientation"] = result.orientation
     else:
         result = rectify_none(image, mask, sample_scale)
-        result.plane = estimate.record()
         note = f"left the region as it is (no rectification): {estimate.reason}"
-        if not (estimate.predicted_none is not None and estimate.predicted_none < HEAD_ON):
-            result.plane["advice"] = OBLIQUE_ADVICE  # material.json and the web page say it too
+        if not estimate.head_on:
+            record["advice"] = OBLIQUE_ADVICE  # material.json and the web page say it too
             note = f"{note}; {OBLIQUE_ADVICE}"
         result.notes.append(note)
-    result.reason = estimate.reason
-    if result.orientation is not None:
-        result.plane["orientation"] = result.orientation
+    result.reason, result.plane = estimate.reason, record
     return result
 
 
