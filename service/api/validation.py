@@ -171,11 +171,11 @@ def mask_pixels(img: Image.Image) -> np.ndarray:
 
 
 def cut_out_pixels(img: Image.Image) -> np.ndarray | None:
-    """The photo's opaque part (HxW bool, upright) when it is a cut-out, its alpha not the same everywhere: the
-    region the engine reads when none is given (`mate_engine.geometry.camera.cut_out`); else None."""
+    """The opaque part (HxW bool) of a photo `img`, upright, when it is a cut-out, its alpha not the same everywhere:
+    the region the engine reads when none is given (`mate_engine.geometry.camera.cut_out`); else None."""
     if img.mode not in ("RGBA", "LA", "PA", "RGBa", "La") and not (img.mode == "P" and "transparency" in img.info):
         return None
-    alpha = np.asarray(ImageOps.exif_transpose(img).convert("RGBA"))[..., 3]
+    alpha = np.asarray(img.convert("RGBA"))[..., 3]
     return alpha > 0 if bool((alpha < alpha.max()).any()) else None
 
 
@@ -331,7 +331,7 @@ def validate_submission(
     _decode(img, "image")
     # The orientation must be readable as the engine will apply it.
     try:
-        ImageOps.exif_transpose(img)
+        upright = ImageOps.exif_transpose(img)
     except Exception:
         raise ApiProblem.field("unsupported-media-type", "image", "its EXIF orientation cannot be applied") from None
 
@@ -361,7 +361,7 @@ def validate_submission(
         spec["box"] = list(check_box(parse_numbers(box, 4, "box"), width, height))
         region = "box"
     else:
-        region_pixels = cut_out_pixels(img)  # None: the whole image
+        region_pixels = cut_out_pixels(upright)  # None: the whole image
     if depth is not None:
         # GrabCut decides a box's mask in the worker: only the box's checks that hold for any part of it apply here.
         depth_kind = check_depth(
