@@ -122,10 +122,6 @@ BLOB_SCAN_UNALIKE = 0.5
 MAX_BLOBS = 400  # a deterministic subsample beyond this (speed; the shape statistics need no more)
 AGREEMENT_DEG = 1.0  # two trusted cues must agree within this plus both uncertainties
 SHARPEN_ABOVE_DEG = 1.0  # a trusted edges or blobs estimate less certain than this asks the rhythm and the courses
-# the courses replace it when they predict under this share of its residual (1: whenever they predict less; at
-# shallow tilts their stated uncertainty undercuts the edges' while their error does not, but stays within 0.05 on
-# the benchmark, and on real stone walls they are more often the better reading: docs/RECTIFY.md)
-SHARPEN_COURSES_SHARE = 1.0
 TEXTURE_EDGE = 640  # the texture windows are cut from a copy whose longest edge is at most this
 TEXTURE_WINDOW = 32  # work pixels a side (windows every half of this): small enough for steep, narrow regions
 TEXTURE_BLOCKS = 6  # blocks across the region's longer side, each pooling the windows in it
@@ -781,17 +777,18 @@ def arbitrated(lines: PlaneEstimate, blobs: PlaneEstimate, disagreement: str, th
 def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
     """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses (`thirds`) when it
     is less certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
-    uncertainties) and predicts a smaller residual (the courses: under SHARPEN_COURSES_SHARE of it). Weaves and
-    tiles seen steeply give the rhythm a sharper measure than their short or fine edges give the vanishing points."""
+    uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply give the rhythm a sharper measure
+    than their short or fine edges give the vanishing points, steep bricks the courses; at shallow tilts the
+    courses' stated uncertainty undercuts the edges' while their error does not, which costs some bricks there but
+    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate")."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
-    for name, measure in thirds:
-        share = SHARPEN_COURSES_SHARE if name == "courses" else 1.0
+    for _, measure in thirds:
         other = measure()
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
-        if _agree(other, estimate) and (other.predicted_residual or 0.0) < share * (estimate.predicted_residual or 0.0):
+        if _agree(other, estimate) and (other.predicted_residual or 0.0) < (estimate.predicted_residual or 0.0):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
     return estimate
 
