@@ -507,7 +507,18 @@ function showRectifyNote(material) {
   const tile = material.engine.tile_note ? ` Tile: ${material.engine.tile_note}.` : "";
   // filled specular highlights, or an overexposed photo (material.json: engine.highlights.note)
   const highlights = material.engine.highlights?.note ? ` Highlights: ${material.engine.highlights.note}.` : "";
-  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.${tile}${highlights}`;
+  const others = otherNotes(material.engine, rectify.reason);
+  note.textContent = `Rectification: ${methods[rectify.method] || rectify.method}${reason}.${tile}${highlights}${others}`;
+}
+
+/** The engine's notes (material.json: engine.notes, as the CLI prints them) that the line above does not already
+ * say: the region's (a box GrabCut could not cut, a cut-out read by its alpha) and the depth's. */
+function otherNotes(engine, rectifyReason) {
+  const said = [engine.tile_note, engine.highlights?.note].filter(Boolean);
+  const others = (engine.notes || []).filter(
+    (n) => !said.includes(n) && !(rectifyReason && n.includes(rectifyReason)),
+  );
+  return others.map((n) => ` ${n.charAt(0).toUpperCase()}${n.slice(1)}.`).join("");
 }
 
 function objectUrl(blob) {

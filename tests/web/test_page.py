@@ -257,6 +257,28 @@ def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
     expect(page.locator("#rectify-note")).to_contain_text("mark four corners of a rectangle on it (a quad)")
 
 
+def test_a_box_over_the_whole_photo_is_noted(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
+    """A box from the photo's corner drawn past its other edges leaves GrabCut no background: the service uses the rectangle and
+    says so, and the page shows that note (material.json's engine.notes) under the maps."""
+    page = web.page
+    open_page(page, mate_server)
+    box = choose_photo(page, photo_png)
+    page.get_by_label("Box", exact=True).check()
+    page.mouse.move(box["x"] + 0.5, box["y"] + 0.5)
+    page.mouse.down()
+    page.mouse.move(box["x"] + box["width"] + 4, box["y"] + box["height"] + 4, steps=8)
+    page.mouse.up()
+    expect(page.locator("#region-summary")).to_have_text(re.compile(r"^box 0,0,\d+,\d+$"))
+    set_options(page, size=64, steps=2)
+    page.get_by_role("button", name="Extract").click()
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=JOB_S)
+    job = mate_server.get_json(f"/v1/extractions/{page.locator('#job-id').inner_text()}")
+    assert job["region"] == "box"
+    expect(page.locator("#rectify-note")).to_contain_text(
+        "Box: GrabCut needs background around the box; used the rectangle as the mask."
+    )
+
+
 @pytest.mark.slow
 def test_a_filled_highlight_is_noted(web: BrowserPage, mate_server: Server, tmp_path: Path) -> None:
     """A glossy photo with a clipped highlight inside the quad: the page says it was filled, from material.json's
