@@ -1080,16 +1080,31 @@ class CourseProfile:
     half: float  # pixels: t = 1 here
 
 
-def course_profile(image: np.ndarray, mask: np.ndarray, vp: np.ndarray) -> CourseProfile | None:
-    """Bin the region's pixels (a subsample of at most COURSE_PIXELS) by the line through `vp` they lie on.
-    image: HxWx3 uint8; mask: HxW bool; vp: 3 homogeneous pixels. None when the region is too thin."""
+@dataclass(frozen=True)
+class CoursePixels:
+    """The region's pixels the course profiles bin (an even subsample of at most COURSE_PIXELS, away from its
+    edge) and their grey levels: the same for every vanishing point tried, so taken from the photo once."""
+
+    points: np.ndarray  # Nx2 pixel positions (x, y)
+    gray: np.ndarray  # N grey levels
+
+
+def course_pixels(image: np.ndarray, mask: np.ndarray) -> CoursePixels | None:
+    """The pixels of `mask` (HxW bool) 2 px or more inside it, evenly subsampled to COURSE_PIXELS, with their grey
+    levels in `image` (HxWx3 uint8); None when the region is too thin (fewer than 100)."""
     inside = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0) > 0
     ys, xs = np.nonzero(inside)
     if len(xs) < 100:
         return None
     pick = np.linspace(0, len(xs) - 1, min(len(xs), COURSE_PIXELS)).astype(int)
     ys, xs = ys[pick], xs[pick]
-    pts = np.stack([xs, ys], axis=1).astype(np.float64)
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[ys, xs].astype(np.float64)
+    return CoursePixels(np.stack([xs, ys], axis=1).astype(np.float64), gray)
+
+
+def course_profile(pixels: CoursePixels, vp: np.ndarray) -> CourseProfile:
+    """Bin the region's `pixels` (`course_pixels`) by the line through `vp` (3, homogeneous pixels) they lie on."""
+    pts = pixels.points
     centre = pts.mean(axis=0)
     toward = vp[:2] - centre * vp[2]
     toward = toward / np.linalg.norm(toward)
@@ -1098,9 +1113,8 @@ def course_profile(image: np.ndarray, mask: np.ndarray, vp: np.ndarray) -> Cours
     half = float(np.abs(t).max())
     count = int(min(COURSE_BINS, max(16, 2 * half)))  # about two bins a pixel across the courses
     bins = np.clip(((t / half + 1) / 2 * count).astype(int), 0, count - 1)
-    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[ys, xs].astype(np.float64)
     centres = (np.arange(count) + 0.5) / count * 2 - 1
-    return CourseProfile(centres, bins, gray, (pts - centre) @ toward, centre, across, half)
+    return CourseProfile(centres, bins, pixels.gray, (pts - centre) @ toward, centre, across, half)
 
 
 def _transversal_t(lines: np.ndarray, centre: np.ndarray, across: np.ndarray) -> np.ndarray:
@@ -1236,9 +1250,10 @@ def course_estimate(
     count = len(lines.p)
     if count < COURSE_LINES:
         return PlaneEstimate(False, f"no strong family of straight lines ({count} lines)", cue="courses")
-    course = course_profile(image, mask, vp)
-    if course is None:
+    pixels = course_pixels(image, mask)
+    if pixels is None:
         return PlaneEstimate(False, "the region is too thin to measure its courses", cue="courses")
+    course = course_profile(pixels, vp)
     t, profile = profile_of(course)
     c = fit_rhythm(t, profile)
     normal = normal_from_course(course, vp, c, intrinsics)
@@ -1269,9 +1284,7 @@ def course_estimate(
     boot = []
     for _ in range(COURSE_BOOTSTRAP):
         b_vp = refine_vp(family.subset(rng.choice(len(family.p), len(family.p))), vp, scale)
-        b_course = course_profile(image, mask, b_vp)
-        if b_course is None:
-            continue
+        b_course = course_profile(pixels, b_vp)
         keep = np.concatenate([members[k] for k in rng.choice(COURSE_CHUNKS, COURSE_CHUNKS)])
         b_t, b_profile = profile_of(b_course, keep)
         boot.append(normal_from_course(b_course, b_vp, fit_rhythm(b_t, b_profile), intrinsics))
