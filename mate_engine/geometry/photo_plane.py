@@ -538,6 +538,8 @@ class PlaneEstimate:
     cue: str | None = None  # "lines", "blobs", "courses", "frequency" or "texture": what the normal came from
     axis: np.ndarray | None = None  # 3: the texture's line family nearest the image's horizontal (lines, courses)
     blobs: int = 0  # texture elements used
+    # what every cue measured on the way to this decision, in the order asked (`estimate_plane`; material.json)
+    readings: tuple[CueReading, ...] = ()
 
     @property
     def head_on(self) -> bool:
@@ -557,6 +559,33 @@ class PlaneEstimate:
             value = getattr(self, key)
             if value is not None:
                 out[key] = round(float(value), 4)
+        if self.readings:
+            out["cues"] = [reading.record() for reading in self.readings]
+        return out
+
+
+@dataclass(frozen=True)
+class CueReading:
+    """One cue's verdict on a photo, kept beside the decision so that a user (or we) can see why every cue
+    declined, not only the one the note names."""
+
+    cue: str  # as PlaneEstimate.cue: "lines", "blobs", "courses", "frequency" (the rhythm) or "texture"
+    trusted: bool
+    reason: str
+    tilt_deg: float | None
+    uncertainty_deg: float | None
+
+    @classmethod
+    def of(cls, cue: str, estimate: PlaneEstimate) -> CueReading:
+        return cls(cue, estimate.trusted, estimate.reason, estimate.tilt_deg, estimate.uncertainty_deg)
+
+    def record(self) -> dict[str, object]:
+        """JSON-ready (material.json's engine.rectify.plane.cues)."""
+        out: dict[str, object] = {"cue": self.cue, "trusted": self.trusted, "reason": self.reason}
+        for key in ("tilt_deg", "uncertainty_deg"):
+            value = getattr(self, key)
+            if value is not None and math.isfinite(value):
+                out[key] = round(float(value), 2)
         return out
 
 
@@ -701,14 +730,31 @@ def level_axis(normal: np.ndarray, directions: tuple[np.ndarray, np.ndarray]) ->
 def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
     """The region's plane from its straight edges and from its texture elements, and whether to trust it (module
     docstring): a cue that passes its own test is used; when both pass they must agree; when neither does, the
-    texture gradient; else the more telling reason for leaving the region as it is.
+    texture gradient; else the more telling reason for leaving the region as it is. The result's `readings` hold
+    every cue asked, in order.
 
     image: HxWx3 uint8; mask: HxW bool."""
+    readings: list[CueReading] = []
+
+    def read(cue: str, measure: Callable[[], PlaneEstimate]) -> PlaneEstimate:
+        estimate = measure()
+        readings.append(CueReading.of(cue, estimate))
+        return estimate
+
+    decision = _decided(image, mask, intrinsics, read)
+    return replace(decision, readings=tuple(readings))
+
+
+Reader = Callable[[str, Callable[[], PlaneEstimate]], PlaneEstimate]
+
+
+def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: Reader) -> PlaneEstimate:
+    """`estimate_plane`'s decision; each cue is measured through `read` (name, measure -> its estimate)."""
     pix = region_pixels(mask)
     edges = edge_families(image, mask, pix, intrinsics)  # the edges and the courses cues share the search
-    lines = lines_estimate(image, mask, pix, intrinsics, edges)
-    blobs = blobs_estimate(image, mask, pix, intrinsics)
-    thirds = third_cues(image, mask, pix, intrinsics, edges)  # estimated only when asked
+    lines = read("lines", partial(lines_estimate, image, mask, pix, intrinsics, edges))
+    blobs = read("blobs", partial(blobs_estimate, image, mask, pix, intrinsics))
+    thirds = third_cues(image, mask, pix, intrinsics, edges, read)  # estimated only when asked
     if lines.trusted and blobs.trusted:
         assert lines.normal is not None and blobs.normal is not None
         apart = _angle_deg(lines.normal, blobs.normal)
@@ -722,16 +768,16 @@ def estimate_plane(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics) 
         if cue.trusted:
             return sharpened(cue, thirds)
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
-    courses = course_estimate(image, mask, pix, intrinsics, edges)
+    courses = read("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
     if courses.trusted:
         return courses
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
-    frequency = frequency_estimate(image, mask, pix, intrinsics)
+    frequency = read("frequency", partial(frequency_estimate, image, mask, pix, intrinsics))
     if frequency.trusted:
         return frequency
     # the texture gradient only as the last resort: it is the least precise cue, so it must not overrule (or be
     # asked to confirm) the others; it is what is left for chips, fibres and stone
-    texture = texture_estimate(image, mask, pix, intrinsics)
+    texture = read("texture", partial(texture_estimate, image, mask, pix, intrinsics))
     if texture.trusted:
         return texture
     # none: the one that got further tells the user more
@@ -749,13 +795,22 @@ ThirdCues = tuple[tuple[str, Callable[[], PlaneEstimate]], ...]
 
 
 def third_cues(
-    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies
+    image: np.ndarray,
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+    edges: EdgeFamilies,
+    read: Reader | None = None,
 ) -> ThirdCues:
     """The cues asked to arbitrate or sharpen, in order, as (name, estimate on demand): the rhythm, then the
-    courses (from the shared edge search)."""
+    courses (from the shared edge search); each measured through `read` when given (`estimate_plane`)."""
+
+    def on_demand(name: str, measure: Callable[[], PlaneEstimate]) -> Callable[[], PlaneEstimate]:
+        return measure if read is None else partial(read, name, measure)
+
     return (
-        ("rhythm", partial(frequency_estimate, image, mask, pix, intrinsics)),
-        ("courses", partial(course_estimate, image, mask, pix, intrinsics, edges)),
+        ("rhythm", on_demand("frequency", partial(frequency_estimate, image, mask, pix, intrinsics))),
+        ("courses", on_demand("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))),
     )
 
 

@@ -258,8 +258,8 @@ def test_a_brushed_region_that_does_not_fill_the_tile_is_noted(
 
 
 def test_a_box_over_the_whole_photo_is_noted(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
-    """A box from the photo's corner drawn past its other edges leaves GrabCut no background: the service uses the rectangle and
-    says so, and the page shows that note (material.json's engine.notes) under the maps."""
+    """A box from the photo's corner drawn past its other edges leaves GrabCut no background: the service uses the
+    rectangle and says so, and the page shows that note (material.json's engine.notes) under the maps."""
     page = web.page
     open_page(page, mate_server)
     box = choose_photo(page, photo_png)

@@ -110,6 +110,9 @@ def test_tilted_tiles_come_out_head_on(tiles_50: tuple[PlaneScene, PlaneScene, n
     assert residual < 0.05
     assert residual < 0.2 * lattice_residual(untouched.image, untouched.mask).rms
     json.dumps(est.record())  # what material.json holds
+    # the cues asked on the way, the deciding one among them and trusted
+    assert any(r.cue == est.cue and r.trusted for r in est.readings)
+    assert [c["cue"] for c in est.record()["cues"]] == [r.cue for r in est.readings]
 
 
 def test_output_is_square_to_the_texture_lines(tiles_50: tuple[PlaneScene, PlaneScene, np.ndarray]) -> None:
@@ -209,6 +212,11 @@ def test_random_texture_falls_back_to_none_with_the_reason() -> None:
     # the reason, and what to do about it
     assert result.notes == [f"left the region as it is (no rectification): {result.reason}; {OBLIQUE_ADVICE}"]
     assert result.plane == {**est.record(), "advice": OBLIQUE_ADVICE} and result.plane["trusted"] is False
+    # every cue was asked and declined, each with its own reason (material.json's engine.rectify.plane.cues)
+    cues = result.plane["cues"]
+    assert [c["cue"] for c in cues] == ["lines", "blobs", "courses", "frequency", "texture"]
+    assert not any(c["trusted"] for c in cues) and all(c["reason"] for c in cues)
+    assert est.reason in [c["reason"] for c in cues]  # the note names one of them
 
 
 def test_a_head_on_plane_is_left_as_it_is() -> None:
