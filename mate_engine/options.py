@@ -51,6 +51,11 @@ GUIDANCE_MIN, GUIDANCE_MAX = 0.0, 30.0  # classifier-free guidance; 1 = none (no
 # strength").
 STRENGTH_MIN, STRENGTH_MAX = 0.0, 1.0
 D_SHIFT_MIN, D_SHIFT_MAX = 0.0, 100.0  # depth shift on [0, 1] depth, or "auto"
+# The camera's horizontal field of view in degrees, both ends excluded, or "auto": the EXIF focal length, else a
+# typical phone's. Rectification reads the plane through it (docs/RECTIFY.md).
+FOV_MIN, FOV_MAX = 5.0, 170.0
+FOV_FALLBACK_DEG = 55.0  # when neither the user nor EXIF says (a typical phone main camera)
+FOV_AUTO = f"auto: the photo's EXIF focal length (35 mm equivalent), else {FOV_FALLBACK_DEG:g} degrees"
 REFERENCE_SIZE_MIN, REFERENCE_SIZE_MAX = 16, 2048  # engine-only: the condition image's longest edge
 # Export options: how the zip stores and a viewer shows the maps (the maps themselves do not change).
 NORMAL_BITS: tuple[int, ...] = (8, 16)  # normal.png's bit depth
@@ -73,6 +78,7 @@ DEFAULTS: dict[str, Any] = {
     "rectify": "auto",
     "depth_mode": "relative",
     "d_shift": "auto",
+    "fov": "auto",
     "normal_bits": 8,
     "normal_strength": 1.0,
     "height_scale": 0.02,  # 2 cm on a 1 m sample, about what a stone wall or a floor shows
@@ -129,6 +135,13 @@ def describe(model_multiple: int = 1) -> dict[str, Any]:
             "default": DEFAULTS["d_shift"],
             "minimum": D_SHIFT_MIN,
             "maximum": D_SHIFT_MAX,
+        },
+        "fov": {
+            "type": "number or 'auto'",
+            "description": FOV_AUTO,
+            "default": DEFAULTS["fov"],
+            "exclusive_minimum": FOV_MIN,
+            "exclusive_maximum": FOV_MAX,
         },
         "normal_bits": {"type": "integer", "default": DEFAULTS["normal_bits"], "choices": list(NORMAL_BITS)},
         "normal_strength": {
@@ -215,6 +228,11 @@ def check_options(options: Mapping[str, Any], *, model_multiple: int = 1) -> Non
         shift = get("d_shift")
         if shift != "auto" and (not _is_number(shift) or not D_SHIFT_MIN <= float(shift) <= D_SHIFT_MAX):
             raise InputError(f"{shift!r} is out of range; use 'auto' or a number in [0, {D_SHIFT_MAX:g}]", "d_shift")
+    if "fov" in options:
+        fov = get("fov")
+        if fov != "auto" and (not _is_number(fov) or not FOV_MIN < float(fov) < FOV_MAX):
+            shown = f"{float(fov):g}" if _is_number(fov) else repr(fov)
+            raise InputError(f"{shown} is out of range; use 'auto' or degrees in ({FOV_MIN:g}, {FOV_MAX:g})", "fov")
     if "normal_bits" in options and (not _is_int(get("normal_bits")) or get("normal_bits") not in NORMAL_BITS):
         raise InputError(f"{get('normal_bits')!r} is not a normal bit depth; use 8 or 16", field="normal_bits")
     if "normal_strength" in options:

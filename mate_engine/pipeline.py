@@ -468,12 +468,7 @@ class ExtractionPipeline:
             "notes": notes,
             "highlights": highlights.record(),
             "reference_mode": self.model.config.reference_mode,
-            "rectify": {
-                "method": rectified.method,
-                "d_shift": rectified.d_shift,
-                "reason": rectified.reason,
-                "plane": rectified.plane,
-            },
+            "rectify": rectified.record(),
             "device": str(self.device),
         }
 

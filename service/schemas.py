@@ -98,6 +98,11 @@ class ExtractionOptions(BaseModel):
         description="Depth shift of the unprojection, or auto.",
         json_schema_extra=_bounds(options.D_SHIFT_MIN, options.D_SHIFT_MAX),
     )
+    fov: float | Literal["auto"] = Field(
+        default=options.DEFAULTS["fov"],
+        description=f"The camera's horizontal field of view in degrees, or {options.FOV_AUTO}.",
+        json_schema_extra={"exclusiveMinimum": options.FOV_MIN, "exclusiveMaximum": options.FOV_MAX},
+    )
     normal_convention: NormalConvention = Field(
         default=options.DEFAULTS["normal_convention"], description="Green channel up or down."
     )
@@ -240,10 +245,13 @@ class OptionRule(BaseModel):
     """One option of the extraction contract: its JSON type, default, and range or choices."""
 
     type: str
+    description: str | None = None  # what a value means where the type does not say (fov's "auto")
     default: Any = None
     minimum: int | float | None = None
     maximum: int | float | None = None
     multiple_of: int | None = None
+    exclusive_minimum: int | float | None = None  # fov: both ends excluded
+    exclusive_maximum: int | float | None = None
     choices: list[str | int] | None = None  # int: normal_bits (8 or 16)
 
 

@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 import click
 
 from mate_engine.errors import InputError
-from mate_engine.options import DEFAULTS, DEPTH_MODES, RECTIFY_AUTO, RECTIFY_MODES, describe
+from mate_engine.options import DEFAULTS, DEPTH_MODES, FOV_AUTO, FOV_MAX, FOV_MIN, RECTIFY_AUTO, RECTIFY_MODES, describe
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -112,6 +112,17 @@ def output_png(path: str) -> str:
     if not path.lower().endswith(".png"):
         raise InputError(f"{path!r} must end in .png (the output is an RGBA PNG)", field="output")
     return path
+
+
+def fov_option(fn: F) -> F:
+    """--fov: the camera's horizontal field of view in degrees, or auto (the contract's `fov`)."""
+    return click.option(
+        "--fov",
+        "fov",
+        default=DEFAULTS["fov"],
+        show_default=True,
+        help=f"The camera's horizontal field of view in degrees, between {FOV_MIN:g} and {FOV_MAX:g}, or {FOV_AUTO}.",
+    )(fn)
 
 
 def depth_model_option(fn: F) -> F:

@@ -9,7 +9,13 @@ from typing import Any
 
 import click
 
-from mate_engine.cli.common import depth_model_option, handles_input_errors, number_option, region_options
+from mate_engine.cli.common import (
+    depth_model_option,
+    fov_option,
+    handles_input_errors,
+    number_option,
+    region_options,
+)
 from mate_engine.errors import InputError
 from mate_engine.options import (
     DEFAULTS,
@@ -104,6 +110,7 @@ def output_zip(path: str) -> str:
 @click.option(
     "--d-shift", default=DEFAULTS["d_shift"], show_default=True, help="Depth shift on [0, 1] depth, or 'auto'."
 )
+@fov_option
 @handles_input_errors
 def extract_command(
     image: str,
@@ -132,6 +139,7 @@ def extract_command(
     codec: str | None,
     depth_model: str | None,
     d_shift: str,
+    fov: str,
 ) -> None:
     """Extract tileable PBR maps (albedo, normal, roughness, height) from IMAGE's region into a zip."""
     from mate_engine.geometry.inputs import load_inputs
@@ -153,6 +161,7 @@ def extract_command(
         depth_mode=depth_mode,  # type: ignore[arg-type]
         mode=rectify_mode,  # type: ignore[arg-type]
         d_shift=d_shift,
+        fov_deg=fov,
     )
     del options["engine"]  # ExtractOptions holds the knobs of one engine, not the choice between them
     if engine == "classical":

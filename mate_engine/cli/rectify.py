@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from mate_engine.cli.common import depth_model_option, handles_input_errors, region_options
+from mate_engine.cli.common import depth_model_option, fov_option, handles_input_errors, region_options
 
 
 @click.command("rectify")
@@ -18,9 +18,7 @@ from mate_engine.cli.common import depth_model_option, handles_input_errors, reg
     help="Depth shift on [0, 1] depth (the paper uses 0.8), or 'auto': the shift that makes the region most planar.",
 )
 @click.option("--sample-scale", type=float, default=1.0, show_default=True, help="Target size over the region's size.")
-@click.option(
-    "--fov", "fov_deg", type=float, default=None, help="Horizontal field of view in degrees [default: EXIF, else 55]."
-)
+@fov_option
 @depth_model_option
 @handles_input_errors
 def rectify_command(
@@ -34,7 +32,7 @@ def rectify_command(
     rectify_mode: str,
     d_shift: str,
     sample_scale: float,
-    fov_deg: float | None,
+    fov: str,
     depth_model: str | None,
 ) -> None:
     """Rectify IMAGE's region (mask, quad, box or the whole image) into a fronto-parallel texture."""
@@ -59,7 +57,7 @@ def rectify_command(
             mode=rectify_mode,  # type: ignore[arg-type]
             d_shift=d_shift,  # type: ignore[arg-type]
             sample_scale=sample_scale,
-            fov_deg=fov_deg,
+            fov_deg=fov,
         )
         bar.update()
         needs_provider = request.depth is None and request.mode in ("auto", "depth") and request.quad is None

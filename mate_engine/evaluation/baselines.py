@@ -186,12 +186,7 @@ def run_classical(
                 "tile_note": tile_note,
                 "notes": notes,
                 "highlights": repaired.record(),
-                "rectify": {
-                    "method": rectified.method,
-                    "d_shift": rectified.d_shift,
-                    "reason": rectified.reason,
-                    "plane": rectified.plane,
-                },
+                "rectify": rectified.record(),
             }
         },
     )

@@ -14,8 +14,9 @@ import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from mate_engine.errors import InputError
+from mate_engine.options import FOV_FALLBACK_DEG
 
-DEFAULT_FOV_DEG = 55.0  # horizontal field of view when neither the user nor EXIF says (a typical phone main camera)
+DEFAULT_FOV_DEG = FOV_FALLBACK_DEG  # horizontal field of view when neither the user nor EXIF says
 FULL_FRAME_DIAGONAL_MM = 43.2666  # 36 x 24 mm; "35 mm equivalent" focal lengths refer to this diagonal
 MAX_PIXELS = 40_000_000  # refuse larger photos before decoding them (decompression bombs)
 
@@ -61,11 +62,18 @@ class Intrinsics:
         cls, width: int, height: int, fov_deg: float | None = None, focal_35mm: float | None = None
     ) -> Intrinsics:
         """The user's field of view if given, else the EXIF focal length if known, else the default field of view."""
+        return cls.resolve_with_source(width, height, fov_deg, focal_35mm)[0]
+
+    @classmethod
+    def resolve_with_source(
+        cls, width: int, height: int, fov_deg: float | None = None, focal_35mm: float | None = None
+    ) -> tuple[Intrinsics, str]:
+        """`resolve`, and where its field of view came from: "given", "exif" or "default" (for material.json)."""
         if fov_deg is not None:
-            return cls.from_fov(width, height, fov_deg)
+            return cls.from_fov(width, height, fov_deg), "given"
         if focal_35mm is not None and focal_35mm > 0:
-            return cls.from_focal_35mm(width, height, focal_35mm)
-        return cls.from_fov(width, height, DEFAULT_FOV_DEG)
+            return cls.from_focal_35mm(width, height, focal_35mm), "exif"
+        return cls.from_fov(width, height, DEFAULT_FOV_DEG), "default"
 
 
 @dataclass

@@ -19,11 +19,10 @@ from mate_engine.geometry.camera import MAX_PIXELS, load_photo
 from mate_engine.geometry.depth import check_depth, read_depth
 from mate_engine.geometry.region import checked_box, checked_quad, mask_from_box, mask_from_file, mask_from_quad
 from mate_engine.options import D_SHIFT_MAX as MAX_D_SHIFT
-from mate_engine.options import DepthMode, RectifyMode
+from mate_engine.options import DepthMode, RectifyMode, check_options
 
 MAX_SAMPLE_SCALE = 4.0
 CUT_OUT_NOTE = "the region is the photo's opaque part (its alpha channel)"
-MIN_FOV_DEG, MAX_FOV_DEG = 5.0, 170.0
 
 
 @dataclass
@@ -53,10 +52,10 @@ def _read_bytes(source: str | os.PathLike[str] | bytes, field_name: str) -> byte
 
 
 def checked_options(
-    depth_mode: str, mode: str, d_shift: float | str, sample_scale: float, fov_deg: float | None
+    depth_mode: str, mode: str, d_shift: float | str, sample_scale: float, fov_deg: float | str | None
 ) -> tuple[DepthMode, RectifyMode, float | Literal["auto"], float, float | None]:
     """Option ranges: depth_mode and mode by name, d_shift 'auto' or in [0, 100], sample_scale in (0, 4],
-    fov_deg in (5, 170)."""
+    fov_deg 'auto' (None) or in (5, 170)."""
     if depth_mode not in ("relative", "metric", "disparity"):
         raise InputError(f"{depth_mode!r} is not one of relative, metric, disparity", field="depth_mode")
     if mode not in ("auto", "depth", "quad", "none"):
@@ -82,13 +81,14 @@ def checked_options(
             f"{sample_scale} is out of range; use a number in (0, {MAX_SAMPLE_SCALE:g}]", field="sample_scale"
         )
     fov: float | None = None
+    if isinstance(fov_deg, str) and fov_deg.strip().lower() == "auto":
+        fov_deg = None  # the contract's "auto": the EXIF focal length, else the default
     if fov_deg is not None:
         try:
             fov = float(fov_deg)
         except (TypeError, ValueError):
-            raise InputError(f"{fov_deg!r} is not a number", field="fov") from None
-        if not (math.isfinite(fov) and MIN_FOV_DEG < fov < MAX_FOV_DEG):
-            raise InputError(f"{fov_deg} degrees is out of range; use ({MIN_FOV_DEG:g}, {MAX_FOV_DEG:g})", field="fov")
+            raise InputError(f"{fov_deg!r} is neither 'auto' nor a number", field="fov") from None
+        check_options({"fov": fov})  # the contract's range, in its words
     return depth_mode, mode, shift, scale, fov  # type: ignore[return-value]
 
 
@@ -104,7 +104,7 @@ def load_inputs(
     mode: RectifyMode = "auto",
     d_shift: float | str = "auto",
     sample_scale: float = 1.0,
-    fov_deg: float | None = None,
+    fov_deg: float | str | None = None,
     max_pixels: int = MAX_PIXELS,
 ) -> RectifyRequest:
     """Read and validate the inputs (files or bytes) into a RectifyRequest; any problem is an InputError with its
@@ -115,7 +115,7 @@ def load_inputs(
     photo whose alpha is not the same everywhere), with a note; a region given is used as given. `depth_filename`
     names the format of depth given as bytes. A box is refined into a mask by GrabCut (its notes say when the
     rectangle was kept)."""
-    depth_mode, mode, d_shift, sample_scale, fov_deg = checked_options(depth_mode, mode, d_shift, sample_scale, fov_deg)
+    depth_mode, mode, d_shift, sample_scale, fov = checked_options(depth_mode, mode, d_shift, sample_scale, fov_deg)
     given = [name for name, v in (("mask", mask), ("quad", quad), ("box", box)) if v is not None and v != ""]
     if len(given) > 1:
         raise InputError(f"give one region, not {' and '.join(given)}", field="region")
@@ -153,7 +153,7 @@ def load_inputs(
         mode=mode,
         d_shift=d_shift,
         sample_scale=sample_scale,
-        fov_deg=fov_deg,
+        fov_deg=fov,
         focal_35mm=photo.focal_35mm,
         notes=notes,
     )

@@ -47,6 +47,19 @@ class Rectified:
     reason: str | None = None  # why this method (the default path's decision, for material.json and the page)
     plane: dict[str, object] | None = None  # the photo-plane estimate's evidence, when one was made
     orientation: str | None = None  # "lines" or "camera": what the output's x follows ("plane" only)
+    # the camera the region was read through: {"fov_deg": horizontal field of view, "source": "given", "exif" or
+    # "default"} (`rectify_request`; None when rectified without a request)
+    camera: dict[str, object] | None = None
+
+    def record(self) -> dict[str, object]:
+        """material.json's `engine.rectify` (both engines): the method and why, and what it was read with."""
+        return {
+            "method": self.method,
+            "d_shift": self.d_shift,
+            "reason": self.reason,
+            "plane": self.plane,
+            "camera": self.camera,
+        }
 
     def rgba(self) -> np.ndarray:
         """hxwx4 uint8: the texture with alpha = mask (what rectified.png holds)."""
@@ -488,9 +501,19 @@ def rectify_request(request: RectifyRequest, depth_provider: DepthProvider | Non
     Depth comes from the request (an uploaded map) or else from `depth_provider`; the request's notes and any new
     ones (fallbacks) are carried in the result's notes. `auto` with no depth file and a provider in
     PHOTO_PLANE_PROVIDERS (the built-in network, the default) takes the default path: `rectify_default`."""
+    h, w = request.mask.shape
+    intrinsics, source = Intrinsics.resolve_with_source(w, h, request.fov_deg, request.focal_35mm)
+    result = _rectified_request(request, intrinsics, depth_provider)
+    result.camera = {"fov_deg": round(intrinsics.fov_deg, 2), "source": source}
+    return result
+
+
+def _rectified_request(
+    request: RectifyRequest, intrinsics: Intrinsics, depth_provider: DepthProvider | None
+) -> Rectified:
+    """`rectify_request`'s work, through the camera `intrinsics`."""
     notes = list(request.notes)
     h, w = request.mask.shape
-    intrinsics = Intrinsics.resolve(w, h, request.fov_deg, request.focal_35mm)
     mode = request.mode
     if mode == "auto":
         if request.quad is not None:

@@ -31,6 +31,7 @@ const FIELD_SLOTS = {
   fill_highlights: ["opt-highlights", "opt-highlights-error"],
   normal_convention: ["opt-normal", "opt-normal-error"],
   rectify: ["opt-rectify", "opt-rectify-error"],
+  fov: ["opt-fov", "opt-fov-error"],
   authorization: ["api-key", "api-key-error"],
   api_key: ["api-key", "api-key-error"],
 };
@@ -139,6 +140,12 @@ async function loadContract() {
   number("opt-size", contract.size);
   number("opt-steps", contract.steps);
   number("opt-seed", contract.seed);
+  const fov = contract.fov;
+  if (fov) {
+    $("opt-fov-help").textContent =
+      `The lens's horizontal angle in degrees, between ${fov.exclusive_minimum} and ${fov.exclusive_maximum}. ` +
+      `Empty: ${fov.description}.`;
+  }
   const size = contract.size;
   $("opt-size-help").textContent =
     `Edge of the square maps, a multiple of ${size.multiple_of} from ${size.minimum} to ${size.maximum}.`;
@@ -266,6 +273,8 @@ function readOptions() {
   };
   if ($("opt-engine").value !== "diffusion") options.engine = $("opt-engine").value;
   if ($("opt-rectify").value !== "auto") options.rectify = $("opt-rectify").value;
+  const fov = numberOrRaw($("opt-fov").value); // empty: "auto", the service's default
+  if (fov !== undefined) options.fov = fov;
   return options;
 }
 

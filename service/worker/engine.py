@@ -130,6 +130,7 @@ def _extract(
         depth_mode=spec.options.depth_mode,
         mode=spec.options.rectify,
         d_shift=spec.options.d_shift,
+        fov_deg=spec.options.fov,
     )
     options = spec.options
     extract_options = ExtractOptions(

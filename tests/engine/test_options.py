@@ -30,6 +30,9 @@ ROOT = Path(__file__).resolve().parents[2]
         ({"tileable": 1}, "tileable"),
         ({"fill_highlights": "yes"}, "fill_highlights"),
         ({"d_shift": 101}, "d_shift"),
+        ({"fov": 5}, "fov"),  # both ends of the field of view are excluded
+        ({"fov": 170.0}, "fov"),
+        ({"fov": "wide"}, "fov"),
         ({"reference_size": 8}, "reference_size"),
         ({"stepz": 3}, "stepz"),
     ],

@@ -40,6 +40,8 @@ TABLE: list[tuple[dict[str, Any], bool, str | None]] = [
     ({**CLASSICAL, "size": 32, "scheduler": "pndm"}, True, None),  # the eighth scheduler the CLI help left out
     ({**CLASSICAL, "size": 32, "normal_convention": "directx"}, True, None),
     ({**DIFFUSION, "scheduler": "euler_a", "guidance": 1.5}, True, None),
+    ({**CLASSICAL, "size": 32, "fov": 70}, True, None),  # the camera's field of view, as `mate rectify --fov`
+    ({**CLASSICAL, "size": 32, "fov": "auto"}, True, None),
     ({"size": 0}, False, "size"),
     ({"size": 8}, False, "size"),
     ({"size": 24}, False, "size"),
@@ -55,6 +57,8 @@ TABLE: list[tuple[dict[str, Any], bool, str | None]] = [
     ({"scheduler": "magic"}, False, "scheduler"),
     ({"engine": "magic"}, False, "engine"),
     ({"normal_convention": "vulkan"}, False, "normal_convention"),
+    ({"fov": 170}, False, "fov"),
+    ({"fov": 4.5}, False, "fov"),
 ]
 
 
@@ -112,6 +116,11 @@ def test_cli_and_api_accept_and_refuse_alike(
             assert material["engine"]["highlights"]["fill"] is options.get("fill_highlights", True)
             assert material["model"]["name"] == ("classical" if options["engine"] == "classical" else "random-tiny")
             assert material["source"]["image_sha256"] == hashlib.sha256(PHOTO).hexdigest()  # the file's bytes
+            # the camera the region was read through: the field of view given, else (a PNG has no EXIF) the default
+            given = options.get("fov", "auto") != "auto"
+            camera = {"fov_deg": float(options["fov"]) if given else contract.FOV_FALLBACK_DEG,
+                      "source": "given" if given else "default"}  # fmt: skip
+            assert material["engine"]["rectify"]["camera"] == camera
         return
     assert field is not None
     assert code == 2, err
@@ -140,6 +149,8 @@ def test_options_endpoint_serves_the_contract(client: httpx.Client) -> None:
     assert served["size"]["maximum"] == 2048  # MATE_MAX_SIZE's default caps the contract's 4096
     assert served["steps"]["maximum"] == 1000  # the deployment sets MATE_MAX_STEPS=1000
     assert (served["guidance"]["minimum"], served["guidance"]["maximum"]) == (0.0, 30.0)
+    fov = served["fov"]
+    assert (fov["default"], fov["exclusive_minimum"], fov["exclusive_maximum"]) == ("auto", 5.0, 170.0)
     assert served["size"]["default"] == 512 and served["steps"]["default"] == 20
     assert client.get("/v1/options").status_code == 401  # a /v1 route like the others
 

@@ -188,6 +188,29 @@ def test_an_option_out_of_range_is_shown_next_to_its_field(
     expect(page.locator("#photo-error")).to_be_hidden()
 
 
+def test_a_field_of_view_reaches_the_service_and_one_out_of_range_is_shown_at_its_field(
+    web: BrowserPage, mate_server: Server, photo_png: Path
+) -> None:
+    """The lens's field of view (the contract's `fov`; empty is auto): its help comes from GET /v1/options, a value
+    out of range is refused next to it, and a good one is the job's."""
+    page = web.page
+    open_page(page, mate_server)
+    choose_photo(page, photo_png)
+    expect(page.locator("#opt-fov-help")).to_contain_text("between 5 and 170")
+    expect(page.locator("#opt-fov-help")).to_contain_text("EXIF focal length")
+    set_options(page, **LONG_JOB)
+    page.get_by_label("Field of view (°)").fill("200")
+    page.get_by_role("button", name="Extract").click()
+    error = page.locator("#opt-fov-error")
+    expect(error).to_be_visible()
+    expect(error).to_contain_text("out of range")
+    expect(page.get_by_label("Field of view (°)")).to_have_attribute("aria-invalid", "true")
+    page.get_by_label("Field of view (°)").fill("70")
+    page.get_by_role("button", name="Extract").click()
+    assert submitted_job(page, mate_server)["options"]["fov"] == 70
+    cancel_and_wait(page)
+
+
 def test_cancel_ends_a_running_job_as_canceled(web: BrowserPage, mate_server: Server, photo_png: Path) -> None:
     page = web.page
     open_page(page, mate_server)

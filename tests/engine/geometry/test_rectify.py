@@ -264,3 +264,17 @@ def test_intrinsics_matter_for_quad_aspect(tilted_scene: PlaneScene) -> None:
     quad = tilted_scene.quad(1.0, 0.75)
     wrong = Intrinsics.from_fov(256, 192, 100.0)
     assert abs(quad_aspect(quad, wrong) - 4 / 3) > 0.05
+
+
+def test_the_camera_read_through_is_recorded_with_its_source(tilted_scene: PlaneScene) -> None:
+    """material.json's engine.rectify.camera: the field of view given, else the EXIF focal length's, else the
+    default; and a different lens reads a quad as a different rectangle."""
+    quad = np.array(WALL_QUAD, float)
+    given = rectify_request(request_for(tilted_scene, quad=quad, mode="quad", fov_deg=30.0))
+    exif = rectify_request(request_for(tilted_scene, quad=quad, mode="quad", fov_deg=None, focal_35mm=24.0))
+    default = rectify_request(request_for(tilted_scene, quad=quad, mode="quad", fov_deg=None))
+    assert given.camera == {"fov_deg": 30.0, "source": "given"}
+    h, w = tilted_scene.hit.shape
+    assert exif.camera == {"fov_deg": round(Intrinsics.from_focal_35mm(w, h, 24.0).fov_deg, 2), "source": "exif"}
+    assert default.camera == {"fov_deg": 55.0, "source": "default"} and default.record()["camera"] == default.camera
+    assert given.image.shape != default.image.shape  # the quad's aspect follows the lens
