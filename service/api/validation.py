@@ -360,7 +360,7 @@ def validate_submission(
     elif box:
         spec["box"] = list(check_box(parse_numbers(box, 4, "box"), width, height))
         region = "box"
-    else:
+    elif depth is not None:  # the depth is judged over what the engine will read: a cut-out's opaque part
         region_pixels = cut_out_pixels(upright)  # None: the whole image
     if depth is not None:
         # GrabCut decides a box's mask in the worker: only the box's checks that hold for any part of it apply here.
