@@ -280,10 +280,12 @@ def parse_options(text: str | None, settings: Settings) -> ResolvedOptions:
         # Strict: JSON types as the schema gives them (true is not 1 step, "yes" is not tileable).
         options = ExtractionOptions.model_validate(raw, strict=True)
     except ValidationError as e:
-        errors = [
-            FieldProblem(field=".".join(["options", *(str(p) for p in err["loc"])]), message=err["msg"])
-            for err in e.errors()
-        ]
+        # One problem per option, named as the contract names it: a union (fov: a number or "auto") is reported by
+        # pydantic once per member, under the member's tag (options.fov.float), which names no field of ours.
+        messages: dict[str, list[str]] = {}
+        for err in e.errors():
+            messages.setdefault(f"options.{err['loc'][0]}" if err["loc"] else "options", []).append(err["msg"])
+        errors = [FieldProblem(field=field, message="; ".join(msgs)) for field, msgs in messages.items()]
         raise ApiProblem("invalid-input", "; ".join(f"{p.field}: {p.message}" for p in errors), errors) from None
     try:  # the ranges: the extraction contract's own check, the one `mate extract` runs
         contract.check_options(options.model_dump(exclude_none=True))

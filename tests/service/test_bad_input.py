@@ -60,6 +60,9 @@ CASES: list[tuple[str, dict[str, Any], int, str]] = [
     ("bad normal convention", {"options": {"normal_convention": "vulkan"}}, 422, "options.normal_convention"),
     ("rectify quad without quad", {"options": {"rectify": "quad"}}, 422, "options.rectify"),
     ("d_shift out of range", {"options": {"d_shift": 1000}}, 422, "options.d_shift"),
+    ("d_shift neither a number nor auto", {"options": {"d_shift": "far"}}, 422, "options.d_shift"),
+    ("fov out of range", {"options": {"fov": 170}}, 422, "options.fov"),
+    ("fov neither a number nor auto", {"options": {"fov": "wide"}}, 422, "options.fov"),
 ]
 
 

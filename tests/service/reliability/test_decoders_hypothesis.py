@@ -122,6 +122,7 @@ option_values = {
     "rectify": st.one_of(st.sampled_from(["auto", "depth", "quad", "none", "AUTO"]), json_values),
     "depth_mode": st.one_of(st.sampled_from(["relative", "metric", "disparity"]), json_values),
     "d_shift": st.one_of(st.floats(-10, 200), st.just("auto"), json_values),
+    "fov": st.one_of(st.floats(0, 200), st.just("auto"), json_values),
     "normal_convention": st.one_of(st.sampled_from(["opengl", "directx"]), json_values),
     "guidance": st.one_of(st.floats(0, 30), json_values),
 }
@@ -141,6 +142,9 @@ def test_options_are_in_range_or_a_400_or_422(text: str) -> None:
         options = parse_options(text, SETTINGS)
     except ApiProblem as e:
         assert e.status in (400, 422) and e.errors, (e.status, e.detail)
+        # each problem names the options or one option, as sent (no union member's tag: options.fov.float)
+        assert all(p.field == "options" or p.field.count(".") == 1 for p in e.errors), [p.field for p in e.errors]
+        assert len({p.field for p in e.errors}) == len(e.errors)
         return
     raw = json.loads(text) if text else {}
     assert isinstance(raw, dict) and set(raw) <= set(option_values)
@@ -150,13 +154,14 @@ def test_options_are_in_range_or_a_400_or_422(text: str) -> None:
     assert contract.SEED_MIN <= options.seed <= contract.SEED_MAX
     assert contract.GUIDANCE_MIN <= options.guidance <= contract.GUIDANCE_MAX
     assert options.d_shift == "auto" or contract.D_SHIFT_MIN <= float(options.d_shift) <= contract.D_SHIFT_MAX
+    assert options.fov == "auto" or contract.FOV_MIN < float(options.fov) < contract.FOV_MAX
     # The JSON types the schema gives: no bool taken for a number, no string for a number or a bool.
     for name in ("size", "steps"):  # null: the deployment's default
         assert raw.get(name) is None or type(raw[name]) is int
     assert "seed" not in raw or type(raw["seed"]) is int
     assert "tileable" not in raw or type(raw["tileable"]) is bool
     # And the engine takes the same geometry options.
-    checked_options(options.depth_mode, options.rectify, options.d_shift, 1.0, None)
+    checked_options(options.depth_mode, options.rectify, options.d_shift, 1.0, options.fov)
 
 
 # ---------------------------------------------------------------------------------------------------------------
