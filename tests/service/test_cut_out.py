@@ -51,3 +51,31 @@ def test_the_depth_is_judged_over_the_cut_outs_opaque_part() -> None:
     with pytest.raises(ApiProblem) as refused:  # opaque everywhere: the whole image, where the depth is 0
         submit(photo_bytes(np.full((H, W), 255, np.uint8)), depth)
     assert refused.value.errors[0].field == "depth"
+
+
+def test_the_gateways_cut_out_is_the_engines_on_every_image_mode() -> None:
+    """The gateway may not import the engine's geometry, so it mirrors `camera.cut_out`; the two must agree on what
+    carries an alpha and what a cut-out is (varying alpha), for every mode PIL reads a photo in."""
+    from mate_engine.geometry.camera import cut_out
+    from service.api.validation import cut_out_pixels
+
+    alpha = np.zeros((H, W), np.uint8)
+    alpha[:, W // 2 :] = 255
+    rgb = np.random.default_rng(1).integers(0, 255, (H, W, 3), dtype=np.uint8)
+    rgba = Image.fromarray(np.dstack([rgb, alpha]), "RGBA")
+    palette = Image.fromarray(rgb).convert("P")
+    palette.info["transparency"] = 0
+    images = {
+        "RGBA cut-out": rgba,
+        "RGBA opaque": Image.fromarray(np.dstack([rgb, np.full((H, W), 255, np.uint8)]), "RGBA"),
+        "LA cut-out": rgba.convert("LA"),
+        "P with a transparent entry": palette,
+        "RGB": Image.fromarray(rgb),
+        "L": Image.fromarray(rgb[..., 0]),
+    }
+    for name, img in images.items():
+        engine, gateway = cut_out(img), cut_out_pixels(img)
+        assert (engine is None) == (gateway is None), name
+        if engine is not None and gateway is not None:
+            assert np.array_equal(engine, gateway), name
+    assert cut_out(rgba) is not None and cut_out(images["RGB"]) is None  # the check can tell the cases apart
