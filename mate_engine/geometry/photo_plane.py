@@ -795,22 +795,13 @@ ThirdCues = tuple[tuple[str, Callable[[], PlaneEstimate]], ...]
 
 
 def third_cues(
-    image: np.ndarray,
-    mask: np.ndarray,
-    pix: np.ndarray,
-    intrinsics: Intrinsics,
-    edges: EdgeFamilies,
-    read: Reader | None = None,
+    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies, read: Reader
 ) -> ThirdCues:
-    """The cues asked to arbitrate or sharpen, in order, as (name, estimate on demand): the rhythm, then the
-    courses (from the shared edge search); each measured through `read` when given (`estimate_plane`)."""
-
-    def on_demand(name: str, measure: Callable[[], PlaneEstimate]) -> Callable[[], PlaneEstimate]:
-        return measure if read is None else partial(read, name, measure)
-
+    """The cues asked to arbitrate or sharpen, in order, as (name, estimate on demand, measured through `read`):
+    the rhythm, then the courses (from the shared edge search)."""
     return (
-        ("rhythm", on_demand("frequency", partial(frequency_estimate, image, mask, pix, intrinsics))),
-        ("courses", on_demand("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))),
+        ("rhythm", partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics))),
+        ("courses", partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges))),
     )
 
 
