@@ -106,7 +106,8 @@ def request() -> Any:
 def run_case(case: dict[str, Any]) -> dict[str, Any]:
     import torch
 
-    from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+    from mate_engine.extraction import ExtractOptions
+    from mate_engine.pipeline import ExtractionPipeline
 
     torch.set_num_threads(case["threads"])
     pipeline = ExtractionPipeline.load(case["checkpoint"])

@@ -12,7 +12,7 @@ import dataclasses
 import hashlib
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
@@ -24,6 +24,7 @@ import torch
 
 from mate_engine.checkpoint import CheckpointInfo, load_codec, load_diffusion_model, resolve_checkpoint
 from mate_engine.errors import Canceled, InputError
+from mate_engine.extraction import CancelCheck, ExtractionResult, ExtractOptions, ProgressCallback, extraction_notes
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified, rectify_request
@@ -51,7 +52,6 @@ from mate_engine.models.codec import (
 )
 from mate_engine.models.depth_net import load_depth_provider
 from mate_engine.models.dual_unet import DualUNet
-from mate_engine.options import DEFAULTS, NormalConvention, Scheduler
 from mate_engine.options import check_options as check_contract
 from mate_engine.relief import PhotoRelief, read_relief
 from mate_engine.runtime import flush_denormals
@@ -67,38 +67,7 @@ from mate_engine.shading import (
     typical_moments,
 )
 
-# progress(stage, step, total): stage is one of rectifying, encoding, sampling, decoding, packaging.
-ProgressCallback = Callable[[str, int, int], None]
-# should_cancel() is polled between diffusion steps; True raises mate_engine.errors.Canceled.
-CancelCheck = Callable[[], bool]
-
 DECODE_MARGIN_PX = 64  # context decoded around each tile of a windowed decode (16 latent cells at 4x, 8 at 8x)
-
-
-@dataclass
-class ExtractOptions:
-    """The user-facing knobs of one extraction (the CLI flags and the HTTP `options` JSON); their ranges and defaults
-    are the contract's, in mate_engine.options."""
-
-    size: int = DEFAULTS["size"]  # output edge in pixels
-    steps: int = DEFAULTS["steps"]
-    seed: int = DEFAULTS["seed"]
-    tileable: bool = DEFAULTS["tileable"]
-    fill_highlights: bool = DEFAULTS["fill_highlights"]  # mate_engine/highlights.py; False keeps the photo as it is
-    normal_convention: NormalConvention = DEFAULTS["normal_convention"]
-    guidance: float = DEFAULTS["guidance"]  # classifier-free guidance scale; 1 = no unconditional pass
-    strength: float = DEFAULTS["strength"]  # share of the schedule that refines the prediction (options.py)
-    scheduler: Scheduler = DEFAULTS["scheduler"]  # each implemented by mate_engine.sampling.sampler.SCHEDULERS
-    reference_size: int | None = None  # condition image's longest edge in pixels; None: the checkpoint's
-    window: int | None = 512  # outputs larger than this (pixels) are denoised and decoded in overlapping windows
-
-
-@dataclass
-class ExtractionResult:
-    maps: MaterialMaps
-    rectified: Rectified
-    info: MaterialInfo  # ready for maps.write_material_zip(path, maps, rectified.rgba(), info)
-    notes: list[str] = dataclasses.field(default_factory=list)  # for the user: the rectification's, then the maps'
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -535,12 +504,6 @@ class ExtractionPipeline:
             )
         info.timings_ms = dict(clock.timings_ms)
         return ExtractionResult(maps=maps, rectified=rectified, info=info, notes=notes)
-
-
-def extraction_notes(rectified: Rectified, highlight_note: str | None, tile_note: str | None) -> list[str]:
-    """What an extraction tells its user, in order: the inputs' and the rectification's notes, the highlights', the
-    tile's. The CLI prints them; material.json keeps them as `engine.notes` (both engines)."""
-    return [*rectified.notes, *([highlight_note] if highlight_note else []), *([tile_note] if tile_note else [])]
 
 
 def whole_frame_maps(names: list[str]) -> tuple[str, ...]:

@@ -29,11 +29,12 @@ import numpy as np
 
 from mate_engine.evaluation.baselines import classical_maps, identity_maps
 from mate_engine.evaluation.report import Engine, EvalSample, baseline_engine, evaluate, load_eval_samples
+from mate_engine.extraction import ExtractOptions
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import Rectified
 from mate_engine.maps import MaterialMaps, region_mean_fill
 from mate_engine.models.depth_net import load_depth_provider
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame, finished_albedo
+from mate_engine.pipeline import ExtractionPipeline, OutputFrame, finished_albedo
 
 CachedRun = Callable[[EvalSample, RectifyRequest], tuple[MaterialMaps, OutputFrame]]
 

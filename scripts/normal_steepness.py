@@ -26,8 +26,9 @@ import numpy as np
 
 from mate_engine.evaluation.metrics import normal_angular_error
 from mate_engine.evaluation.report import load_eval_samples
+from mate_engine.extraction import ExtractOptions
 from mate_engine.maps import MaterialMaps, normal_from_height, normalize_normals
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, OutputFrame
+from mate_engine.pipeline import ExtractionPipeline, OutputFrame
 from mate_engine.runtime import flush_denormals
 
 

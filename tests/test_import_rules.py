@@ -29,3 +29,22 @@ def test_engine_never_imports_service_stack() -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
+
+
+def test_the_classical_engine_does_not_load_the_model_stack(tmp_path: Path) -> None:
+    # `mate extract --engine classical` needs no model: diffusers alone is seconds of its start-up
+    code = (
+        "import sys\n"
+        "from click.testing import CliRunner\n"
+        "from service.cli import main\n"
+        "args = ['extract', 'mate_engine/examples/tilted_tiles.png', '-o', sys.argv[1], '--engine', 'classical',\n"
+        "        '--size', '64']\n"
+        "result = CliRunner().invoke(main, args)\n"
+        "assert result.exit_code == 0, result.output\n"
+        "bad = [n for n in ('diffusers', 'transformers', 'mate_engine.pipeline') if n in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    out = tmp_path / "classical.zip"
+    result = subprocess.run([sys.executable, "-c", code, str(out)], cwd=ROOT, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert out.is_file()

@@ -199,7 +199,8 @@ def _diffusion(
     """Load the pipeline and run it with a progress bar over the stages and the steps (stderr)."""
     from tqdm import tqdm
 
-    from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+    from mate_engine.extraction import ExtractOptions
+    from mate_engine.pipeline import ExtractionPipeline
 
     extract_options = ExtractOptions(**options)
     needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
@@ -222,8 +223,8 @@ def _diffusion(
 def _classical(request: Any, depth_model: str | None, options: dict[str, Any], image_sha256: str) -> Any:
     """The classical engine (no model) at the asked size, seamless when tileable; its zip has the same contract."""
     from mate_engine.evaluation.baselines import run_classical
+    from mate_engine.extraction import ExtractOptions
     from mate_engine.models.depth_net import load_depth_provider
-    from mate_engine.pipeline import ExtractOptions
 
     needs_depth = request.depth is None and request.quad is None and request.mode in ("auto", "depth")
     provider = load_depth_provider(depth_model) if needs_depth else None

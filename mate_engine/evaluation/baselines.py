@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
+from mate_engine.extraction import ExtractionResult, ExtractOptions, ProgressCallback, extraction_notes
 from mate_engine.geometry.depth import DepthProvider
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.rectify import rectify_request
@@ -42,9 +42,6 @@ from mate_engine.maps import (
 from mate_engine.options import check_options
 from mate_engine.relief import read_relief
 from mate_engine.shading import blur, restandardised
-
-if TYPE_CHECKING:  # the pipeline imports torch; the classical engine needs only its two dataclasses, at run time
-    from mate_engine.pipeline import ExtractionResult, ExtractOptions, ProgressCallback
 
 IDENTITY_ROUGHNESS = 0.5
 NORMAL_STRENGTH = 2.0  # height range in width/100 pixels units (maps.normal_from_height)
@@ -152,8 +149,6 @@ def run_classical(
     """The classical engine, with the pipeline's interface: rectify the request, make size x size maps (seamless when
     tileable) and record them as the diffusion engine does. The options are judged by the contract (no model, so
     its own granularity); seed, steps, guidance and scheduler do not apply. `image_sha256`: the uploaded file's."""
-    from mate_engine.pipeline import ExtractionResult, extraction_notes
-
     check_options(dataclasses.asdict(options))
     report = progress or (lambda stage, step, total: None)
     report("rectifying", 0, 1)

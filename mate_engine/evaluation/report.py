@@ -202,7 +202,8 @@ def diffusion_engine(
     """The full pipeline on the request a user would give (the default geometry path uses `depth_provider`).
     `albedo_settings`: (de-lighting sigma, photo detail sigma in px) instead of the checkpoint's own (a training
     run's checkpoint carries none)."""
-    from mate_engine.pipeline import ExtractionPipeline, ExtractOptions
+    from mate_engine.extraction import ExtractOptions
+    from mate_engine.pipeline import ExtractionPipeline
 
     pipeline = ExtractionPipeline.load(checkpoint, device=device, depth_provider=depth_provider)
     if albedo_settings is not None:

@@ -116,9 +116,9 @@ def _extract(
     should_cancel: Callable[[], bool],
 ) -> dict[str, Any]:
     from mate_engine.evaluation.baselines import run_classical
+    from mate_engine.extraction import ExtractOptions
     from mate_engine.geometry.inputs import load_inputs
     from mate_engine.maps import write_material_zip
-    from mate_engine.pipeline import ExtractOptions
 
     request = load_inputs(
         inputs / spec.image,

@@ -13,10 +13,11 @@ import torch
 
 from mate_engine import checkpoint as C
 from mate_engine.errors import Canceled, InputError
+from mate_engine.extraction import ExtractOptions
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.maps import MaterialMaps, read_material_zip, region_mean_fill, write_material_zip
 from mate_engine.models.codec import encode_condition, output_square
-from mate_engine.pipeline import ExtractionPipeline, ExtractOptions, resolve_device
+from mate_engine.pipeline import ExtractionPipeline, resolve_device
 from tests.engine.models.test_codec import tiny_vae_folder
 
 STAGES = ["rectifying", "encoding", "sampling", "decoding", "packaging"]

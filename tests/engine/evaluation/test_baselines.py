@@ -143,8 +143,8 @@ def test_the_classical_engine_notes_a_tile_its_region_does_not_fill() -> None:
     """The classical engine works on the centred square of the region's bounding box: an irregular region leaves
     flat fill in a tileable tile, and the result says so as the diffusion engine's does; a full region does not."""
     from mate_engine.evaluation.baselines import run_classical
+    from mate_engine.extraction import ExtractOptions
     from mate_engine.geometry.inputs import RectifyRequest
-    from mate_engine.pipeline import ExtractOptions
 
     rng = np.random.default_rng(5)
     photo = (rng.random((40, 40, 3)) * 255).astype(np.uint8)
