@@ -767,21 +767,54 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
     for cue in (lines, blobs):
         if cue.trusted:
             return sharpened(cue, thirds)
+    bounds = [lines, blobs]
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
-    courses = read("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
+    courses = read("courses", lambda: bounded(course_estimate(image, mask, pix, intrinsics, edges), bounds))
     if courses.trusted:
         return courses
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
-    frequency = read("frequency", partial(frequency_estimate, image, mask, pix, intrinsics))
+    frequency = read("frequency", lambda: bounded(frequency_estimate(image, mask, pix, intrinsics), bounds))
     if frequency.trusted:
         return frequency
     # the texture gradient only as the last resort: it is the least precise cue, so it must not overrule (or be
     # asked to confirm) the others; it is what is left for chips, fibres and stone
-    texture = read("texture", partial(texture_estimate, image, mask, pix, intrinsics))
+    texture = read("texture", lambda: bounded(texture_estimate(image, mask, pix, intrinsics), bounds))
     if texture.trusted:
         return texture
     # none: the one that got further tells the user more
     return lines if lines.normal is not None or blobs.normal is None else blobs
+
+
+def _measured(estimate: PlaneEstimate) -> bool:
+    """Whether a cue passed its own checks and measured a plane with a bootstrap spread, whether or not that plane
+    was precise enough to rectify by (a head-on region, or one the estimate is too uncertain to help)."""
+    return (
+        estimate.normal is not None and estimate.uncertainty_deg is not None and math.isfinite(estimate.uncertainty_deg)
+    )
+
+
+CUE_WORDS = {"lines": "straight edges", "blobs": "texture elements"}
+
+
+def bounded(estimate: PlaneEstimate, bounds: list[PlaneEstimate]) -> PlaneEstimate:
+    """A later cue's trusted `estimate`, kept only where it agrees with every earlier cue (`bounds`: the edges' and
+    the elements') that measured a plane but did not rectify by it (`_measured`): such a plane is not precise enough
+    to rectify by, but it still says where the plane is not. A photo's tone curve alone moved head-on planks from
+    the edges' 0.1 degrees (head-on) to 1.4 +- 1.0 (too uncertain), and the courses then read 57 degrees
+    (docs/RECTIFY.md, "Through a camera")."""
+    if not estimate.trusted or estimate.normal is None:
+        return estimate
+    for earlier in bounds:
+        if _measured(earlier) and not _agree(estimate, earlier):
+            assert earlier.normal is not None and earlier.cue is not None
+            return replace(
+                estimate,
+                trusted=False,
+                reason=f"{estimate.reason}, but the {CUE_WORDS.get(earlier.cue, earlier.cue)} measured tilt "
+                f"{earlier.tilt_deg:.1f} +- {earlier.uncertainty_deg:.1f} degrees, "
+                f"{_angle_deg(estimate.normal, earlier.normal):.1f} degrees apart",
+            )
+    return estimate
 
 
 def _agree(a: PlaneEstimate, b: PlaneEstimate) -> bool:

@@ -108,6 +108,14 @@ def _gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
     return out[0]
 
 
+def _centre_distance2(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    """HxW squared distance from the image centre, each axis in half its own length (1 at the edges' middles, 2 in
+    the corners), so the vignette reaches the corners of any aspect alike."""
+    ys = (torch.arange(height, device=like.device, dtype=like.dtype) - (height - 1) / 2) / (height / 2)
+    xs = (torch.arange(width, device=like.device, dtype=like.dtype) - (width - 1) / 2) / (width / 2)
+    return ys.view(-1, 1) ** 2 + xs.view(1, -1) ** 2
+
+
 def develop(
     radiance: torch.Tensor,
     mask: torch.Tensor,
@@ -122,11 +130,9 @@ def develop(
     gains = (awb * torch.tensor(film.white_balance)).to(radiance.device).view(3, 1, 1)
     exposure = auto_exposure(radiance * gains, mask, film.key, film.ev_offset)
     x = radiance * gains * exposure
-    size = x.shape[-1]
     if film.vignette > 0:
-        c = (torch.arange(size, device=x.device, dtype=x.dtype) - (size - 1) / 2) / (size / 2)
-        r2 = c.view(-1, 1) ** 2 + c.view(1, -1) ** 2
-        x = x * (1 - film.vignette * (r2 / 2).clamp(0, 1))
+        height, width = x.shape[-2:]
+        x = x * (1 - film.vignette * (_centre_distance2(height, width, x) / 2).clamp(0, 1))
     if film.blur_sigma > 0.05:
         x = _gaussian_blur(x, film.blur_sigma)
     std = torch.sqrt(film.read_noise**2 + film.shot_noise * x.clamp_min(0))

@@ -7,6 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
+import torch
 from scipy.ndimage import gaussian_filter
 
 from mate_engine.geometry.camera import Intrinsics
@@ -19,11 +20,13 @@ from mate_engine.geometry.photo_plane import (
     TEXTURE_ISOTROPIC,
     CourseProfile,
     EdgeFamilies,
+    PlaneEstimate,
     Segments,
     TextureFits,
     _in_box,
     blobs_estimate,
     block_roundness,
+    bounded,
     dominant_frequency,
     edge_families,
     estimate_plane,
@@ -68,6 +71,7 @@ from mate_engine.geometry.rectify import (
 )
 from mate_engine.models.codec import letterbox_square
 from mate_engine.models.depth_net import BuiltinDepthProvider
+from mate_engine.synth.film import FilmSettings, develop, srgb_to_linear
 from mate_engine.synth.materials import procedural_material
 from mate_engine.synth.random import SampleRng
 
@@ -227,6 +231,37 @@ def test_a_head_on_plane_is_left_as_it_is() -> None:
     assert "head-on" in est.reason
     assert result.notes == [f"left the region as it is (no rectification): {est.reason}"]  # nothing to advise
     assert result.plane is not None and "advice" not in result.plane
+
+
+def _tilted_normal(tilt_deg: float) -> np.ndarray:
+    t = np.radians(tilt_deg)
+    return np.array([0.0, np.sin(t), np.cos(t)])
+
+
+def test_a_later_cue_must_agree_with_a_plane_an_earlier_cue_measured_but_did_not_use() -> None:
+    edges = PlaneEstimate(False, "too uncertain", normal=_tilted_normal(1.4), tilt_deg=1.4, uncertainty_deg=1.0,
+                          cue="lines")  # fmt: skip
+    loose = PlaneEstimate(False, "not square", normal=_tilted_normal(30.0), tilt_deg=30.0, cue="blobs")  # no spread
+    courses = PlaneEstimate(True, "plane from 138 parallel lines", normal=_tilted_normal(56.8), tilt_deg=56.8,
+                            uncertainty_deg=4.3, cue="courses")  # fmt: skip
+    refused = bounded(courses, [edges])
+    assert not refused.trusted and refused.normal is not None
+    assert "the straight edges measured tilt 1.4 +- 1.0 degrees, 55.4 degrees apart" in refused.reason
+    assert bounded(courses, [loose]).trusted  # an estimate that failed its own checks bounds nothing
+    near = PlaneEstimate(True, "plane", normal=_tilted_normal(3.5), tilt_deg=3.5, uncertainty_deg=0.5, cue="courses")
+    assert bounded(near, [edges]).trusted  # 2.1 degrees apart: within 1 + 1.0 + 0.5
+
+
+def test_head_on_planks_through_a_tone_curve_are_left_as_they_are() -> None:
+    # the camera's tone curve (ACES, auto-exposure) turned the edges' head-on reading into a loose 1.4 +- 1.0
+    # degrees, and the courses then read 57 degrees: bench/rectify_camera.py's `tone` planks at 0 degrees
+    scene, mask = bench_photo("planks", 0.0, 0.0, 55.0)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    photo, _ = develop(radiance, torch.from_numpy(mask), FilmSettings(tone_curve="aces"), torch.Generator())
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert not est.trusted, est.reason
+    courses = [reading for reading in est.readings if reading.cue == "courses"]
+    assert courses and not courses[0].trusted and "the straight edges measured" in courses[0].reason
 
 
 def test_a_plain_surface_falls_back() -> None:
