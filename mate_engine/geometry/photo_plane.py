@@ -103,7 +103,10 @@ TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share o
 HEAD_ON = 0.01  # predicted residual of leaving the region as it is, below which there is nothing to remove
 SEED = 0
 BLOB_EDGE = 1024  # texture elements are found on a copy whose longest edge is at most this
-BLOB_CONTRAST = 8.0  # grey levels above (or below) the local mean that make a blob pixel
+BLOB_CONTRAST = 8.0  # grey levels above (or below) the local mean that make a blob pixel, at least
+# and at least this many times the photo's noise (`noise_level`): a sensor's noise at 8 levels makes specks of its
+# own, round in the image, which the elements' fit then reads as a plane seen nearly head-on
+BLOB_NOISE_MULTIPLE = 3.0
 MIN_BLOB_AREA = 12  # pixels on that copy: smaller blobs have no measurable shape
 MAX_BLOB_SHARE = 0.02  # of the region: a larger blob is background, not an element
 MIN_BLOBS = 30
@@ -889,6 +892,20 @@ def grey_copy(image: np.ndarray, mask: np.ndarray, edge: int) -> tuple[np.ndarra
     return small, cv2.resize(mask.astype(np.uint8), dims, interpolation=cv2.INTER_AREA) > 0, scale
 
 
+# the 3x3 mask that cancels every plane and quadratic of grey levels, leaving white noise times 6 (Immerkaer 1996)
+NOISE_MASK = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
+
+
+def noise_level(gray: np.ndarray, inside: np.ndarray) -> float:
+    """The photo's noise, in grey levels (standard deviation), over the pixels `inside` (HxW bool) of the HxW grey
+    copy: the median absolute response to NOISE_MASK, as a Gaussian's standard deviation. The median keeps the
+    texture's edges, which respond too, from counting unless they cover half the region."""
+    if not inside.any():
+        return 0.0
+    response = cv2.filter2D(gray.astype(np.float64), -1, NOISE_MASK)
+    return float(np.median(np.abs(response[inside])) / 0.6745 / 6.0)
+
+
 def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
     """Light and dark blobs (the photo against its local mean) wholly inside the region, on a BLOB_EDGE copy:
     centroids and second moments, in full-image pixels. image: HxWx3 uint8; mask: HxW bool."""
@@ -897,13 +914,15 @@ def region_blobs(image: np.ndarray, mask: np.ndarray) -> Blobs:
     extent = int(max(xs.max() - xs.min(), ys.max() - ys.min(), 8))
     window = max(3, extent // 8) | 1
     local = cv2.blur(gray, (window, window))
-    inside = cv2.erode(small_mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0).ravel() > 0
+    eroded = cv2.erode(small_mask.astype(np.uint8), np.ones((5, 5), np.uint8), borderValue=0) > 0
+    inside = eroded.ravel()
+    contrast = max(BLOB_CONTRAST, BLOB_NOISE_MULTIPLE * noise_level(gray, eroded))
     yy, xx = np.mgrid[0 : gray.shape[0], 0 : gray.shape[1]]
     xr, yr = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
     region_area = float(small_mask.sum())
     parts = []
     for polarity in (1.0, -1.0):
-        binary = (((gray - local) * polarity) > BLOB_CONTRAST).astype(np.uint8)
+        binary = (((gray - local) * polarity) > contrast).astype(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
         lab = labels.ravel()
         area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)

@@ -36,6 +36,7 @@ from mate_engine.geometry.photo_plane import (
     lattice_concentration,
     lines_estimate,
     merge_collinear,
+    noise_level,
     plane_axes,
     pool_blocks,
     region_box,
@@ -262,6 +263,28 @@ def test_head_on_planks_through_a_tone_curve_are_left_as_they_are() -> None:
     assert not est.trusted, est.reason
     courses = [reading for reading in est.readings if reading.cue == "courses"]
     assert courses and not courses[0].trusted and "the straight edges measured" in courses[0].reason
+
+
+def test_the_noise_level_is_the_noise_not_the_texture() -> None:
+    rng = np.random.default_rng(0)
+    ramp = np.tile(np.linspace(40.0, 200.0, 256), (256, 1))
+    checks = np.kron((np.indices((32, 32)).sum(axis=0) % 2) * 120.0 + 60.0, np.ones((8, 8)))
+    inside = np.ones((256, 256), bool)
+    assert abs(noise_level(ramp + rng.normal(0.0, 5.0, ramp.shape), inside) - 5.0) < 0.5
+    assert noise_level(checks, inside) < 0.5  # sharp edges over a fifth of the pixels: not noise
+    assert abs(noise_level(checks + rng.normal(0.0, 5.0, checks.shape), inside) - 5.0) < 1.0
+
+
+def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
+    # noise of about 8 grey levels made specks that the elements' cue took for round elements seen head-on: it
+    # then disagreed with the edges by 2.5 degrees and the region was left as it is (bench/rectify_camera.py)
+    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    film = FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004)
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1001))
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.cue == "lines" and est.normal is not None, est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
 
 def test_a_plain_surface_falls_back() -> None:
