@@ -763,7 +763,7 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
         apart = _angle_deg(lines.normal, blobs.normal)
         if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
-            return arbitrated(lines, blobs, disagreement, thirds)
+            return arbitrated(lines, blobs, disagreement, thirds, partial(either_helps, mask, pix, intrinsics))
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
         return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
                          thirds)  # fmt: skip
@@ -841,9 +841,16 @@ def third_cues(
     )
 
 
-def arbitrated(lines: PlaneEstimate, blobs: PlaneEstimate, disagreement: str, thirds: ThirdCues) -> PlaneEstimate:
+def arbitrated(
+    lines: PlaneEstimate,
+    blobs: PlaneEstimate,
+    disagreement: str,
+    thirds: ThirdCues,
+    close: Callable[[PlaneEstimate, PlaneEstimate], bool],
+) -> PlaneEstimate:
     """Two trusted cues that disagree: the one a third trusted cue (`thirds`: the rhythm, else the courses) agrees
-    with, and it alone; when none or both do, neither is trusted (`disagreement` says why)."""
+    with, and it alone; when none or both do, the one that predicts the smaller residual where the two are `close`
+    (`either_helps`), else neither (`disagreement` says why)."""
     for third_name, measure in thirds:
         third = measure()
         if not third.trusted or third.normal is None:
@@ -853,7 +860,25 @@ def arbitrated(lines: PlaneEstimate, blobs: PlaneEstimate, disagreement: str, th
             side = "edges" if sides[0] is lines else "texture elements"
             verdict = f"{disagreement}, and the {third_name} side with the {side}"
             return replace(sides[0], reason=f"{sides[0].reason}; {verdict}")
+    if close(lines, blobs):
+        best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
+        verdict = f"{disagreement}, but rectifying by either leaves under half the residual if the other is right"
+        return replace(best, reason=f"{best.reason}; {verdict}")
     return replace(lines, trusted=False, reason=disagreement)
+
+
+def either_helps(mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, a: PlaneEstimate, b: PlaneEstimate) -> bool:
+    """Whether each of two planes, were the other the truth, would leave at most TRUST_RATIO of the residual of
+    leaving the region as it is: two cues a degree or two apart (a JPEG's blocks shift the elements' plane by about
+    that on tiles) then both rectify well, and the disagreement is no reason to give up (docs/RECTIFY.md, "Through
+    a camera")."""
+    for truth, used in ((a, b), (b, a)):
+        assert truth.normal is not None and used.normal is not None
+        grid = region_grid(mask, pix, truth.normal, intrinsics)
+        none = predicted_residual(grid, truth.normal, None, intrinsics)
+        if not predicted_residual(grid, truth.normal, used.normal, intrinsics) <= TRUST_RATIO * none:
+            return False
+    return True
 
 
 def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:

@@ -287,6 +287,19 @@ def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
 
+def test_tiles_in_a_jpeg_are_rectified_though_their_two_cues_differ_by_two_degrees() -> None:
+    # at quality 55 the elements' plane moves 1.7 degrees and the edges' 1.0, in different directions: 2.4 degrees
+    # apart, past the agreement's 2.2, and no third cue sides with either; rectifying by either is still a gain
+    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    film = FilmSettings(tone_curve="aces", jpeg_quality=55)
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1001))
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    assert "disagree" in est.reason and "rectifying by either" in est.reason
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
