@@ -1,12 +1,12 @@
 """The default geometry path through a camera: bench/rectify.py's planes, each photo developed as a camera would.
 
-    .venv/bin/python bench/rectify_camera.py [--fovs 55] [--json OUT.json]
+    .venv/bin/python bench/rectify_camera.py [--fovs 40,55,70] [--json OUT.json]
 
 `bench/rectify.py` measures the default path on clean renders: the material's albedo seen through a pinhole, each
 pixel the mean of 3x3 rays. A user's photo has been through a camera. Here every default-path case (six materials,
-tilts 0 to 75 degrees, the fields of view asked) is rendered as there, and its photo then developed by
-`synth.film.develop`, the synthetic data's camera, with one effect at a time at the top of the range the synthetic
-data draws from, and all of them together:
+tilts 0 to 75 degrees, the fields of view asked, by default bench/rectify.py's three) is rendered as there, and
+its photo then developed by `synth.film.develop`, the synthetic data's camera, with one effect at a time at the top
+of the range the synthetic data draws from, and all of them together:
 
 - `tone`: auto-exposure and the ACES tone curve alone (every other effect is applied on top of it);
 - `blur`: a Gaussian of 0.9 px (slight defocus);
@@ -36,6 +36,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rectify import (  # the sibling benchmark's cases and measures
+    DEFAULT_FOVS,
     DEFAULT_SIZE,
     DEFAULT_TILTS,
     DOTS_ACROSS,
@@ -120,7 +121,9 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fovs", default="55", help="comma-separated fields of view (bench/rectify.py: 40,55,70)")
+    parser.add_argument(
+        "--fovs", default=",".join(f"{f:g}" for f in DEFAULT_FOVS), help="comma-separated fields of view"
+    )
     parser.add_argument("--json", type=Path, default=RESULTS, help="where the rows and summaries go")
     args = parser.parse_args()
     fovs = [float(f) for f in args.fovs.split(",")]

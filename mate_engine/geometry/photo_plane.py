@@ -767,9 +767,10 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
         return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
                          thirds)  # fmt: skip
-    for cue in (lines, blobs):
-        if cue.trusted:
-            return sharpened(cue, thirds)
+    for cue, other in ((lines, blobs), (blobs, lines)):
+        if cue.trusted:  # the other did not rectify; a plane it measured more sharply than this one still bounds it
+            checked = bounded(cue, [other] if _sharper(other, cue) else [])
+            return sharpened(checked, thirds) if checked.trusted else checked
     bounds = [lines, blobs]
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = read("courses", lambda: bounded(course_estimate(image, mask, pix, intrinsics, edges), bounds))
@@ -796,15 +797,22 @@ def _measured(estimate: PlaneEstimate) -> bool:
     )
 
 
+def _sharper(a: PlaneEstimate, b: PlaneEstimate) -> bool:
+    """Whether `a` measured a plane (`_measured`) with a smaller bootstrap spread than `b`'s: a looser plane does
+    not overrule a sharper one (a dot grid's edges at 8.5 +- 6.8 degrees against its elements' right 17.7 +- 0.1)."""
+    return _measured(a) and (b.uncertainty_deg is None or float(a.uncertainty_deg or 0.0) < b.uncertainty_deg)
+
+
 CUE_WORDS = {"lines": "straight edges", "blobs": "texture elements"}
 
 
 def bounded(estimate: PlaneEstimate, bounds: list[PlaneEstimate]) -> PlaneEstimate:
-    """A later cue's trusted `estimate`, kept only where it agrees with every earlier cue (`bounds`: the edges' and
-    the elements') that measured a plane but did not rectify by it (`_measured`): such a plane is not precise enough
-    to rectify by, but it still says where the plane is not. A photo's tone curve alone moved head-on planks from
-    the edges' 0.1 degrees (head-on) to 1.4 +- 1.0 (too uncertain), and the courses then read 57 degrees
-    (docs/RECTIFY.md, "Through a camera")."""
+    """A trusted `estimate`, kept only where it agrees with every other cue (`bounds`: the edges' or the
+    elements', or both) that measured a plane but did not rectify by it (`_measured`): such a plane is not precise
+    enough to rectify by, or the region is seen head-on, but it still says where the plane is not. A photo's tone
+    curve alone moved head-on planks from the edges' 0.1 degrees (head-on) to 1.4 +- 1.0 (too uncertain), and the
+    courses then read 57 degrees; a head-on dot grid's elements read it head-on while the dots' short edges read 35
+    +- 9.4 degrees (docs/RECTIFY.md, "Through a camera")."""
     if not estimate.trusted or estimate.normal is None:
         return estimate
     for earlier in bounds:

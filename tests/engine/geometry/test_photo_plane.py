@@ -300,6 +300,33 @@ def test_tiles_in_a_jpeg_are_rectified_though_their_two_cues_differ_by_two_degre
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
 
+def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt() -> None:
+    # through a tone curve the dots' short edges read 35 +- 9.4 degrees and pass on their own; the dots themselves,
+    # the sharper cue here, read the grid head-on, which says where the plane is not
+    scene = render_plane(640, 480, dot_texture(0.2), tilt_deg=0.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(scene)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    photo, _ = develop(
+        radiance, torch.from_numpy(mask), FilmSettings(tone_curve="aces"), torch.Generator().manual_seed(1000)
+    )
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert not est.trusted, est.reason
+    assert "but the texture elements measured tilt 0.0" in est.reason
+
+
+def test_a_dot_grid_is_rectified_by_its_dots_though_its_looser_edges_read_another_plane() -> None:
+    # the dots' short edges read 8.5 +- 6.8 degrees, too uncertain to rectify by; the dots themselves read the
+    # right 17.7 +- 0.1, and a looser plane does not overrule a sharper one
+    scene = render_plane(640, 480, dot_texture(0.2), tilt_deg=15.0, yaw_deg=10.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(scene)
+    est = estimate_plane(scene.image, mask, scene.intrinsics)
+    lines = next(r for r in est.readings if r.cue == "lines")
+    assert not lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 3.0, lines.reason
+    assert est.trusted and est.cue == "blobs", est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
