@@ -100,6 +100,11 @@ MIN_FAMILIES_APART_DEG = 2.0 * math.degrees(math.atan(math.cos(math.radians(75.0
 BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
+# and never by a plane known no better than this (90th percentile of the resampled planes' angle to it): the ratio
+# is taken under the estimate, and a steep one (72.7 +- 27.7 degrees, terrazzo tilted 45 under a tone curve)
+# predicts so much for leaving the region as it is that even a 1.07 residual passes; trusted decisions on the
+# benchmark and the renders of real materials are known within 9.5 degrees
+MAX_UNCERTAINTY_DEG = 15.0
 HEAD_ON = 0.01  # predicted residual of leaving the region as it is, below which there is nothing to remove
 SEED = 0
 BLOB_EDGE = 1024  # texture elements are found on a copy whose longest edge is at most this
@@ -628,6 +633,12 @@ def _judged(
             est,
             reason=f"the {evidence} estimate is too uncertain to help (tilt {tilt:.1f} +- {unc:.1f} degrees: "
             f"predicted residual {rect:.3f} against {none:.3f} untouched)",
+        )
+    if not unc <= MAX_UNCERTAINTY_DEG:
+        return replace(
+            est,
+            reason=f"the {evidence} estimate is too uncertain to help (tilt {tilt:.1f} +- {unc:.1f} degrees: "
+            f"the plane is not known within {MAX_UNCERTAINTY_DEG:.0f})",
         )
     return replace(est, trusted=True, reason=f"plane from {evidence}: tilt {tilt:.1f} +- {unc:.1f} degrees")
 

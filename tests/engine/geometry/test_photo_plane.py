@@ -14,6 +14,7 @@ from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     BLOCK_ROUND,
+    MAX_UNCERTAINTY_DEG,
     MIN_BLOCKS,
     MIN_FAMILY_BALANCE,
     SEED,
@@ -325,6 +326,25 @@ def test_a_dot_grid_is_rectified_by_its_dots_though_its_looser_edges_read_anothe
     assert est.trusted and est.cue == "blobs", est.reason
     assert est.normal is not None
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+
+
+def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None:
+    # the benchmark's terrazzo at 45 degrees with a 40 degree lens through a tone curve: its chips line up into
+    # courses read 72.7 +- 27.7 degrees, so steep that leaving the region as it is predicts twice the residual
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "terrazzo"))), 512, "terrazzo")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    scene = render_plane(640, 480, texture, tilt_deg=45.0, yaw_deg=0.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(scene)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    film = FilmSettings(tone_curve="aces")
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1003))
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    courses = next(r for r in est.readings if r.cue == "courses")
+    assert courses.uncertainty_deg is not None and courses.uncertainty_deg > MAX_UNCERTAINTY_DEG, courses.reason
+    assert not courses.trusted and "not known within" in courses.reason
+    assert not est.trusted or (
+        est.normal is not None and np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 10.0
+    ), est.reason
 
 
 def test_a_plain_surface_falls_back() -> None:
