@@ -780,7 +780,12 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
                          thirds)  # fmt: skip
     for cue, other in ((lines, blobs), (blobs, lines)):
         if cue.trusted:  # the other did not rectify; a plane it measured more sharply than this one still bounds it
-            checked = bounded(cue, [other] if _sharper(other, cue) else [])
+            if not _sharper(other, cue):
+                return sharpened(cue, thirds)
+            checked = bounded(cue, [other])
+            if checked.trusted and other.head_on:  # the sharper reading, head-on, is the one to go by
+                return replace(other, reason=f"{other.reason}; the {CUE_WORDS[str(cue.cue)]} read tilt "
+                               f"{cue.tilt_deg:.1f} +- {cue.uncertainty_deg:.1f} degrees, less sharply")  # fmt: skip
             return sharpened(checked, thirds) if checked.trusted else checked
     bounds = [lines, blobs]
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short

@@ -347,6 +347,22 @@ def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None
     ), est.reason
 
 
+def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_slight_tilt() -> None:
+    # the benchmark's tiles head-on with a 70 degree lens, blurred 0.9 px: the tiles taken as elements read 1.4 +-
+    # 0.5 degrees, which agrees with the edges' sharper 0.0 +- 0.1 but would still bend the region a little
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "tiles"))), 512, "tiles")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    scene = render_plane(640, 480, texture, tilt_deg=0.0, yaw_deg=0.0, fov_deg=70.0, distance=3.0)
+    _, _, mask = region_of(scene)
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    film = FilmSettings(tone_curve="aces", blur_sigma=0.9)
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1000))
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    blobs = next(r for r in est.readings if r.cue == "blobs")
+    assert blobs.trusted and blobs.tilt_deg is not None and blobs.tilt_deg > 0.5, blobs.reason
+    assert not est.trusted and est.cue == "lines" and "seen nearly head-on" in est.reason, est.reason
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
