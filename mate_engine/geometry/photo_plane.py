@@ -911,16 +911,21 @@ def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
     uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply give the rhythm a sharper measure
     than their short or fine edges give the vanishing points, steep bricks the courses; at shallow tilts the
     courses' stated uncertainty undercuts the edges' while their error does not, which costs some bricks there but
-    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate")."""
+    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted rhythm sharper than the
+    estimate replaces it even where the two disagree (a weave's edges 4 to 15 degrees off, its rhythm within 0.1);
+    the courses must agree, since their stated uncertainty can undercut their error."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
-    for _, measure in thirds:
+    for name, measure in thirds:
         other = measure()
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
         if _agree(other, estimate) and (other.predicted_residual or 0.0) < (estimate.predicted_residual or 0.0):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
+        if name == "rhythm" and not _agree(other, estimate) and _sharper(other, estimate):
+            return replace(other, reason=f"{other.reason}; the {estimate.cue} cue, less sharp, is {apart:.1f} "
+                           f"degrees from it")  # fmt: skip
     return estimate
 
 

@@ -363,6 +363,21 @@ def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_sl
     assert not est.trusted and est.cue == "lines" and "seen nearly head-on" in est.reason, est.reason
 
 
+def test_a_weave_goes_by_its_sharper_rhythm_where_its_edges_read_another_plane() -> None:
+    # the benchmark's weave at 15 degrees with a 40 degree lens: its threads' edges read a plane 4.2 degrees off
+    # (+- 2.9), its rhythm the right one (+- 0.2)
+    mat = procedural_material(SampleRng(9001, sum(map(ord, "weave"))), 512, "weave")
+    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    scene = render_plane(640, 480, texture, tilt_deg=15.0, yaw_deg=10.0, fov_deg=40.0, distance=3.0)
+    _, _, mask = region_of(scene)
+    est = estimate_plane(scene.image, mask, scene.intrinsics)
+    lines = next(r for r in est.readings if r.cue == "lines")
+    assert lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 1.0, lines.reason
+    assert est.trusted and est.cue == "frequency" and "less sharp" in est.reason, est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
