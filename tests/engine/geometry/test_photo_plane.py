@@ -89,6 +89,14 @@ def region_of(scene: PlaneScene) -> tuple[float, np.ndarray, np.ndarray]:
     return half, quad, mask.astype(bool)
 
 
+def developed(scene: PlaneScene, mask: np.ndarray, film: FilmSettings, seed: int) -> np.ndarray:
+    """The scene's photo through the synthetic data's camera (`synth.film.develop`), as bench/rectify_camera.py
+    develops it: HxWx3 uint8."""
+    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(seed))
+    return photo
+
+
 def grid_like(scene: PlaneScene, tilt: float, yaw: float, half: float) -> PlaneScene:
     """The dot grid through the same camera and plane, DOTS_ACROSS dots across the patch."""
     fov = scene.intrinsics.fov_deg
@@ -258,8 +266,7 @@ def test_head_on_planks_through_a_tone_curve_are_left_as_they_are() -> None:
     # the camera's tone curve (ACES, auto-exposure) turned the edges' head-on reading into a loose 1.4 +- 1.0
     # degrees, and the courses then read 57 degrees: bench/rectify_camera.py's `tone` planks at 0 degrees
     scene, mask = bench_photo("planks", 0.0, 0.0, 55.0)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    photo, _ = develop(radiance, torch.from_numpy(mask), FilmSettings(tone_curve="aces"), torch.Generator())
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 0)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert not est.trusted, est.reason
     courses = [reading for reading in est.readings if reading.cue == "courses"]
@@ -280,9 +287,7 @@ def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
     # noise of about 8 grey levels made specks that the elements' cue took for round elements seen head-on: it
     # then disagreed with the edges by 2.5 degrees and the region was left as it is (bench/rectify_camera.py)
     scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    film = FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004)
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1001))
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert est.trusted and est.cue == "lines" and est.normal is not None, est.reason
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
@@ -292,9 +297,7 @@ def test_tiles_in_a_jpeg_are_rectified_though_their_two_cues_differ_by_two_degre
     # at quality 55 the elements' plane moves 1.7 degrees and the edges' 1.0, in different directions: 2.4 degrees
     # apart, past the agreement's 2.2, and no third cue sides with either; rectifying by either is still a gain
     scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    film = FilmSettings(tone_curve="aces", jpeg_quality=55)
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1001))
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert est.trusted and est.normal is not None, est.reason
     assert "disagree" in est.reason and "rectifying by either" in est.reason
@@ -306,10 +309,7 @@ def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt(
     # the sharper cue here, read the grid head-on, which says where the plane is not
     scene = render_plane(640, 480, dot_texture(0.2), tilt_deg=0.0, fov_deg=40.0, distance=3.0)
     _, _, mask = region_of(scene)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    photo, _ = develop(
-        radiance, torch.from_numpy(mask), FilmSettings(tone_curve="aces"), torch.Generator().manual_seed(1000)
-    )
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 1000)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert not est.trusted, est.reason
     assert "but the texture elements measured tilt 0.0" in est.reason
@@ -331,13 +331,8 @@ def test_a_dot_grid_is_rectified_by_its_dots_though_its_looser_edges_read_anothe
 def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None:
     # the benchmark's terrazzo at 45 degrees with a 40 degree lens through a tone curve: its chips line up into
     # courses read 72.7 +- 27.7 degrees, so steep that leaving the region as it is predicts twice the residual
-    mat = procedural_material(SampleRng(9001, sum(map(ord, "terrazzo"))), 512, "terrazzo")
-    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
-    scene = render_plane(640, 480, texture, tilt_deg=45.0, yaw_deg=0.0, fov_deg=40.0, distance=3.0)
-    _, _, mask = region_of(scene)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    film = FilmSettings(tone_curve="aces")
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1003))
+    scene, mask = bench_photo("terrazzo", 45.0, 0.0, 40.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 1003)
     est = estimate_plane(photo, mask, scene.intrinsics)
     courses = next(r for r in est.readings if r.cue == "courses")
     assert courses.uncertainty_deg is not None and courses.uncertainty_deg > MAX_UNCERTAINTY_DEG, courses.reason
@@ -350,13 +345,8 @@ def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None
 def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_slight_tilt() -> None:
     # the benchmark's tiles head-on with a 70 degree lens, blurred 0.9 px: the tiles taken as elements read 1.4 +-
     # 0.5 degrees, which agrees with the edges' sharper 0.0 +- 0.1 but would still bend the region a little
-    mat = procedural_material(SampleRng(9001, sum(map(ord, "tiles"))), 512, "tiles")
-    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
-    scene = render_plane(640, 480, texture, tilt_deg=0.0, yaw_deg=0.0, fov_deg=70.0, distance=3.0)
-    _, _, mask = region_of(scene)
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    film = FilmSettings(tone_curve="aces", blur_sigma=0.9)
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(1000))
+    scene, mask = bench_photo("tiles", 0.0, 0.0, 70.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1000)
     est = estimate_plane(photo, mask, scene.intrinsics)
     blobs = next(r for r in est.readings if r.cue == "blobs")
     assert blobs.trusted and blobs.tilt_deg is not None and blobs.tilt_deg > 0.5, blobs.reason
@@ -366,10 +356,7 @@ def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_sl
 def test_a_weave_goes_by_its_sharper_rhythm_where_its_edges_read_another_plane() -> None:
     # the benchmark's weave at 15 degrees with a 40 degree lens: its threads' edges read a plane 4.2 degrees off
     # (+- 2.9), its rhythm the right one (+- 0.2)
-    mat = procedural_material(SampleRng(9001, sum(map(ord, "weave"))), 512, "weave")
-    texture = image_texture(mat.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
-    scene = render_plane(640, 480, texture, tilt_deg=15.0, yaw_deg=10.0, fov_deg=40.0, distance=3.0)
-    _, _, mask = region_of(scene)
+    scene, mask = bench_photo("weave", 15.0, 10.0, 40.0)
     est = estimate_plane(scene.image, mask, scene.intrinsics)
     lines = next(r for r in est.readings if r.cue == "lines")
     assert lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 1.0, lines.reason
