@@ -14,9 +14,8 @@ import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from mate_engine.errors import InputError
-from mate_engine.options import FOV_FALLBACK_DEG
+from mate_engine.options import FOV_FALLBACK_DEG  # the field of view when neither the user nor EXIF says
 
-DEFAULT_FOV_DEG = FOV_FALLBACK_DEG  # horizontal field of view when neither the user nor EXIF says
 FULL_FRAME_DIAGONAL_MM = 43.2666  # 36 x 24 mm; "35 mm equivalent" focal lengths refer to this diagonal
 MAX_PIXELS = 40_000_000  # refuse larger photos before decoding them (decompression bombs)
 
@@ -46,7 +45,7 @@ class Intrinsics:
         return math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx)))
 
     @classmethod
-    def from_fov(cls, width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG) -> Intrinsics:
+    def from_fov(cls, width: int, height: int, fov_deg: float = FOV_FALLBACK_DEG) -> Intrinsics:
         """Square pixels, centred principal point, the given horizontal field of view."""
         f = (width / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
         return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
@@ -73,7 +72,7 @@ class Intrinsics:
             return cls.from_fov(width, height, fov_deg), "given"
         if focal_35mm is not None and focal_35mm > 0:
             return cls.from_focal_35mm(width, height, focal_35mm), "exif"
-        return cls.from_fov(width, height, DEFAULT_FOV_DEG), "default"
+        return cls.from_fov(width, height, FOV_FALLBACK_DEG), "default"
 
 
 @dataclass

@@ -9,10 +9,11 @@ import pytest
 from PIL import Image
 
 from mate_engine.errors import InputError
-from mate_engine.geometry.camera import DEFAULT_FOV_DEG, Intrinsics, load_photo
+from mate_engine.geometry.camera import Intrinsics, load_photo
 from mate_engine.geometry.depth import check_depth, decode_depth, read_depth, z_from_depth
 from mate_engine.geometry.inputs import load_inputs
 from mate_engine.geometry.region import mask_from_box
+from mate_engine.options import FOV_FALLBACK_DEG
 
 
 def png(array: np.ndarray) -> bytes:
@@ -45,7 +46,7 @@ def test_intrinsics_from_fov_and_focal() -> None:
     # a 36 x 24 mm frame at 36 mm: the 3:2 image's width spans 36 mm, so fx = width
     full = Intrinsics.from_focal_35mm(3000, 2000, 36.0)
     assert full.fx == pytest.approx(3000.0, rel=1e-3)
-    assert Intrinsics.resolve(640, 480).fov_deg == pytest.approx(DEFAULT_FOV_DEG)
+    assert Intrinsics.resolve(640, 480).fov_deg == pytest.approx(FOV_FALLBACK_DEG)
     assert Intrinsics.resolve(640, 480, fov_deg=40.0, focal_35mm=24.0).fov_deg == pytest.approx(40.0)
     assert Intrinsics.resolve(640, 480, focal_35mm=36.0).fx == pytest.approx(
         Intrinsics.from_focal_35mm(640, 480, 36).fx
