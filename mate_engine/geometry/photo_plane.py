@@ -851,17 +851,30 @@ def _agree(a: PlaneEstimate, b: PlaneEstimate) -> bool:
     return _angle_deg(a.normal, b.normal) <= allowed
 
 
-ThirdCues = tuple[tuple[str, Callable[[], PlaneEstimate]], ...]
+@dataclass(frozen=True)
+class ThirdCue:
+    """A cue asked to arbitrate or sharpen: its name in reasons, its estimate on demand, and whether a trusted
+    reading sharper than a loose estimate replaces it even where the two disagree (the rhythm: its spread, over
+    hundreds of windows, holds; the courses' stated spread can undercut their error)."""
+
+    name: str
+    measure: Callable[[], PlaneEstimate]
+    overrules_when_sharper: bool
+
+
+ThirdCues = tuple[ThirdCue, ...]
 
 
 def third_cues(
     image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies, read: Reader
 ) -> ThirdCues:
-    """The cues asked to arbitrate or sharpen, in order, as (name, estimate on demand, measured through `read`):
-    the rhythm, then the courses (from the shared edge search)."""
+    """The cues asked to arbitrate or sharpen, in order, each measured on demand through `read`: the rhythm, then
+    the courses (from the shared edge search)."""
     return (
-        ("rhythm", partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics))),
-        ("courses", partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges))),
+        ThirdCue("rhythm", partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics)), True),
+        ThirdCue(
+            "courses", partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges)), False
+        ),
     )
 
 
@@ -875,14 +888,14 @@ def arbitrated(
     """Two trusted cues that disagree: the one a third trusted cue (`thirds`: the rhythm, else the courses) agrees
     with, and it alone; when none or both do, the one that predicts the smaller residual where the two are `close`
     (`either_helps`), else neither (`disagreement` says why)."""
-    for third_name, measure in thirds:
-        third = measure()
+    for third_cue in thirds:
+        third = third_cue.measure()
         if not third.trusted or third.normal is None:
             continue
         sides = [cue for cue in (lines, blobs) if _agree(cue, third)]
         if len(sides) == 1:
             side = "edges" if sides[0] is lines else "texture elements"
-            verdict = f"{disagreement}, and the {third_name} side with the {side}"
+            verdict = f"{disagreement}, and the {third_cue.name} side with the {side}"
             return replace(sides[0], reason=f"{sides[0].reason}; {verdict}")
     if close(lines, blobs):
         best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
@@ -911,19 +924,19 @@ def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
     uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply give the rhythm a sharper measure
     than their short or fine edges give the vanishing points, steep bricks the courses; at shallow tilts the
     courses' stated uncertainty undercuts the edges' while their error does not, which costs some bricks there but
-    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted rhythm sharper than the
-    estimate replaces it even where the two disagree (a weave's edges 4 to 15 degrees off, its rhythm within 0.1);
-    the courses must agree, since their stated uncertainty can undercut their error."""
+    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted third cue that
+    `overrules_when_sharper` (the rhythm) and is sharper than the estimate replaces it even where the two disagree
+    (a weave's edges 4 to 15 degrees off, its rhythm within 0.1); the courses must agree."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
-    for name, measure in thirds:
-        other = measure()
+    for cue in thirds:
+        other = cue.measure()
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
         if _agree(other, estimate) and (other.predicted_residual or 0.0) < (estimate.predicted_residual or 0.0):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
-        if name == "rhythm" and not _agree(other, estimate) and _sharper(other, estimate):
+        if cue.overrules_when_sharper and not _agree(other, estimate) and _sharper(other, estimate):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue, less sharp, is {apart:.1f} "
                            f"degrees from it")  # fmt: skip
     return estimate
