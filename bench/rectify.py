@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from mate_engine.geometry.camera import Intrinsics
-from mate_engine.geometry.photo_plane import estimate_plane
+from mate_engine.geometry.photo_plane import PlaneEstimate, estimate_plane
 from mate_engine.geometry.plane_scene import (
     PlaneScene,
     Texture,
@@ -182,6 +182,22 @@ def tilt_error_deg(normal: np.ndarray, scene: PlaneScene) -> float:
     return float(np.degrees(np.arccos(min(1.0, abs(float(normal @ scene.rotation[:, 2]))))))
 
 
+def default_decision(
+    image: np.ndarray, mask: np.ndarray, grid: PlaneScene, intrinsics: Intrinsics
+) -> tuple[float | None, PlaneEstimate, float]:
+    """The default path's plane estimate on `image` (HxWx3 uint8) over `mask` (HxW bool), the residual its decision
+    (rectify by the plane, or leave the region) leaves on the dot grid `grid` seen through the same camera, and the
+    estimate's time in ms."""
+    start = time.perf_counter()
+    est = estimate_plane(image, mask, intrinsics)
+    estimate_ms = (time.perf_counter() - start) * 1e3
+    if est.trusted and est.normal is not None:
+        result = rectify_plane(grid.image, mask, est.normal, intrinsics, axis=est.axis)
+    else:
+        result = rectify_none(grid.image, mask)
+    return residual_of(result), est, estimate_ms
+
+
 def default_case(
     texture: Texture,
     tilt: float,
@@ -197,19 +213,13 @@ def default_case(
     mask = region_mask(quad, size)
     grid = render_plane(*size, dot_texture(2 * half / DOTS_ACROSS), tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov)
     intr = photo.intrinsics if assumed_fov is None else Intrinsics.from_fov(*size, assumed_fov)
-    start = time.perf_counter()
-    est = estimate_plane(photo.image, mask, intr)
-    estimate_ms = (time.perf_counter() - start) * 1e3
-    if est.trusted and est.normal is not None:
-        default = rectify_plane(grid.image, mask, est.normal, intr, axis=est.axis)
-    else:
-        default = rectify_none(grid.image, mask)
+    default, est, estimate_ms = default_decision(photo.image, mask, grid, intr)
     row: dict[str, Any] = {
         "tilt_deg": tilt,
         "yaw_deg": yaw,
         "fov_deg": fov,
         "assumed_fov_deg": assumed_fov,
-        "default": residual_of(default),
+        "default": default,
         "trusted": est.trusted,
         "reason": est.reason,
         "tilt_error_deg": None if est.normal is None else tilt_error_deg(est.normal, grid),

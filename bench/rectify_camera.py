@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rectify import (  # the sibling benchmark's cases and measures
@@ -42,15 +43,15 @@ from rectify import (  # the sibling benchmark's cases and measures
     DOTS_ACROSS,
     MATERIALS,
     YAWS,
+    default_decision,
     material_texture,
     region_mask,
     residual_of,
     tilt_error_deg,
 )
 
-from mate_engine.geometry.photo_plane import estimate_plane
-from mate_engine.geometry.plane_scene import dot_texture, framed_rectangle, render_plane
-from mate_engine.geometry.rectify import rectify_none, rectify_plane
+from mate_engine.geometry.plane_scene import Texture, dot_texture, framed_rectangle, render_plane
+from mate_engine.geometry.rectify import rectify_none
 from mate_engine.synth.film import FilmSettings, develop, srgb_to_linear
 
 RESULTS = Path(__file__).resolve().parent / "results" / "rectify_camera.json"
@@ -76,29 +77,30 @@ def developed(image: np.ndarray, mask: np.ndarray, effect: dict[str, Any] | None
     return photo
 
 
-def case(name: str, fov: float, index: int, effect: dict[str, Any] | None) -> dict[str, Any]:
+def case(name: str, texture: Texture, fov: float, index: int) -> dict[str, dict[str, Any]]:
+    """One plane, rendered once, its photo developed with each of EFFECTS: effect -> the default path's row."""
     tilt, yaw = DEFAULT_TILTS[index], YAWS[index % len(YAWS)]
-    scene = render_plane(*DEFAULT_SIZE, material_texture(name), tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
+    scene = render_plane(*DEFAULT_SIZE, texture, tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
     half, quad = framed_rectangle(scene)
     mask = region_mask(quad, DEFAULT_SIZE)
-    photo = developed(scene.image, mask, effect, SEED + index)
     grid = render_plane(*DEFAULT_SIZE, dot_texture(2 * half / DOTS_ACROSS), tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov)
-    est = estimate_plane(photo, mask, scene.intrinsics)
-    if est.trusted and est.normal is not None:
-        result = rectify_plane(grid.image, mask, est.normal, scene.intrinsics, axis=est.axis)
-    else:
-        result = rectify_none(grid.image, mask)
-    return {
-        "material": name,
-        "fov_deg": fov,
-        "tilt_deg": tilt,
-        "default": residual_of(result),
-        "none": residual_of(rectify_none(grid.image, mask)),
-        "trusted": est.trusted,
-        "cue": est.cue,
-        "tilt_error_deg": None if est.normal is None else tilt_error_deg(est.normal, grid),
-        "reason": est.reason,
-    }
+    none = residual_of(rectify_none(grid.image, mask))
+    rows = {}
+    for effect, settings in EFFECTS.items():
+        photo = developed(scene.image, mask, settings, SEED + index)
+        default, est, _ = default_decision(photo, mask, grid, scene.intrinsics)
+        rows[effect] = {
+            "material": name,
+            "fov_deg": fov,
+            "tilt_deg": tilt,
+            "default": default,
+            "none": none,
+            "trusted": est.trusted,
+            "cue": est.cue,
+            "tilt_error_deg": None if est.normal is None else tilt_error_deg(est.normal, grid),
+            "reason": est.reason,
+        }
+    return rows
 
 
 def within(row: dict[str, Any]) -> bool:
@@ -127,12 +129,22 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=RESULTS, help="where the rows and summaries go")
     args = parser.parse_args()
     fovs = [float(f) for f in args.fovs.split(",")]
-    rows: dict[str, list[dict[str, Any]]] = {}
-    for effect, settings in EFFECTS.items():
-        rows[effect] = [
-            case(name, fov, i, settings) for name in MATERIALS for fov in fovs for i in range(len(DEFAULT_TILTS))
-        ]
-        print(f"{effect:>8}: {summary(rows[effect])}", flush=True)
+    rows: dict[str, list[dict[str, Any]]] = {effect: [] for effect in EFFECTS}
+    with tqdm(total=len(MATERIALS) * len(fovs) * len(DEFAULT_TILTS), desc="planes", unit="plane") as bar:
+        for name in MATERIALS:
+            texture = material_texture(name)
+            for fov in fovs:
+                for i in range(len(DEFAULT_TILTS)):
+                    for effect, row in case(name, texture, fov, i).items():
+                        rows[effect].append(row)
+                    bar.update()
+    print(f"{'effect':>8} {'within 0.05 up to 70':>21} {'worse than none':>16} {'rectified':>10}")
+    for effect, effect_rows in rows.items():
+        counts = summary(effect_rows)
+        print(
+            f"{effect:>8} {counts['within_0.05_up_to_70']:>14} of {counts['cases_up_to_70']:<4}"
+            f" {counts['worse_than_none']:>16} {counts['rectified']:>10}"
+        )
     clean = {(r["material"], r["fov_deg"], r["tilt_deg"]): r for r in rows["clean"]}
     for effect in list(EFFECTS)[1:]:
         for r in rows[effect]:
