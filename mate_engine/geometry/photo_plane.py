@@ -36,7 +36,9 @@ Five cues, each judged on its own evidence:
   window; the estimate is the normal that makes them most alike (Cauchy loss of the relative deviations: windows
   whose peak is another rhythm, a harmonic or the other threads, cost a bounded amount). Most windows must agree
   (FREQ_AGREE within FREQ_INLIER): stone, grain and joints have a strongest frequency in every window too, but a
-  different one, and decline. Bootstrap: window-sized clusters of the windows. Tried after the courses.
+  different one, and decline. Where they disagree, the peaks by power times frequency are read again (a slight blur
+  hides a weave's threads behind a coarser rhythm), as the rhythm's own turn only: that reading neither sharpens
+  nor arbitrates other cues. Bootstrap: window-sized clusters of the windows. Tried after the courses.
 - Texture gradient (shape from texture), for stochastic textures (chips, fibres, stone). Small overlapping windows
   give the autocorrelation of the texture; those in each of about TEXTURE_BLOCKS x TEXTURE_BLOCKS blocks are pooled
   and the second moments C of the pooled central lobe measured. The photo near a point is T(J x) (J: the local
@@ -59,7 +61,9 @@ near orthogonal, and the vanishing line outside the region. When the lines and t
 agree, or a third trusted cue (the rhythm, else the courses) must side with exactly one of them (`arbitrated`).
 Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
 with the reason. A trusted edges or blobs estimate looser than SHARPEN_ABOVE_DEG also asks the rhythm, then the
-courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`).
+courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`); so does a trusted,
+sharper rhythm that disagrees. Trusted courses looser than that ask the rhythm alike (a weave's threads can line up
+as courses).
 The texture gradient's bootstrap resamples window-sized clusters of its overlapping windows; it cannot see
 unevenness of the texture itself at the region's scale, so it can be overconfident (on the benchmark its 90th
 percentile is below the error in 2 of 9 cases; docs/RECTIFY.md). The courses' stated uncertainty was above the
@@ -790,8 +794,8 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
     bounds = [lines, blobs]
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = read("courses", lambda: bounded(course_estimate(image, mask, pix, intrinsics, edges), bounds))
-    if courses.trusted:
-        return courses
+    if courses.trusted:  # loose courses (a weave's threads lined up as courses) ask the rhythm
+        return sharpened(courses, asked_after(thirds, "courses", bounds))
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
     frequency = read("frequency", lambda: bounded(frequency_estimate(image, mask, pix, intrinsics), bounds))
     if frequency.trusted:
@@ -858,6 +862,7 @@ class ThirdCue:
     hundreds of windows, holds; the courses' stated spread can undercut their error)."""
 
     name: str
+    cue: str  # as PlaneEstimate.cue: "frequency" or "courses"
     measure: Callable[[], PlaneEstimate]
     overrules_when_sharper: bool
 
@@ -870,11 +875,18 @@ def third_cues(
 ) -> ThirdCues:
     """The cues asked to arbitrate or sharpen, in order, each measured on demand through `read`: the rhythm, then
     the courses (from the shared edge search)."""
-    return (
-        ThirdCue("rhythm", partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics)), True),
-        ThirdCue(
-            "courses", partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges)), False
-        ),
+    rhythm = partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics, reread=False))
+    courses = partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
+    return ThirdCue("rhythm", "frequency", rhythm, True), ThirdCue("courses", "courses", courses, False)
+
+
+def asked_after(thirds: ThirdCues, cue: str, bounds: list[PlaneEstimate]) -> ThirdCues:
+    """The third cues other than `cue`, each reading kept only where it agrees with `bounds` (`bounded`): what may
+    sharpen a later cue's loose estimate."""
+    return tuple(
+        replace(third, measure=partial(lambda m: bounded(m(), bounds), third.measure))
+        for third in thirds
+        if third.cue != cue
     )
 
 
@@ -919,14 +931,15 @@ def either_helps(mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, a: P
 
 
 def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
-    """A trusted edges or blobs `estimate`, or a more precise one from the rhythm or the courses (`thirds`) when it
-    is less certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with it (within AGREEMENT_DEG plus both
-    uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply give the rhythm a sharper measure
-    than their short or fine edges give the vanishing points, steep bricks the courses; at shallow tilts the
-    courses' stated uncertainty undercuts the edges' while their error does not, which costs some bricks there but
-    keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted third cue that
-    `overrules_when_sharper` (the rhythm) and is sharper than the estimate replaces it even where the two disagree
-    (a weave's edges 4 to 15 degrees off, its rhythm within 0.1); the courses must agree."""
+    """A trusted edges, blobs or courses `estimate`, or a more precise one from the rhythm or the courses (`thirds`,
+    never the estimate's own cue) when it is less certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with
+    it (within AGREEMENT_DEG plus both uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply
+    give the rhythm a sharper measure than their short or fine edges give the vanishing points, steep bricks the
+    courses; at shallow tilts the courses' stated uncertainty undercuts the edges' while their error does not, which
+    costs some bricks there but keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted
+    third cue that `overrules_when_sharper` (the rhythm) and is sharper than the estimate replaces it even where the
+    two disagree (a weave's edges 4 to 15 degrees off, or its threads lined up as courses 27 off, its rhythm within
+    0.3); the courses must agree."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
     for cue in thirds:
@@ -1834,12 +1847,12 @@ def _half_spectra(patches: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, 
     return power, fx, fy
 
 
-def _peak_of(power: np.ndarray, valid: np.ndarray) -> tuple[float, float] | None:
-    """(fx, fy) in bins: the strongest bin of `power` (from `_half_spectra`) among `valid`, refined by a parabola
-    through the log power of its neighbours (a tenth of a bin; the bins alone would quantise the foreshortening);
-    None at the spectrum's edge."""
+def _peak_of(power: np.ndarray, valid: np.ndarray, weight: np.ndarray) -> tuple[float, float] | None:
+    """(fx, fy) in bins: the bin among `valid` where `power` (from `_half_spectra`) times `weight` (the same shape)
+    is greatest, refined by a parabola through the log power of its neighbours (a tenth of a bin; the bins alone
+    would quantise the foreshortening); None at the spectrum's edge."""
     rows, cols = power.shape
-    iy, ix = divmod(int(np.argmax(np.where(valid, power, 0.0))), cols)
+    iy, ix = divmod(int(np.argmax(np.where(valid, power * weight, 0.0))), cols)
     if not (1 <= iy < rows - 1 and 1 <= ix < cols - 1):
         return None
     near = np.log(power[iy - 1 : iy + 2, ix - 1 : ix + 2] + 1e-12)
@@ -1850,16 +1863,17 @@ def _peak_of(power: np.ndarray, valid: np.ndarray) -> tuple[float, float] | None
     return ix - 1 + float(np.clip(dx, -0.5, 0.5)), iy - rows // 2 + float(np.clip(dy, -0.5, 0.5))
 
 
-def window_peaks(image: np.ndarray, mask: np.ndarray) -> WindowPeaks:
+def window_peaks(image: np.ndarray, mask: np.ndarray) -> tuple[WindowPeaks, WindowPeaks]:
     """The strongest frequency of each FREQ_WINDOW-pixel window inside the region (on a TEXTURE_EDGE copy), over the
-    half plane of frequencies above FREQ_LOW cycles a window (lower is the window's shading, not the texture).
-    image: HxWx3 uint8; mask: HxW bool."""
+    half plane of frequencies above FREQ_LOW cycles a window (lower is the window's shading, not the texture): the
+    strongest by power, and the strongest by power times frequency (`frequency_estimate`'s second reading), from
+    the same spectra. image: HxWx3 uint8; mask: HxW bool."""
     gray, small_mask, scale = grey_copy(image, mask, TEXTURE_EDGE)
     size = FREQ_WINDOW
     cy, cx = _window_grid(small_mask, size)
     empty = WindowPeaks(np.zeros(0), np.zeros(0), np.zeros((0, 2)), size / scale)
     if len(cx) == 0:
-        return empty
+        return empty, empty
     half = size // 2
     patches = np.stack(
         [gray[y - half : y - half + size, x - half : x - half + size] for y, x in zip(cy, cx, strict=True)]
@@ -1870,19 +1884,22 @@ def window_peaks(image: np.ndarray, mask: np.ndarray) -> WindowPeaks:
     power, fx, fy = _half_spectra(patches[textured] * np.outer(hann, hann), size * FREQ_PAD)
     radius = np.hypot(fx, fy) / FREQ_PAD  # cycles a window
     valid = ((fx > 0) | ((fx == 0) & (fy > 0))) & (radius >= FREQ_LOW) & (radius < size / 2)
-    n = size * FREQ_PAD
-    us, vs, freqs = [], [], []
-    for k, (y, x) in enumerate(zip(cy[textured], cx[textured], strict=True)):
-        peak = _peak_of(power[k], valid)
-        if peak is not None:
-            us.append(x)
-            vs.append(y)
-            freqs.append(np.array(peak) / n * scale)  # cycles per work pixel -> per full-image pixel
-    if not us:
-        return empty
-    u = (np.array(us, np.float64) + 0.5) / scale - 0.5
-    v = (np.array(vs, np.float64) + 0.5) / scale - 0.5
-    return WindowPeaks(u, v, np.array(freqs), size / scale)
+
+    def peaks(weight: np.ndarray) -> WindowPeaks:
+        us, vs, freqs = [], [], []
+        for k, (y, x) in enumerate(zip(cy[textured], cx[textured], strict=True)):
+            peak = _peak_of(power[k], valid, weight)
+            if peak is not None:
+                us.append(x)
+                vs.append(y)
+                freqs.append(np.array(peak) / (size * FREQ_PAD) * scale)  # cycles per work -> full-image pixel
+        if not us:
+            return empty
+        u = (np.array(us, np.float64) + 0.5) / scale - 0.5
+        v = (np.array(vs, np.float64) + 0.5) / scale - 0.5
+        return WindowPeaks(u, v, np.array(freqs), size / scale)
+
+    return peaks(np.ones_like(radius)), peaks(radius)
 
 
 def plane_frequencies(peaks: WindowPeaks, normals: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -1939,15 +1956,35 @@ def peak_clusters(peaks: WindowPeaks) -> list[np.ndarray]:
     return [np.flatnonzero(cell == c) for c in np.unique(cell)]
 
 
-def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics) -> PlaneEstimate:
+def frequency_estimate(
+    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, reread: bool = True
+) -> PlaneEstimate:
     """The plane on which the texture's strongest rhythm has one frequency everywhere (a weave's threads, any
     periodic pattern too fine or too regular for edges and blobs), judged: most windows must agree on the plane
-    frequency (FREQ_AGREE within FREQ_INLIER), else the rhythm is not one periodic texture and the cue declines."""
-    peaks = window_peaks(image, mask)
+    frequency (FREQ_AGREE within FREQ_INLIER), else the rhythm is not one periodic texture. With `reread`, where
+    the windows' strongest peaks do not agree, their strongest by power times frequency are read the same way: a
+    slight defocus and a texture's broad, coarse variation both favour low frequencies, and under a blur of 0.9 px
+    a weave's threads (its finest rhythm) lost to a coarser one in most windows. Only as the rhythm's own turn,
+    never first and never to sharpen or arbitrate other cues (`third_cues`): weighed so, a tile's harmonics on a
+    steep plane can agree on a wrong plane (through a tone curve, tiles at 75 degrees read as 27.6, and that sharp
+    rhythm overruled their right edges; docs/RECTIFY.md, "Through a camera")."""
+    by_power, by_frequency = window_peaks(image, mask)
+    strongest, disagreed = rhythm_estimate(by_power, mask, pix, intrinsics)
+    if not (disagreed and reread):
+        return strongest
+    finest, _ = rhythm_estimate(by_frequency, mask, pix, intrinsics)
+    return finest if finest.trusted else strongest
+
+
+def rhythm_estimate(
+    peaks: WindowPeaks, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics
+) -> tuple[PlaneEstimate, bool]:
+    """`frequency_estimate` on one reading of the windows' peaks, and whether it declined because too few windows
+    agreed on one rhythm."""
     if len(peaks.u) < FREQ_MIN_WINDOWS:
         return PlaneEstimate(
             False, f"too few windows to compare the texture's rhythm ({len(peaks.u)})", cue="frequency"
-        )
+        ), False
     # first fitted on an even subsample of the windows: where even that finds no common rhythm (stone, grain) the
     # cue declines at a third of the cost; else the fit is polished on all the windows from there
     few = peaks.subset(np.linspace(0, len(peaks.u) - 1, min(len(peaks.u), FREQ_SCAN_WINDOWS)).astype(int))
@@ -1958,9 +1995,9 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="frequency")
     agree = _agreement(peaks, normal, intrinsics)
     if agree < FREQ_AGREE:  # stone, grain, joints: no single rhythm that is periodic on the plane
-        return replace(base, reason=f"the texture has no one periodic rhythm ({agree:.0%} of windows agree)")
+        return replace(base, reason=f"the texture has no one periodic rhythm ({agree:.0%} of windows agree)"), True
     if not line_outside_region(normal, pix, intrinsics):
-        return replace(base, reason="the estimated horizon crosses or grazes the region")
+        return replace(base, reason="the estimated horizon crosses or grazes the region"), False
     rng = np.random.default_rng(SEED)
     clusters = peak_clusters(peaks)
     boot = []
@@ -1971,4 +2008,4 @@ def frequency_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, int
         boot.append(
             fit_normal(partial(frequency_spreads, sample, intrinsics=intrinsics), normal, xatol=FREQ_BOOT_XATOL)
         )
-    return _judged(base, boot, mask, pix, intrinsics, f"the rhythm of {len(peaks.u)} windows")
+    return _judged(base, boot, mask, pix, intrinsics, f"the rhythm of {len(peaks.u)} windows"), False

@@ -365,6 +365,48 @@ def test_a_weave_goes_by_its_sharper_rhythm_where_its_edges_read_another_plane()
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
 
 
+def test_a_weave_goes_by_its_sharper_rhythm_where_its_courses_read_another_plane() -> None:
+    # the benchmark's weave at 70 degrees with a 70 degree lens under a vignette: its threads line up into courses
+    # read 27 degrees off (+- 12.6, trusted), its rhythm the right plane (+- 0.2); by the courses the grid was left
+    # at 0.990 against 0.741 untouched (docs/RECTIFY.md, "Through a camera")
+    scene, mask = bench_photo("weave", 70.0, -20.0, 70.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", vignette=0.35), 1005)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    courses = next(r for r in est.readings if r.cue == "courses")
+    assert courses.trusted and courses.uncertainty_deg is not None and courses.uncertainty_deg > 5.0, courses.reason
+    assert est.trusted and est.cue == "frequency" and "less sharp" in est.reason, est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+
+
+def test_a_slightly_blurred_weave_is_read_by_its_rhythm() -> None:
+    # the benchmark's weave at 30 degrees with a 55 degree lens under a blur of 0.9 px: the threads' peak loses half
+    # its power, and by power alone a coarser rhythm of the weave was the strongest in most windows (6% agreed);
+    # the texture gradient then read the plane 17.7 degrees off (docs/RECTIFY.md, "Through a camera")
+    scene, mask = bench_photo("weave", 30.0, -20.0, 55.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1002)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.cue == "frequency", est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 0.5
+
+
+def test_steep_tiles_keep_their_edges_though_their_harmonics_agree_on_another_plane() -> None:
+    # the benchmark's tiles at 75 degrees with a 70 degree lens through a tone curve: the windows' strongest peaks do
+    # not agree; weighed by frequency, the grout's harmonics agree on a plane 47 degrees off (+- 0.3), which, asked
+    # to sharpen the edges' 75.0 +- 4.0, overruled them: 0.616 against 0.021 (docs/RECTIFY.md, "Through a camera")
+    scene, mask = bench_photo("tiles", 75.0, 0.0, 70.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 1006)
+    pix = region_pixels(mask)
+    reread = frequency_estimate(photo, mask, pix, scene.intrinsics)
+    assert reread.trusted and reread.normal is not None, reread.reason
+    assert np.degrees(np.arccos(abs(float(reread.normal @ scene.rotation[:, 2])))) > 20.0
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.cue == "lines", est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
