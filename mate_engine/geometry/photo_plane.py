@@ -828,15 +828,17 @@ CUE_WORDS = {"lines": "straight edges", "blobs": "texture elements"}
 
 def bounded(estimate: PlaneEstimate, bounds: list[PlaneEstimate]) -> PlaneEstimate:
     """A trusted `estimate`, kept only where it agrees with every other cue (`bounds`: the edges' or the
-    elements', or both) that measured a plane but did not rectify by it (`_measured`): such a plane is not precise
-    enough to rectify by, or the region is seen head-on, but it still says where the plane is not. A photo's tone
-    curve alone moved head-on planks from the edges' 0.1 degrees (head-on) to 1.4 +- 1.0 (too uncertain), and the
-    courses then read 57 degrees; a head-on dot grid's elements read it head-on while the dots' short edges read 35
-    +- 9.4 degrees (docs/RECTIFY.md, "Through a camera")."""
+    elements', or both) that measured a plane more sharply but did not rectify by it (`_sharper`): such a plane is
+    not precise enough to rectify by, or the region is seen head-on, but it still says where the plane is not. A
+    photo's tone curve alone moved head-on planks from the edges' 0.1 degrees (head-on) to 1.4 +- 1.0 (too
+    uncertain), and the courses then read 57 degrees; a head-on dot grid's elements read it head-on while the dots'
+    short edges read 35 +- 9.4 degrees. A looser plane does not bound: a weave's edges at 29.2 +- 16.4 declined its
+    right rhythm (+- 0.2), 19.3 degrees apart, and let the texture gradient, looser still, decide 16.9 degrees off
+    (docs/RECTIFY.md, "Through a camera")."""
     if not estimate.trusted or estimate.normal is None:
         return estimate
     for earlier in bounds:
-        if _measured(earlier) and not _agree(estimate, earlier):
+        if _sharper(earlier, estimate) and not _agree(estimate, earlier):
             assert earlier.normal is not None and earlier.cue is not None
             return replace(
                 estimate,

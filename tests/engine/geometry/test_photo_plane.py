@@ -407,6 +407,23 @@ def test_steep_tiles_keep_their_edges_though_their_harmonics_agree_on_another_pl
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
 
 
+def test_a_loose_plane_does_not_bound_a_sharper_later_cue() -> None:
+    # the benchmark's weave at 30 degrees with a 40 degree lens through every camera effect: the edges measure
+    # 29.2 +- 16.4 degrees (too uncertain to help), the rhythm the right 35.5 +- 0.2, 19.3 apart; bounded by the
+    # looser edges the rhythm was declined and the texture gradient, looser still, read the plane 16.9 degrees off
+    # (0.167 against 0.317 untouched; docs/RECTIFY.md, "Through a camera")
+    scene, mask = bench_photo("weave", 30.0, -20.0, 40.0)
+    film = FilmSettings(
+        tone_curve="aces", blur_sigma=0.9, read_noise=0.006, shot_noise=0.004, vignette=0.35, jpeg_quality=55
+    )
+    est = estimate_plane(developed(scene, mask, film, 1002), mask, scene.intrinsics)
+    lines = next(r for r in est.readings if r.cue == "lines")
+    assert not lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 5.0, lines.reason
+    assert est.trusted and est.cue == "frequency", est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 0.5
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
