@@ -795,7 +795,8 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = read("courses", lambda: bounded(course_estimate(image, mask, pix, intrinsics, edges), bounds))
     if courses.trusted:  # loose courses (a weave's threads lined up as courses) ask the rhythm
-        return sharpened(courses, asked_after(thirds, "courses", bounds))
+        others = third_cues(image, mask, pix, intrinsics, edges, read, bounds)
+        return sharpened(courses, tuple(third for third in others if third.cue != courses.cue))
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
     frequency = read("frequency", lambda: bounded(frequency_estimate(image, mask, pix, intrinsics), bounds))
     if frequency.trusted:
@@ -873,23 +874,24 @@ ThirdCues = tuple[ThirdCue, ...]
 
 
 def third_cues(
-    image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies, read: Reader
+    image: np.ndarray,
+    mask: np.ndarray,
+    pix: np.ndarray,
+    intrinsics: Intrinsics,
+    edges: EdgeFamilies,
+    read: Reader,
+    bounds: list[PlaneEstimate] | None = None,
 ) -> ThirdCues:
     """The cues asked to arbitrate or sharpen, in order, each measured on demand through `read`: the rhythm, then
-    the courses (from the shared edge search)."""
-    rhythm = partial(read, "frequency", partial(frequency_estimate, image, mask, pix, intrinsics, reread=False))
-    courses = partial(read, "courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
+    the courses (from the shared edge search); with `bounds`, each reading is kept only where it agrees with them
+    (`bounded`), as a later cue's is."""
+
+    def measure(cue: str, estimate: Callable[[], PlaneEstimate]) -> Callable[[], PlaneEstimate]:
+        return partial(read, cue, estimate if bounds is None else lambda: bounded(estimate(), bounds))
+
+    rhythm = measure("frequency", partial(frequency_estimate, image, mask, pix, intrinsics, reread=False))
+    courses = measure("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
     return ThirdCue("rhythm", "frequency", rhythm, True), ThirdCue("courses", "courses", courses, False)
-
-
-def asked_after(thirds: ThirdCues, cue: str, bounds: list[PlaneEstimate]) -> ThirdCues:
-    """The third cues other than `cue`, each reading kept only where it agrees with `bounds` (`bounded`): what may
-    sharpen a later cue's loose estimate."""
-    return tuple(
-        replace(third, measure=partial(lambda m: bounded(m(), bounds), third.measure))
-        for third in thirds
-        if third.cue != cue
-    )
 
 
 def arbitrated(
