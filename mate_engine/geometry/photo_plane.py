@@ -58,7 +58,8 @@ Trust (`_judged`): the bootstrap spread of the estimate (resampled lines, blobs 
 residual it would leave on a grid regular on the estimated plane, must be clearly below the residual of leaving the
 region as it is (TRUST_RATIO); the lines cue also needs enough segments in both families, refined directions still
 near orthogonal, and the vanishing line outside the region. When the lines and the blobs both pass they must
-agree, or a third trusted cue (the rhythm, else the courses) must side with exactly one of them (`arbitrated`).
+agree (the lines then decide: a camera's blur or tone curve biases the elements' shapes, not straight edges), or a
+third trusted cue (the rhythm, else the courses) must side with exactly one of them (`arbitrated`).
 Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
 with the reason. A trusted edges or blobs estimate looser than SHARPEN_ABOVE_DEG also asks the rhythm, then the
 courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`); so does a trusted,
@@ -779,8 +780,9 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
         if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
             return arbitrated(lines, blobs, disagreement, thirds, partial(either_helps, mask, pix, intrinsics))
-        best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
-        return sharpened(replace(best, reason=f"{best.reason}; the other cue agrees within {apart:.1f} degrees"),
+        # the edges decide: a camera's blur or tone curve moves every element's outline by about the
+        # same pixels, which squeezes the small far elements more, while a blurred straight edge stays straight
+        return sharpened(replace(lines, reason=f"{lines.reason}; the other cue agrees within {apart:.1f} degrees"),
                          thirds)  # fmt: skip
     for cue, other in ((lines, blobs), (blobs, lines)):
         if cue.trusted:  # the other did not rectify; a plane it measured more sharply than this one still bounds it
@@ -902,8 +904,8 @@ def arbitrated(
     close: Callable[[PlaneEstimate, PlaneEstimate], bool],
 ) -> PlaneEstimate:
     """Two trusted cues that disagree: the one a third trusted cue (`thirds`: the rhythm, else the courses) agrees
-    with, and it alone; when none or both do, the one that predicts the smaller residual where the two are `close`
-    (`either_helps`), else neither (`disagreement` says why)."""
+    with, and it alone; when none or both do, the edges where the two are `close` (`either_helps`), else neither
+    (`disagreement` says why)."""
     for third_cue in thirds:
         third = third_cue.measure()
         if not third.trusted or third.normal is None:
@@ -913,10 +915,9 @@ def arbitrated(
             side = "edges" if sides[0] is lines else "texture elements"
             verdict = f"{disagreement}, and the {third_cue.name} side with the {side}"
             return replace(sides[0], reason=f"{sides[0].reason}; {verdict}")
-    if close(lines, blobs):
-        best = lines if (lines.predicted_residual or 0.0) <= (blobs.predicted_residual or 0.0) else blobs
+    if close(lines, blobs):  # the edges, as where the two agree (`_decided`)
         verdict = f"{disagreement}, but rectifying by either leaves under half the residual if the other is right"
-        return replace(best, reason=f"{best.reason}; {verdict}")
+        return replace(lines, reason=f"{lines.reason}; {verdict}")
     return replace(lines, trusted=False, reason=disagreement)
 
 

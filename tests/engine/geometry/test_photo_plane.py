@@ -424,6 +424,21 @@ def test_a_loose_plane_does_not_bound_a_sharper_later_cue() -> None:
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 0.5
 
 
+def test_blurred_tiles_go_by_their_edges_where_their_elements_agree() -> None:
+    # the benchmark's tiles at 60 degrees with a 55 degree lens under a blur of 0.9 px: edges and elements agree
+    # within their spreads, the elements' +- 0.6 sharper than the edges' +- 2.0, but the blur squeezes the small
+    # far tiles and the elements read the plane 3.7 degrees off (0.090), the edges 0.9; the loose edges then ask
+    # the rhythm, 0.1 off (docs/RECTIFY.md, "Through a camera")
+    scene, mask = bench_photo("tiles", 60.0, 10.0, 55.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1004)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    lines, blobs = (next(r for r in est.readings if r.cue == cue) for cue in ("lines", "blobs"))
+    assert lines.trusted and blobs.trusted, (lines.reason, blobs.reason)
+    assert est.trusted and est.cue != "blobs", est.reason
+    assert est.normal is not None
+    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.5
+
+
 def test_a_plain_surface_falls_back() -> None:
     flat = np.full((240, 320, 3), 128, np.uint8)
     result, est = rectify_default(flat, np.ones((240, 320), bool), Intrinsics.from_fov(320, 240))
