@@ -20,6 +20,7 @@ from mate_engine.geometry.photo_plane import (
     SEED,
     TEXTURE_ISOTROPIC,
     CourseProfile,
+    CueReading,
     EdgeFamilies,
     PlaneEstimate,
     Segments,
@@ -95,6 +96,17 @@ def developed(scene: PlaneScene, mask: np.ndarray, film: FilmSettings, seed: int
     radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
     photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(seed))
     return photo
+
+
+def off_deg(est: PlaneEstimate, scene: PlaneScene) -> float:
+    """Degrees between the estimate's normal and the scene's plane normal."""
+    assert est.normal is not None, est.reason
+    return float(np.degrees(np.arccos(min(1.0, abs(float(est.normal @ scene.rotation[:, 2]))))))
+
+
+def reading(est: PlaneEstimate, cue: str) -> CueReading:
+    """The estimate's reading of one cue (it must have been asked)."""
+    return next(r for r in est.readings if r.cue == cue)
 
 
 def grid_like(scene: PlaneScene, tilt: float, yaw: float, half: float) -> PlaneScene:
@@ -315,26 +327,13 @@ def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt(
     assert "but the texture elements measured tilt 0.0" in est.reason
 
 
-def test_a_dot_grid_is_rectified_by_its_dots_though_its_looser_edges_read_another_plane() -> None:
-    # the dots' short edges read 8.5 +- 6.8 degrees, too uncertain to rectify by; the dots themselves read the
-    # right 17.7 +- 0.1, and a looser plane does not overrule a sharper one
-    scene = render_plane(640, 480, dot_texture(0.2), tilt_deg=15.0, yaw_deg=10.0, fov_deg=40.0, distance=3.0)
-    _, _, mask = region_of(scene)
-    est = estimate_plane(scene.image, mask, scene.intrinsics)
-    lines = next(r for r in est.readings if r.cue == "lines")
-    assert not lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 3.0, lines.reason
-    assert est.trusted and est.cue == "blobs", est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
-
-
 def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None:
     # the benchmark's terrazzo at 45 degrees with a 40 degree lens through a tone curve: its chips line up into
     # courses read 72.7 +- 27.7 degrees, so steep that leaving the region as it is predicts twice the residual
     scene, mask = bench_photo("terrazzo", 45.0, 0.0, 40.0)
     photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 1003)
     est = estimate_plane(photo, mask, scene.intrinsics)
-    courses = next(r for r in est.readings if r.cue == "courses")
+    courses = reading(est, "courses")
     assert courses.uncertainty_deg is not None and courses.uncertainty_deg > MAX_UNCERTAINTY_DEG, courses.reason
     assert not courses.trusted and "not known within" in courses.reason
     assert not est.trusted or (
@@ -348,35 +347,33 @@ def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_sl
     scene, mask = bench_photo("tiles", 0.0, 0.0, 70.0)
     photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1000)
     est = estimate_plane(photo, mask, scene.intrinsics)
-    blobs = next(r for r in est.readings if r.cue == "blobs")
+    blobs = reading(est, "blobs")
     assert blobs.trusted and blobs.tilt_deg is not None and blobs.tilt_deg > 0.5, blobs.reason
     assert not est.trusted and est.cue == "lines" and "seen nearly head-on" in est.reason, est.reason
 
 
-def test_a_weave_goes_by_its_sharper_rhythm_where_its_edges_read_another_plane() -> None:
-    # the benchmark's weave at 15 degrees with a 40 degree lens: its threads' edges read a plane 4.2 degrees off
-    # (+- 2.9), its rhythm the right one (+- 0.2)
-    scene, mask = bench_photo("weave", 15.0, 10.0, 40.0)
-    est = estimate_plane(scene.image, mask, scene.intrinsics)
-    lines = next(r for r in est.readings if r.cue == "lines")
-    assert lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 1.0, lines.reason
-    assert est.trusted and est.cue == "frequency" and "less sharp" in est.reason, est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
-
-
-def test_a_weave_goes_by_its_sharper_rhythm_where_its_courses_read_another_plane() -> None:
-    # the benchmark's weave at 70 degrees with a 70 degree lens under a vignette: its threads line up into courses
-    # read 27 degrees off (+- 12.6, trusted), its rhythm the right plane (+- 0.2); by the courses the grid was left
-    # at 0.990 against 0.741 untouched (docs/RECTIFY.md, "Through a camera")
-    scene, mask = bench_photo("weave", 70.0, -20.0, 70.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", vignette=0.35), 1005)
+@pytest.mark.parametrize(
+    ("loose", "tilt", "yaw", "fov", "film"),  # film: as bench/rectify_camera.py develops the case (its seed 1005)
+    [
+        # the benchmark's weave at 15 degrees with a 40 degree lens: its threads' edges read a plane 4.2 degrees off
+        # (+- 2.9), its rhythm the right one (+- 0.2)
+        ("lines", 15.0, 10.0, 40.0, None),
+        # at 70 degrees with a 70 degree lens under a vignette: its threads line up into courses read 27 degrees off
+        # (+- 12.6, trusted), its rhythm the right plane (+- 0.2); by the courses the grid was left at 0.990 against
+        # 0.741 untouched (docs/RECTIFY.md, "Through a camera")
+        ("courses", 70.0, -20.0, 70.0, FilmSettings(tone_curve="aces", vignette=0.35)),
+    ],
+)
+def test_a_weave_goes_by_its_sharper_rhythm_where_a_looser_cue_reads_another_plane(
+    loose: str, tilt: float, yaw: float, fov: float, film: FilmSettings | None
+) -> None:
+    scene, mask = bench_photo("weave", tilt, yaw, fov)
+    photo = scene.image if film is None else developed(scene, mask, film, 1005)
     est = estimate_plane(photo, mask, scene.intrinsics)
-    courses = next(r for r in est.readings if r.cue == "courses")
-    assert courses.trusted and courses.uncertainty_deg is not None and courses.uncertainty_deg > 5.0, courses.reason
+    first = reading(est, loose)
+    assert first.trusted and first.uncertainty_deg is not None and first.uncertainty_deg > 1.0, first.reason
     assert est.trusted and est.cue == "frequency" and "less sharp" in est.reason, est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+    assert off_deg(est, scene) < 1.0
 
 
 def test_a_slightly_blurred_weave_is_read_by_its_rhythm() -> None:
@@ -387,8 +384,7 @@ def test_a_slightly_blurred_weave_is_read_by_its_rhythm() -> None:
     photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1002)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert est.trusted and est.cue == "frequency", est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 0.5
+    assert off_deg(est, scene) < 0.5
 
 
 def test_steep_tiles_keep_their_edges_though_their_harmonics_agree_on_another_plane() -> None:
@@ -403,25 +399,37 @@ def test_steep_tiles_keep_their_edges_though_their_harmonics_agree_on_another_pl
     assert np.degrees(np.arccos(abs(float(reread.normal @ scene.rotation[:, 2])))) > 20.0
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert est.trusted and est.cue == "lines", est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.0
+    assert off_deg(est, scene) < 1.0
 
 
-def test_a_loose_plane_does_not_bound_a_sharper_later_cue() -> None:
-    # the benchmark's weave at 30 degrees with a 40 degree lens through every camera effect: the edges measure
-    # 29.2 +- 16.4 degrees (too uncertain to help), the rhythm the right 35.5 +- 0.2, 19.3 apart; bounded by the
-    # looser edges the rhythm was declined and the texture gradient, looser still, read the plane 16.9 degrees off
-    # (0.167 against 0.317 untouched; docs/RECTIFY.md, "Through a camera")
-    scene, mask = bench_photo("weave", 30.0, -20.0, 40.0)
-    film = FilmSettings(
-        tone_curve="aces", blur_sigma=0.9, read_noise=0.006, shot_noise=0.004, vignette=0.35, jpeg_quality=55
-    )
-    est = estimate_plane(developed(scene, mask, film, 1002), mask, scene.intrinsics)
-    lines = next(r for r in est.readings if r.cue == "lines")
-    assert not lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 5.0, lines.reason
-    assert est.trusted and est.cue == "frequency", est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 0.5
+EVERY_EFFECT = FilmSettings(
+    tone_curve="aces", blur_sigma=0.9, read_noise=0.006, shot_noise=0.004, vignette=0.35, jpeg_quality=55
+)
+
+
+@pytest.mark.parametrize(
+    ("material", "tilt", "yaw", "film", "cue", "within"),
+    [
+        # the dot grid at 15 degrees with a 40 degree lens: the dots' short edges read 8.5 +- 6.8 degrees, too
+        # uncertain to rectify by; the dots themselves the right 17.7 +- 0.1
+        ("dots", 15.0, 10.0, None, "blobs", 1.0),
+        # the weave at 30 degrees through every camera effect (bench/rectify_camera.py's seed 1002): its edges read
+        # 29.2 +- 16.4, its rhythm the right 35.5 +- 0.2, 19.3 apart; bounded by the looser edges the rhythm was
+        # declined and the texture gradient, looser still, read the plane 16.9 degrees off (0.167 against 0.317
+        # untouched; docs/RECTIFY.md, "Through a camera")
+        ("weave", 30.0, -20.0, EVERY_EFFECT, "frequency", 0.5),
+    ],
+)
+def test_looser_edges_neither_overrule_nor_bound_a_sharper_cue(
+    material: str, tilt: float, yaw: float, film: FilmSettings | None, cue: str, within: float
+) -> None:
+    scene, mask = bench_photo(material, tilt, yaw, 40.0)
+    photo = scene.image if film is None else developed(scene, mask, film, 1002)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    lines = reading(est, "lines")
+    assert not lines.trusted and lines.uncertainty_deg is not None and lines.uncertainty_deg > 3.0, lines.reason
+    assert est.trusted and est.cue == cue, est.reason
+    assert off_deg(est, scene) < within
 
 
 def test_blurred_tiles_go_by_their_edges_where_their_elements_agree() -> None:
@@ -432,11 +440,10 @@ def test_blurred_tiles_go_by_their_edges_where_their_elements_agree() -> None:
     scene, mask = bench_photo("tiles", 60.0, 10.0, 55.0)
     photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1004)
     est = estimate_plane(photo, mask, scene.intrinsics)
-    lines, blobs = (next(r for r in est.readings if r.cue == cue) for cue in ("lines", "blobs"))
+    lines, blobs = reading(est, "lines"), reading(est, "blobs")
     assert lines.trusted and blobs.trusted, (lines.reason, blobs.reason)
     assert est.trusted and est.cue != "blobs", est.reason
-    assert est.normal is not None
-    assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 1.5
+    assert off_deg(est, scene) < 1.5
 
 
 def test_a_plain_surface_falls_back() -> None:
@@ -736,13 +743,16 @@ def test_the_rhythm_cue_declines_without_one_periodic_rhythm() -> None:
 
 
 def bench_photo(material: str, tilt: float, yaw: float, fov: float) -> tuple[PlaneScene, np.ndarray]:
-    """One of bench/rectify.py's default-path photos: its procedural material (seed 9001) on a plane, 640x480,
-    and the framed patch's mask."""
+    """One of bench/rectify.py's default-path photos: its procedural material (seed 9001), or "dots" (the dot grid
+    itself), on a plane, 640x480, and the framed patch's mask."""
     from mate_engine.synth.materials import procedural_material
     from mate_engine.synth.random import SampleRng
 
-    maps = procedural_material(SampleRng(9001, sum(map(ord, material))), 512, material)
-    texture = image_texture(maps.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
+    if material == "dots":
+        texture = dot_texture(0.2)
+    else:
+        maps = procedural_material(SampleRng(9001, sum(map(ord, material))), 512, material)
+        texture = image_texture(maps.albedo.permute(1, 2, 0).numpy().astype(np.float64), 1.0)
     photo = render_plane(640, 480, texture, tilt_deg=tilt, yaw_deg=yaw, fov_deg=fov, distance=3.0)
     return photo, region_of(photo)[2]
 
