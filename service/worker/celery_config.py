@@ -8,7 +8,8 @@
 - no result backend: results are files on the artefact volume; the job record lives in the job store.
 
 Scaled out, the broker is Redis (MATE_BROKER_URL). Embedded (`mate serve`), it is kombu's filesystem transport
-under the artefact folder: the same tasks, the same worker command, no server.
+under the artefact folder, with messages renamed into place whole (`service.worker.atomic_filesystem`): the same
+tasks, the same worker command, no server.
 
 Light: the gateway imports it to send tasks by name (service.worker.celery_app is the workers' app).
 """
@@ -22,6 +23,7 @@ from celery import Celery
 
 from service.settings import EXTRACT_QUEUE, TRAINING_QUEUE, Settings
 
+ATOMIC_FILESYSTEM = "service.worker.atomic_filesystem:Transport"
 EXTRACT_TASK = "mate.extract"
 TRAIN_TASK = "mate.train"
 
@@ -33,9 +35,11 @@ def broker_folders(settings: Settings) -> dict[str, Path]:
 
 
 def celery_config(settings: Settings) -> dict[str, Any]:
+    transport: str | None = None  # the broker URL's scheme decides
     if settings.embedded:
         folders = broker_folders(settings)
         broker = "filesystem://"
+        transport = ATOMIC_FILESYSTEM
         transport_options: dict[str, Any] = {
             "data_folder_in": str(folders["queue"]),
             "data_folder_out": str(folders["queue"]),
@@ -55,6 +59,7 @@ def celery_config(settings: Settings) -> dict[str, Any]:
         }
     return {
         "broker_url": broker,
+        "broker_transport": transport,
         "broker_transport_options": transport_options,
         "broker_connection_retry_on_startup": True,
         "result_backend": None,
