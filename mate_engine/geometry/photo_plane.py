@@ -826,7 +826,7 @@ def _sharper(a: PlaneEstimate, b: PlaneEstimate) -> bool:
     return _measured(a) and (b.uncertainty_deg is None or float(a.uncertainty_deg or 0.0) < b.uncertainty_deg)
 
 
-CUE_WORDS = {"lines": "straight edges", "blobs": "texture elements"}
+CUE_WORDS = {"lines": "straight edges", "blobs": "texture elements", "frequency": "rhythm"}
 
 
 def bounded(estimate: PlaneEstimate, bounds: list[PlaneEstimate]) -> PlaneEstimate:
@@ -866,10 +866,14 @@ class ThirdCue:
     reading sharper than a loose estimate replaces it even where the two disagree (the rhythm: its spread, over
     hundreds of windows, holds; the courses' stated spread can undercut their error)."""
 
-    name: str
     cue: str  # as PlaneEstimate.cue: "frequency" or "courses"
     measure: Callable[[], PlaneEstimate]
     overrules_when_sharper: bool
+
+    @property
+    def name(self) -> str:
+        """The cue in reasons ("the rhythm side with the edges")."""
+        return CUE_WORDS.get(self.cue, self.cue)
 
 
 ThirdCues = tuple[ThirdCue, ...]
@@ -893,7 +897,7 @@ def third_cues(
 
     rhythm = measure("frequency", partial(frequency_estimate, image, mask, pix, intrinsics, reread=False))
     courses = measure("courses", partial(course_estimate, image, mask, pix, intrinsics, edges))
-    return ThirdCue("rhythm", "frequency", rhythm, True), ThirdCue("courses", "courses", courses, False)
+    return ThirdCue("frequency", rhythm, True), ThirdCue("courses", courses, False)
 
 
 def arbitrated(
@@ -1868,43 +1872,54 @@ def _peak_of(power: np.ndarray, valid: np.ndarray, weight: np.ndarray) -> tuple[
     return ix - 1 + float(np.clip(dx, -0.5, 0.5)), iy - rows // 2 + float(np.clip(dy, -0.5, 0.5))
 
 
-def window_peaks(image: np.ndarray, mask: np.ndarray) -> tuple[WindowPeaks, WindowPeaks]:
-    """The strongest frequency of each FREQ_WINDOW-pixel window inside the region (on a TEXTURE_EDGE copy), over the
-    half plane of frequencies above FREQ_LOW cycles a window (lower is the window's shading, not the texture): the
-    strongest by power, and the strongest by power times frequency (`frequency_estimate`'s second reading), from
-    the same spectra. image: HxWx3 uint8; mask: HxW bool."""
+@dataclass(frozen=True)
+class WindowSpectra:
+    """The power spectra of the region's FREQ_WINDOW-pixel windows (on a TEXTURE_EDGE copy) and where each window
+    is: what `window_peaks` reads, once per photo for both of `frequency_estimate`'s readings."""
+
+    cx: np.ndarray  # N window centres x, work pixels
+    cy: np.ndarray  # N window centres y
+    power: np.ndarray  # N x n x (n/2 + 2), from `_half_spectra`
+    valid: np.ndarray  # n x (n/2 + 2): the half plane above FREQ_LOW cycles a window
+    radius: np.ndarray  # n x (n/2 + 2): cycles a window
+    scale: float  # work pixels per full-image pixel
+
+
+def window_spectra(image: np.ndarray, mask: np.ndarray) -> WindowSpectra:
+    """The textured windows inside the region and their spectra. image: HxWx3 uint8; mask: HxW bool."""
     gray, small_mask, scale = grey_copy(image, mask, TEXTURE_EDGE)
     size = FREQ_WINDOW
     cy, cx = _window_grid(small_mask, size)
-    empty = WindowPeaks(np.zeros(0), np.zeros(0), np.zeros((0, 2)), size / scale)
-    if len(cx) == 0:
-        return empty, empty
     half = size // 2
-    patches = np.stack(
-        [gray[y - half : y - half + size, x - half : x - half + size] for y, x in zip(cy, cx, strict=True)]
-    ).astype(np.float64)
+    patches = np.zeros((len(cx), size, size))
+    for k, (y, x) in enumerate(zip(cy, cx, strict=True)):
+        patches[k] = gray[y - half : y - half + size, x - half : x - half + size]
     patches -= patches.mean(axis=(1, 2), keepdims=True)
     textured = patches.std(axis=(1, 2)) >= MIN_WINDOW_CONTRAST
     hann = np.hanning(size + 2)[1:-1]
     power, fx, fy = _half_spectra(patches[textured] * np.outer(hann, hann), size * FREQ_PAD)
-    radius = np.hypot(fx, fy) / FREQ_PAD  # cycles a window
+    radius = np.hypot(fx, fy) / FREQ_PAD
     valid = ((fx > 0) | ((fx == 0) & (fy > 0))) & (radius >= FREQ_LOW) & (radius < size / 2)
+    return WindowSpectra(cx[textured], cy[textured], power, valid, radius, scale)
 
-    def peaks(weight: np.ndarray) -> WindowPeaks:
-        us, vs, freqs = [], [], []
-        for k, (y, x) in enumerate(zip(cy[textured], cx[textured], strict=True)):
-            peak = _peak_of(power[k], valid, weight)
-            if peak is not None:
-                us.append(x)
-                vs.append(y)
-                freqs.append(np.array(peak) / (size * FREQ_PAD) * scale)  # cycles per work -> full-image pixel
-        if not us:
-            return empty
-        u = (np.array(us, np.float64) + 0.5) / scale - 0.5
-        v = (np.array(vs, np.float64) + 0.5) / scale - 0.5
-        return WindowPeaks(u, v, np.array(freqs), size / scale)
 
-    return peaks(np.ones_like(radius)), peaks(radius)
+def window_peaks(spectra: WindowSpectra, by_frequency: bool = False) -> WindowPeaks:
+    """The strongest frequency of each window's spectrum (`window_spectra`), in full-image pixels: by power, or, for
+    `frequency_estimate`'s second reading, by power times frequency."""
+    size, scale = FREQ_WINDOW, spectra.scale
+    weight = spectra.radius if by_frequency else np.ones_like(spectra.radius)
+    us, vs, freqs = [], [], []
+    for k, (y, x) in enumerate(zip(spectra.cy, spectra.cx, strict=True)):
+        peak = _peak_of(spectra.power[k], spectra.valid, weight)
+        if peak is not None:
+            us.append(x)
+            vs.append(y)
+            freqs.append(np.array(peak) / (size * FREQ_PAD) * scale)  # cycles per work -> full-image pixel
+    if not us:
+        return WindowPeaks(np.zeros(0), np.zeros(0), np.zeros((0, 2)), size / scale)
+    u = (np.array(us, np.float64) + 0.5) / scale - 0.5
+    v = (np.array(vs, np.float64) + 0.5) / scale - 0.5
+    return WindowPeaks(u, v, np.array(freqs), size / scale)
 
 
 def plane_frequencies(peaks: WindowPeaks, normals: np.ndarray, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -1973,11 +1988,11 @@ def frequency_estimate(
     never first and never to sharpen or arbitrate other cues (`third_cues`): weighed so, a tile's harmonics on a
     steep plane can agree on a wrong plane (through a tone curve, tiles at 75 degrees read as 27.6, and that sharp
     rhythm overruled their right edges; docs/RECTIFY.md, "Through a camera")."""
-    by_power, by_frequency = window_peaks(image, mask)
-    strongest, disagreed = rhythm_estimate(by_power, mask, pix, intrinsics)
+    spectra = window_spectra(image, mask)
+    strongest, disagreed = rhythm_estimate(window_peaks(spectra), mask, pix, intrinsics)
     if not (disagreed and reread):
         return strongest
-    finest, _ = rhythm_estimate(by_frequency, mask, pix, intrinsics)
+    finest, _ = rhythm_estimate(window_peaks(spectra, by_frequency=True), mask, pix, intrinsics)
     return finest if finest.trusted else strongest
 
 
