@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -52,7 +51,7 @@ from rectify import (  # the sibling benchmark's cases and measures
 
 from mate_engine.geometry.plane_scene import Texture, dot_texture, framed_rectangle, render_plane
 from mate_engine.geometry.rectify import rectify_none
-from mate_engine.synth.film import FilmSettings, develop, srgb_to_linear
+from mate_engine.synth.film import FilmSettings, redevelop
 
 RESULTS = Path(__file__).resolve().parent / "results" / "rectify_camera.json"
 EFFECTS: dict[str, dict[str, Any] | None] = {
@@ -69,12 +68,7 @@ SEED = 1000
 
 def developed(image: np.ndarray, mask: np.ndarray, effect: dict[str, Any] | None, seed: int) -> np.ndarray:
     """HxWx3 uint8 photo through the camera (`synth.film.develop`, the ACES curve), or as rendered when None."""
-    if effect is None:
-        return image
-    radiance = srgb_to_linear(torch.from_numpy(image).permute(2, 0, 1).float() / 255.0)
-    film = FilmSettings(tone_curve="aces", **effect)
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(seed))
-    return photo
+    return image if effect is None else redevelop(image, mask, FilmSettings(tone_curve="aces", **effect), seed)
 
 
 def case(name: str, texture: Texture, fov: float, index: int) -> dict[str, dict[str, Any]]:

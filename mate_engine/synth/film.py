@@ -145,3 +145,12 @@ def develop(
         if decoded is not None:
             image = np.ascontiguousarray(decoded[..., ::-1])
     return image, exposure
+
+
+def redevelop(image: np.ndarray, mask: np.ndarray, film: FilmSettings, seed: int) -> np.ndarray:
+    """An 8-bit sRGB render (HxWx3 uint8) taken through `film` as if it were the scene: its pixels read back to
+    linear radiance, then `develop` (auto-exposure metered over `mask`, HxW bool; noise drawn from `seed`) ->
+    HxWx3 uint8. How the geometry benchmarks put a clean render through a camera."""
+    radiance = srgb_to_linear(torch.from_numpy(image).permute(2, 0, 1).float() / 255.0)
+    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(seed))
+    return photo

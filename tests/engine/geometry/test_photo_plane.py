@@ -7,7 +7,6 @@ import json
 import cv2
 import numpy as np
 import pytest
-import torch
 from scipy.ndimage import gaussian_filter
 
 from mate_engine.geometry.camera import Intrinsics
@@ -74,7 +73,7 @@ from mate_engine.geometry.rectify import (
 )
 from mate_engine.models.codec import letterbox_square
 from mate_engine.models.depth_net import BuiltinDepthProvider
-from mate_engine.synth.film import FilmSettings, develop, srgb_to_linear
+from mate_engine.synth.film import FilmSettings, redevelop
 from mate_engine.synth.materials import procedural_material
 from mate_engine.synth.random import SampleRng
 
@@ -93,9 +92,7 @@ def region_of(scene: PlaneScene) -> tuple[float, np.ndarray, np.ndarray]:
 def developed(scene: PlaneScene, mask: np.ndarray, film: FilmSettings, seed: int) -> np.ndarray:
     """The scene's photo through the synthetic data's camera (`synth.film.develop`), as bench/rectify_camera.py
     develops it: HxWx3 uint8."""
-    radiance = srgb_to_linear(torch.from_numpy(scene.image).permute(2, 0, 1).float() / 255.0)
-    photo, _ = develop(radiance, torch.from_numpy(mask), film, torch.Generator().manual_seed(seed))
-    return photo
+    return redevelop(scene.image, mask, film, seed)
 
 
 def off_deg(est: PlaneEstimate, scene: PlaneScene) -> float:
