@@ -12,6 +12,7 @@ Light: imported by the gateway (which sends) and the workers (which read) throug
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from time import monotonic
@@ -36,7 +37,7 @@ class Channel(filesystem.Channel):
                 out.write(str_to_bytes(dumps(payload)))
             os.replace(partial, final)
         except OSError as exc:
-            if os.path.exists(partial):
+            with contextlib.suppress(OSError):
                 os.remove(partial)
             raise ChannelError(f"Cannot add file {final!r} to directory") from exc
 
