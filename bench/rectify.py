@@ -367,6 +367,9 @@ def main() -> None:
         "accuracy": accuracy_rows,
         "default_path": {"rows": default_rows, "summary": summary, "fov": fov_rows, "speed_1mp": default_timing},
     }
+    if args.default_only and RESULTS.exists():  # keep the last full run's speed and accuracy rows, say whose is which
+        previous = json.loads(RESULTS.read_text())
+        record = {**previous, "default_path": {**record["default_path"], "command": record["command"]}}
     RESULTS.write_text(json.dumps(record, indent=2))
     print(f"wrote {RESULTS}")
 
