@@ -142,7 +142,10 @@ LOBE_LEVEL = 0.5  # the autocorrelation's central lobe: the part above this shar
 MIN_WINDOW_CONTRAST = 3.0  # grey-level standard deviation below which a window is plain (no texture to measure)
 MIN_BLOCKS = 6
 MIN_LOBE = 0.6  # work pixels: the narrowest lobe's minor radius (sqrt of its smaller moment) must exceed this
-TEXTURE_TRIM = 0.9  # share of the windows (nearest the mean shape) the spread is measured on
+# share of the blocks (nearest the mean shape) the spread is measured on: of 18 to 36 blocks, 0.85 leaves out one or
+# two more than 0.9 did, and moved every texture decision on the renders of real materials closer to the truth
+# (docs/RECTIFY.md, "Trimming the texture's blocks")
+TEXTURE_TRIM = 0.85
 TEXTURE_BOOTSTRAP = 12
 # the mean lobe's anisotropy on the homogeneity fit's plane (`texture_shape_costs`' anisotropy)
 # at most this, about 25% between its axes, for the texture to be taken as isotropic: chips and grains, not bricks,

@@ -632,6 +632,18 @@ def test_chips_tilted_off_the_vertical_are_read_in_their_own_direction() -> None
     assert np.degrees(np.arccos(abs(float(est.normal @ photo.rotation[:, 2])))) < 2.5
 
 
+@pytest.mark.parametrize(("tilt", "yaw", "fov", "within_deg"), [(15.0, 10.0, 70.0, 2.5), (30.0, -20.0, 55.0, 2.0)])
+def test_the_texture_spread_leaves_out_its_farthest_blocks(
+    tilt: float, yaw: float, fov: float, within_deg: float
+) -> None:
+    # the benchmark's terrazzo: with one block fewer left out of the spread (TEXTURE_TRIM 0.9) the isotropic fit
+    # read these planes 2.9 and 2.3 degrees off
+    photo, mask = bench_photo("terrazzo", tilt, yaw, fov)
+    est = texture_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted and est.normal is not None, est.reason
+    assert off_deg(est, photo) < within_deg
+
+
 def test_streaks_seen_head_on_are_round_in_their_blocks_on_no_plane() -> None:
     # grain stretched four to one: a plane can squeeze its mean lobe round, not every block, so the isotropic
     # reading declines and the region is left as it is
