@@ -13,7 +13,10 @@ Five cues, each judged on its own evidence:
   horizon does, so edges of wavy grain that meet inside the region cannot win), scored by the length of the
   segments that point at them; the two families must hold MIN_FAMILY_SHARE of the region's edges;
   collinear pieces are merged into lines (a grout line broken at every tile is one long, precise line); each point
-  is refined on its own lines without the orthogonality (geometric error, robust loss).
+  is refined on its own lines without the orthogonality (geometric error, robust loss). The family whose lines run
+  across the region then has its point focused: moved, within FOCUS_MAX_DEG, to where the grey profile along its
+  lines is sharpest (`focused_vp`), since wood grain a few degrees off the seams joins their family and pulls the
+  line fit, while only the seams line up from the seams' own point.
 - Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
   moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
   alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
@@ -103,6 +106,15 @@ ORTHOGONAL_TOL_DEG = 10.0  # refined directions must stay this near orthogonal (
 # 75 degrees there; on real photos they are one texture's streaks (docs/RECTIFY.md), not a grid.
 MIN_FAMILIES_APART_DEG = 2.0 * math.degrees(math.atan(math.cos(math.radians(75.0))))
 BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
+# the family whose merged lines run farthest across the region (their length-weighted mean length over the region's
+# diameter), where that is at least this much, has its vanishing point focused on the grey profile along its lines:
+# seams, bed joints, grout (0.34 to 0.66 on the benchmark). Not a family of short, staggered pieces (head joints,
+# board ends: 0.03 to 0.34), whose profile a point that lines some pieces up with other edges sharpens more than
+# their own point does
+FOCUS_SPAN = 0.35
+FOCUS_LINES = 10  # the family's longest merged lines, whose pairwise crossings are the focus's candidate points
+FOCUS_MAX_DEG = 10.0  # candidates this far at most from the lines' point (directions through the camera)
+FOCUS_PIXELS = 10_000  # region pixels the focus's profiles bin (an even subsample of `course_pixels`)
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
 # and never by a plane known no better than this (90th percentile of the resampled planes' angle to it): the ratio
@@ -677,6 +689,80 @@ def edge_families(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsi
     return EdgeFamilies(segments, box, found, rng.bit_generator.state)
 
 
+def profile_sharpness(pixels: CoursePixels, vp: np.ndarray) -> float:
+    """The mean squared step between neighbouring bins of the grey profile along the lines through `vp` (3,
+    homogeneous pixels; `course_profile`'s bins, about two a pixel across the lines). Straight lines that run across
+    the region and are parallel on the plane (seams, joints, grout) all fall into single bins only when seen from
+    their own vanishing point; from any other point each is smeared over several bins and the profile softens."""
+    course = course_profile(pixels, vp)
+    count = np.bincount(course.bins, minlength=len(course.t))
+    total = np.bincount(course.bins, pixels.gray, minlength=len(course.t))
+    ok = count >= 3
+    if ok.sum() < 2:
+        return 0.0
+    profile = total[ok] / count[ok]
+    return float(np.mean(np.diff(profile) ** 2))
+
+
+def family_span(lines: Segments, mask: np.ndarray) -> float:
+    """How far a family's merged lines run across the region: their length-weighted mean length over the region's
+    diameter (FOCUS_SPAN)."""
+    ys, xs = np.nonzero(mask)
+    diameter = math.hypot(float(np.ptp(xs)), float(np.ptp(ys)))
+    length = lines.length
+    return float((length**2).sum() / length.sum() / diameter) if length.sum() > 0 and diameter > 0 else 0.0
+
+
+def focused_vp(pixels: CoursePixels, lines: Segments, vp: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """3: the vanishing point near `vp` (a family's, from its `lines`) from which the grey profile along the lines
+    is sharpest (`profile_sharpness`): the best of `vp` and the crossings of the family's FOCUS_LINES longest lines
+    within FOCUS_MAX_DEG of it, refined by Nelder-Mead on the sphere of directions. The line fit weighs every
+    gathered line, and wood grain a few degrees off the seams joins their family (docs/RECTIFY.md, "Focusing a
+    family"); the profile is sharp only where the seams themselves line up."""
+    k, k_inv = intrinsics.K, np.linalg.inv(intrinsics.K)
+
+    def direction(point: np.ndarray) -> np.ndarray:
+        d = k_inv @ point
+        return d / np.linalg.norm(d)
+
+    base = direction(vp)
+    longest = np.argsort(-lines.length)[:FOCUS_LINES]
+    homogeneous = lines.lines[longest]
+    candidates = [vp]
+    for i in range(len(longest)):
+        for j in range(i + 1, len(longest)):
+            meet = np.cross(homogeneous[i], homogeneous[j])
+            if np.any(meet) and math.degrees(math.acos(min(1.0, abs(float(direction(meet) @ base))))) <= FOCUS_MAX_DEG:
+                candidates.append(meet)
+    scores = [profile_sharpness(pixels, c) for c in candidates]
+    start = direction(candidates[int(np.argmax(scores))])
+    basis = np.linalg.svd(start[None, :])[2][1:]  # 2x3: the tangent plane of the sphere at the start
+
+    def point(ab: np.ndarray) -> np.ndarray:
+        d = start + ab @ basis
+        return k @ (d / np.linalg.norm(d))
+
+    step = 1e-3  # about 0.06 degrees: the profile's peak is a few tenths of a degree wide
+    simplex = np.array([[0.0, 0.0], [step, 0.0], [0.0, step]])
+    options = {"xatol": 1e-5, "fatol": 1e-9, "maxiter": 80, "initial_simplex": simplex}
+    fit = minimize(lambda ab: -profile_sharpness(pixels, point(ab)), np.zeros(2), method="Nelder-Mead", options=options)
+    best = point(fit.x)
+    if math.degrees(math.acos(min(1.0, abs(float(direction(best) @ base))))) > FOCUS_MAX_DEG:
+        return vp
+    return best / np.linalg.norm(best)
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3x3: the rotation taking the direction of `a` to that of `b` about their common perpendicular."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    sine, cosine = float(np.linalg.norm(axis)), float(a @ b)
+    if sine < 1e-12:
+        return np.eye(3)
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + cross + cross @ cross * ((1.0 - cosine) / sine**2)
+
+
 def lines_estimate(
     image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, edges: EdgeFamilies | None = None
 ) -> PlaneEstimate:
@@ -706,38 +792,101 @@ def lines_estimate(
             False, f"too few distinct straight lines ({len(lines1.p)} and {len(lines2.p)})", segments=counts
         )
     scale = float(max(w, h))
-    vp1, vp2 = refine_vp(lines1, vp1, scale), refine_vp(lines2, vp2, scale)
-    normal = normal_from_vps(vp1, vp2, intrinsics)
-    if normal is None:
-        return PlaneEstimate(False, "the two edge families meet at one point", segments=counts)
-    k_inv = np.linalg.inv(intrinsics.K)
-    skew = abs(90.0 - _angle_deg(k_inv @ vp1, k_inv @ vp2))
-    centre = pix.mean(axis=0)
-    apart = _angle_deg(vp1[:2] - centre * vp1[2], vp2[:2] - centre * vp2[2])  # the families' directions there
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
-    axis = level_axis(normal, (k_inv @ vp1, k_inv @ vp2))
-    base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines", axis=axis)
-    if skew > ORTHOGONAL_TOL_DEG:
-        return replace(
-            base, reason=f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
-        )
-    if apart < MIN_FAMILIES_APART_DEG:
-        return replace(
-            base,
-            reason=f"the two edge families are only {apart:.0f} degrees apart in the photo: square only on a plane "
-            "seen past 75 degrees",
-        )
-    if not line_outside_region(normal, pix, intrinsics):
-        return replace(base, reason="the estimated horizon crosses or grazes the region")
+    fitted = refine_vp(lines1, vp1, scale), refine_vp(lines2, vp2, scale)
+    checked = _vps_plane(fitted, pix, intrinsics, counts)
+    if isinstance(checked, str):
+        return checked_reason(checked, fitted, intrinsics, counts)
+    points = focused_family(image, mask, (lines1, lines2), fitted, intrinsics)
+    if points is not fitted and (
+        isinstance(_vps_plane(points, pix, intrinsics, counts), str)
+        or _skew_deg(points, intrinsics) > _skew_deg(fitted, intrinsics)
+    ):
+        # the focus only sharpens a pair that passes its checks, and must leave it at least as square as the lines
+        # did: the seams are square to the board ends on the plane, an alignment of other edges need not be
+        points = fitted
+    base = _vps_plane(points, pix, intrinsics, counts)
+    assert not isinstance(base, str)
+    k, k_inv = intrinsics.K, np.linalg.inv(intrinsics.K)
+    # each bootstrap refit is moved as the focus moved its family's point: the lines' spread, about the focused point
+    moved = [_rotation_between(k_inv @ a, k_inv @ b) for a, b in zip(fitted, points, strict=True)]
     boot = []
     for _ in range(BOOTSTRAP):  # resample the lines: they are the independent measurements
         s1, s2 = rng.choice(len(lines1.p), len(lines1.p)), rng.choice(len(lines2.p), len(lines2.p))
-        b1 = refine_vp(lines1.subset(s1), vp1, scale)
-        b2 = refine_vp(lines2.subset(s2), vp2, scale)
+        b1 = k @ (moved[0] @ (k_inv @ refine_vp(lines1.subset(s1), fitted[0], scale)))
+        b2 = k @ (moved[1] @ (k_inv @ refine_vp(lines2.subset(s2), fitted[1], scale)))
         n = normal_from_vps(b1, b2, intrinsics)
         if n is not None:
             boot.append(n)
     return _judged(base, boot, mask, pix, intrinsics, f"{counts[0]} + {counts[1]} straight edges")
+
+
+VanishingPair = tuple[np.ndarray, np.ndarray]
+
+
+def _skew_deg(points: VanishingPair, intrinsics: Intrinsics) -> float:
+    """How far from square on the plane the directions of two vanishing points are (degrees; the field of view
+    enters, so only as a comparison or a loose check)."""
+    k_inv = np.linalg.inv(intrinsics.K)
+    return abs(90.0 - _angle_deg(k_inv @ points[0], k_inv @ points[1]))
+
+
+def _vps_plane(
+    points: VanishingPair, pix: np.ndarray, intrinsics: Intrinsics, counts: tuple[int, int]
+) -> PlaneEstimate | str:
+    """The untrusted plane of two families' vanishing points (3 each, homogeneous pixels), or why the pair fails
+    the edges cue's checks: the directions square on the plane (within ORTHOGONAL_TOL_DEG), the families apart in
+    the photo (MIN_FAMILIES_APART_DEG), the vanishing line clear of the region (`pix`, Mx2)."""
+    vp1, vp2 = points
+    normal = normal_from_vps(vp1, vp2, intrinsics)
+    if normal is None:
+        return "the two edge families meet at one point"
+    k_inv = np.linalg.inv(intrinsics.K)
+    skew = _skew_deg(points, intrinsics)
+    centre = pix.mean(axis=0)
+    apart = _angle_deg(vp1[:2] - centre * vp1[2], vp2[:2] - centre * vp2[2])  # the families' directions there
+    if skew > ORTHOGONAL_TOL_DEG:
+        return f"the two edge families are {90 - skew:.0f} degrees apart on the estimated plane, not square"
+    if apart < MIN_FAMILIES_APART_DEG:
+        return (
+            f"the two edge families are only {apart:.0f} degrees apart in the photo: square only on a plane seen "
+            "past 75 degrees"
+        )
+    if not line_outside_region(normal, pix, intrinsics):
+        return "the estimated horizon crosses or grazes the region"
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    axis = level_axis(normal, (k_inv @ vp1, k_inv @ vp2))
+    return PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines", axis=axis)
+
+
+def checked_reason(
+    reason: str, points: VanishingPair, intrinsics: Intrinsics, counts: tuple[int, int]
+) -> PlaneEstimate:
+    """The edges cue declined for `reason`, with the plane its points measured where they meet apart."""
+    normal = normal_from_vps(points[0], points[1], intrinsics)
+    if normal is None:
+        return PlaneEstimate(False, reason, segments=counts)
+    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    return PlaneEstimate(False, reason, normal=normal, tilt_deg=tilt, segments=counts, cue="lines")
+
+
+def focused_family(
+    image: np.ndarray,
+    mask: np.ndarray,
+    families: tuple[Segments, Segments],
+    points: VanishingPair,
+    intrinsics: Intrinsics,
+) -> VanishingPair:
+    """`points` with the vanishing point of the family whose lines run farthest across the region (`family_span`,
+    at least FOCUS_SPAN) focused on the grey profile along them (`focused_vp`); `points` itself where none does."""
+    spans = [family_span(family, mask) for family in families]
+    index = int(np.argmax(spans))
+    pixels = course_pixels(image, mask)
+    if spans[index] < FOCUS_SPAN or pixels is None:
+        return points
+    step = max(1, len(pixels.gray) // FOCUS_PIXELS)
+    few = CoursePixels(pixels.points[::step], pixels.gray[::step])
+    focused = focused_vp(few, families[index], points[index], intrinsics)
+    return (focused, points[1]) if index == 0 else (points[0], focused)
 
 
 def level_axis(normal: np.ndarray, directions: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

@@ -3,6 +3,8 @@ region untouched with the reason. Measured like the depth paths: a dot grid rend
 come out an affine copy of itself (plane_scene.lattice_residual, grid spacings)."""
 
 import json
+import math
+from functools import partial
 
 import cv2
 import numpy as np
@@ -13,11 +15,13 @@ from mate_engine.geometry.camera import Intrinsics
 from mate_engine.geometry.inputs import RectifyRequest
 from mate_engine.geometry.photo_plane import (
     BLOCK_ROUND,
+    FOCUS_SPAN,
     MAX_UNCERTAINTY_DEG,
     MIN_BLOCKS,
     MIN_FAMILY_BALANCE,
     SEED,
     TEXTURE_ISOTROPIC,
+    CoursePixels,
     CourseProfile,
     CueReading,
     EdgeFamilies,
@@ -25,14 +29,18 @@ from mate_engine.geometry.photo_plane import (
     Segments,
     TextureFits,
     _in_box,
+    arbitrated,
     blobs_estimate,
     block_roundness,
     bounded,
     dominant_frequency,
     edge_families,
+    either_helps,
     estimate_plane,
+    family_span,
     find_vps,
     fit_normal,
+    focused_vp,
     frequency_estimate,
     lattice_concentration,
     lines_estimate,
@@ -40,6 +48,7 @@ from mate_engine.geometry.photo_plane import (
     noise_level,
     plane_axes,
     pool_blocks,
+    profile_sharpness,
     region_box,
     region_pixels,
     region_segments,
@@ -302,15 +311,32 @@ def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
 
-def test_tiles_in_a_jpeg_are_rectified_though_their_two_cues_differ_by_two_degrees() -> None:
-    # at quality 55 the elements' plane moves 1.7 degrees and the edges' 1.0, in different directions: 2.4 degrees
-    # apart, past the agreement's 2.2, and no third cue sides with either; rectifying by either is still a gain
+def test_tiles_in_a_jpeg_are_rectified_though_the_blocks_move_their_elements() -> None:
+    # at quality 55 the elements' plane moves 1.7 degrees; the edges' fitted plane moved 1.0 the other way, 2.4
+    # degrees apart, and only `either_helps` kept the region rectified; focused, the edges agree with the elements
     scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
     photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
     est = estimate_plane(photo, mask, scene.intrinsics)
-    assert est.trusted and est.normal is not None, est.reason
-    assert "disagree" in est.reason and "rectifying by either" in est.reason
+    assert est.trusted and est.cue == "lines" and est.normal is not None, est.reason
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
+
+
+def test_two_close_cues_that_disagree_both_help() -> None:
+    # edges and elements 2.4 degrees apart, each stated within 0.6: past the agreement, and no third cue; were either
+    # the truth, rectifying by the other still leaves under half the untouched residual, so the edges decide
+    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
+    pix = region_pixels(mask)
+    close = partial(either_helps, mask, pix, scene.intrinsics)
+
+    def cue(name: str, tilt: float) -> PlaneEstimate:
+        return PlaneEstimate(True, f"{name} read", normal=_tilted_normal(tilt), tilt_deg=tilt, uncertainty_deg=0.6,
+                             cue=name)  # fmt: skip
+
+    lines, blobs = cue("lines", 17.0), cue("blobs", 19.4)
+    decided = arbitrated(lines, blobs, "they disagree", (), close)
+    assert decided.trusted and decided.cue == "lines" and "rectifying by either" in decided.reason, decided.reason
+    far = arbitrated(lines, cue("blobs", 40.0), "they disagree", (), close)
+    assert not far.trusted and far.reason == "they disagree"
 
 
 def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt() -> None:
@@ -458,6 +484,81 @@ def test_broken_line_is_merged_into_one() -> None:
     merged = merge_collinear(Segments(np.r_[p, other[0]], np.r_[q, other[1]]), tol=1.5)
     assert len(merged.p) == 2
     assert sorted(np.round(merged.length).tolist()) == [200.0, 230.0]
+
+
+def converging_lines(grain_deg: float) -> tuple[np.ndarray, Segments, np.ndarray]:
+    """A 400x300 photo of dark seams, 40 px apart, meeting at a point far to the right, and between them lighter
+    streaks turned `grain_deg` about their own middles (wood grain a few degrees off the seams): (image, the
+    segments of both as detected lines would give them, the seams' vanishing point)."""
+    image = np.full((300, 400, 3), 170, np.uint8)
+    vp = np.array([2400.0, 150.0, 1.0])
+    seams, streaks = [], []
+    for y0 in range(20, 300, 40):
+        seams.append(((0.0, float(y0)), (400.0, y0 + (150.0 - y0) * 400.0 / 2400.0)))
+        mid = y0 + 20 + (150.0 - y0 - 20) * 200.0 / 2400.0
+        slope = (150.0 - y0 - 20) / 2400.0 + math.tan(math.radians(grain_deg))
+        streaks.append(((20.0, mid - 180.0 * slope), (380.0, mid + 180.0 * slope)))
+    for a, b in streaks:
+        cv2.line(image, (round(a[0]), round(a[1])), (round(b[0]), round(b[1])), (120, 120, 120), 1, cv2.LINE_AA)
+    for a, b in seams:
+        cv2.line(image, (round(a[0]), round(a[1])), (round(b[0]), round(b[1])), (40, 40, 40), 2, cv2.LINE_AA)
+    ends = seams + streaks * 3  # the streaks outnumber the seams, as the grain does on the planks
+    segments = Segments(np.array([e[0] for e in ends]), np.array([e[1] for e in ends]))
+    return image, segments, vp
+
+
+def test_a_family_is_focused_on_its_seams_not_on_the_grain_among_them() -> None:
+    # the line fit would weigh the streaks three times the seams; the profile along the lines is sharpest from the
+    # seams' own point, so the focus finds it from a start where the streaks meet
+    image, segments, vp = converging_lines(2.0)
+    mask = np.ones(image.shape[:2], bool)
+    pixels = CoursePixels(
+        np.stack(np.meshgrid(np.arange(400.0), np.arange(300.0)), axis=-1).reshape(-1, 2),
+        cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).reshape(-1).astype(np.float64),
+    )
+    intrinsics = Intrinsics.from_fov(400, 300, 55.0)
+    k_inv = np.linalg.inv(intrinsics.K)
+
+    def off(point: np.ndarray) -> float:
+        a, b = k_inv @ point, k_inv @ vp
+        return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
+
+    start = np.array([400.0 + 200.0 / math.tan(math.radians(2.0)), 150.0, 1.0])  # about where the streaks point
+    assert family_span(segments, mask) >= FOCUS_SPAN
+    assert profile_sharpness(pixels, vp) > profile_sharpness(pixels, start)
+    assert off(start) > 1.0
+    assert off(focused_vp(pixels, segments, start, intrinsics)) < 0.2
+
+
+@pytest.mark.parametrize(("tilt", "yaw", "fov", "within_deg"), [(15.0, 10.0, 55.0, 1.0), (45.0, 0.0, 55.0, 1.0),
+                                                              (60.0, 10.0, 40.0, 2.0)])  # fmt: skip
+def test_planks_edges_go_by_their_seams_not_the_grain(tilt: float, yaw: float, fov: float, within_deg: float) -> None:
+    # the benchmark's planks: the grain's long streaks join the seams' family, and its fitted point was 4.6 to 9.6
+    # degrees off; these planes were read 5.2, 3.0 and 4.6 degrees off before the focus
+    photo, mask = bench_photo("planks", tilt, yaw, fov)
+    est = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert est.trusted, est.reason
+    assert off_deg(est, photo) < within_deg
+
+
+def test_head_joints_are_not_focused() -> None:
+    # the benchmark's bricks seen head-on with the 70 degree lens: the head joints' profile is sharpest from a point
+    # 1.6 degrees off theirs (their staggered pieces line up with other edges), which read a 1.2 degree tilt (0.021
+    # against 0.001 untouched) when every family spanning 0.3 of the region was focused; only the bed joints are
+    photo, mask = bench_photo("bricks", 0.0, 0.0, 70.0)
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert not est.trusted and "head-on" in est.reason, est.reason
+
+
+def test_a_pair_that_fails_its_checks_is_not_rescued_by_the_focus() -> None:
+    # the benchmark's tiles at 70 degrees with the 55 degree lens: one family's fitted point is 19 degrees off and
+    # the pair is not square; focused, it came within the squareness tolerance, the edges were trusted 3.7 degrees
+    # off, and they outvoted the elements' right plane (0.134 against 0.044)
+    photo, mask = bench_photo("tiles", 70.0, -20.0, 55.0)
+    lines = lines_estimate(photo.image, mask, region_pixels(mask), photo.intrinsics)
+    assert not lines.trusted and "not square" in lines.reason, lines.reason
+    est = estimate_plane(photo.image, mask, photo.intrinsics)
+    assert est.trusted and est.cue == "blobs" and off_deg(est, photo) < 2.0, est.reason
 
 
 def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> None:
