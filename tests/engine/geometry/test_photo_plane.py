@@ -561,6 +561,17 @@ def test_a_pair_that_fails_its_checks_is_not_rescued_by_the_focus() -> None:
     assert est.trusted and est.cue == "blobs" and off_deg(est, photo) < 2.0, est.reason
 
 
+def test_a_focus_that_leaves_the_pair_less_square_is_not_used() -> None:
+    # the benchmark's planks at 15 degrees with the 55 degree lens in a JPEG: the seams' fitted point is 8 degrees
+    # off; the focus finds another alignment and leaves the pair farther from square (7.5 degrees against 2.6).
+    # Used, it read the plane 15.2 degrees off, worse than leaving the region; the fitted points read it 7.6 off
+    scene, mask = bench_photo("planks", 15.0, 10.0, 55.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.cue == "lines", est.reason
+    assert off_deg(est, scene) < 10.0
+
+
 def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> None:
     """A square grid at 45 degrees to the tilt brings its two families closest in the photo, 2 atan(cos tilt) apart:
     at 72 degrees (32 apart) it is rectified; at 78 (25 apart) the pair is declined, since on real photos families
