@@ -704,11 +704,10 @@ def profile_sharpness(pixels: CoursePixels, vp: np.ndarray) -> float:
     return float(np.mean(np.diff(profile) ** 2))
 
 
-def family_span(lines: Segments, mask: np.ndarray) -> float:
-    """How far a family's merged lines run across the region: their length-weighted mean length over the region's
-    diameter (FOCUS_SPAN)."""
-    ys, xs = np.nonzero(mask)
-    diameter = math.hypot(float(np.ptp(xs)), float(np.ptp(ys)))
+def family_span(lines: Segments, box: tuple[float, float, float, float]) -> float:
+    """How far a family's merged lines run across the region: their length-weighted mean length over the diagonal of
+    the region's bounding box (`region_box`; FOCUS_SPAN)."""
+    diameter = math.hypot(box[2] - box[0], box[3] - box[1])
     length = lines.length
     return float((length**2).sum() / length.sum() / diameter) if length.sum() > 0 and diameter > 0 else 0.0
 
@@ -720,22 +719,18 @@ def focused_vp(pixels: CoursePixels, lines: Segments, vp: np.ndarray, intrinsics
     gathered line, and wood grain a few degrees off the seams joins their family (docs/RECTIFY.md, "Focusing a
     family"); the profile is sharp only where the seams themselves line up."""
     k, k_inv = intrinsics.K, np.linalg.inv(intrinsics.K)
-
-    def direction(point: np.ndarray) -> np.ndarray:
-        d = k_inv @ point
-        return d / np.linalg.norm(d)
-
-    base = direction(vp)
+    base = k_inv @ vp
     longest = np.argsort(-lines.length)[:FOCUS_LINES]
     homogeneous = lines.lines[longest]
     candidates = [vp]
     for i in range(len(longest)):
         for j in range(i + 1, len(longest)):
             meet = np.cross(homogeneous[i], homogeneous[j])
-            if np.any(meet) and math.degrees(math.acos(min(1.0, abs(float(direction(meet) @ base))))) <= FOCUS_MAX_DEG:
+            if np.any(meet) and _angle_deg(k_inv @ meet, base) <= FOCUS_MAX_DEG:
                 candidates.append(meet)
     scores = [profile_sharpness(pixels, c) for c in candidates]
-    start = direction(candidates[int(np.argmax(scores))])
+    start = k_inv @ candidates[int(np.argmax(scores))]
+    start /= np.linalg.norm(start)
     basis = np.linalg.svd(start[None, :])[2][1:]  # 2x3: the tangent plane of the sphere at the start
 
     def point(ab: np.ndarray) -> np.ndarray:
@@ -747,7 +742,7 @@ def focused_vp(pixels: CoursePixels, lines: Segments, vp: np.ndarray, intrinsics
     options = {"xatol": 1e-5, "fatol": 1e-9, "maxiter": 80, "initial_simplex": simplex}
     fit = minimize(lambda ab: -profile_sharpness(pixels, point(ab)), np.zeros(2), method="Nelder-Mead", options=options)
     best = point(fit.x)
-    if math.degrees(math.acos(min(1.0, abs(float(direction(best) @ base))))) > FOCUS_MAX_DEG:
+    if _angle_deg(k_inv @ best, base) > FOCUS_MAX_DEG:
         return vp
     return best / np.linalg.norm(best)
 
@@ -796,16 +791,14 @@ def lines_estimate(
     checked = _vps_plane(fitted, pix, intrinsics, counts)
     if isinstance(checked, str):
         return checked_reason(checked, fitted, intrinsics, counts)
-    points = focused_family(image, mask, (lines1, lines2), fitted, intrinsics)
-    if points is not fitted and (
-        isinstance(_vps_plane(points, pix, intrinsics, counts), str)
-        or _skew_deg(points, intrinsics) > _skew_deg(fitted, intrinsics)
-    ):
+    points, base = fitted, checked
+    focused = focused_family(image, mask, edges.box, (lines1, lines2), fitted, intrinsics)
+    if focused is not fitted:
         # the focus only sharpens a pair that passes its checks, and must leave it at least as square as the lines
         # did: the seams are square to the board ends on the plane, an alignment of other edges need not be
-        points = fitted
-    base = _vps_plane(points, pix, intrinsics, counts)
-    assert not isinstance(base, str)
+        sharper = _vps_plane(focused, pix, intrinsics, counts)
+        if not isinstance(sharper, str) and _skew_deg(focused, intrinsics) <= _skew_deg(fitted, intrinsics):
+            points, base = focused, sharper
     k, k_inv = intrinsics.K, np.linalg.inv(intrinsics.K)
     # each bootstrap refit is moved as the focus moved its family's point: the lines' spread, about the focused point
     moved = [_rotation_between(k_inv @ a, k_inv @ b) for a, b in zip(fitted, points, strict=True)]
@@ -872,16 +865,20 @@ def checked_reason(
 def focused_family(
     image: np.ndarray,
     mask: np.ndarray,
+    box: tuple[float, float, float, float],
     families: tuple[Segments, Segments],
     points: VanishingPair,
     intrinsics: Intrinsics,
 ) -> VanishingPair:
-    """`points` with the vanishing point of the family whose lines run farthest across the region (`family_span`,
-    at least FOCUS_SPAN) focused on the grey profile along them (`focused_vp`); `points` itself where none does."""
-    spans = [family_span(family, mask) for family in families]
+    """`points` with the vanishing point of the family whose lines run farthest across the region (`family_span` in
+    its bounding `box`, at least FOCUS_SPAN) focused on the grey profile along them (`focused_vp`); `points` itself
+    where none does."""
+    spans = [family_span(family, box) for family in families]
     index = int(np.argmax(spans))
+    if spans[index] < FOCUS_SPAN:
+        return points
     pixels = course_pixels(image, mask)
-    if spans[index] < FOCUS_SPAN or pixels is None:
+    if pixels is None:
         return points
     step = max(1, len(pixels.gray) // FOCUS_PIXELS)
     few = CoursePixels(pixels.points[::step], pixels.gray[::step])

@@ -524,7 +524,7 @@ def test_a_family_is_focused_on_its_seams_not_on_the_grain_among_them() -> None:
         return math.degrees(math.acos(min(1.0, abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b)))))
 
     start = np.array([400.0 + 200.0 / math.tan(math.radians(2.0)), 150.0, 1.0])  # about where the streaks point
-    assert family_span(segments, mask) >= FOCUS_SPAN
+    assert family_span(segments, region_box(mask)) >= FOCUS_SPAN
     assert profile_sharpness(pixels, vp) > profile_sharpness(pixels, start)
     assert off(start) > 1.0
     assert off(focused_vp(pixels, segments, start, intrinsics)) < 0.2
