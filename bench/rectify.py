@@ -268,13 +268,14 @@ def fov_sensitivity(tilts: tuple[float, ...]) -> list[dict[str, Any]]:
 
 def default_speed(repeats: int) -> list[dict[str, Any]]:
     """The default path (estimate + rectification) on 1 MP photos tilted 45 degrees: tiles (the lines cue decides),
-    dots (the texture-elements cue decides, with its bootstrap) and terrazzo (both fail, the texture gradient is
-    tried last: the slowest path), a framed region and the whole photo."""
+    bricks (the lines decide, loose enough with a framed region to ask the rhythm and the courses to sharpen them:
+    the slowest path), dots (the texture-elements cue decides, with its bootstrap) and terrazzo (both fail, the
+    texture gradient is tried last), a framed region and the whole photo."""
     from mate_engine.geometry.rectify import rectify_default
 
     size = SPEED_SIZES["1MP"]
     rows = []
-    for name in ("tiles", "dots", "terrazzo"):
+    for name in ("tiles", "bricks", "dots", "terrazzo"):
         photo = render_plane(*size, material_texture(name), tilt_deg=45.0, yaw_deg=10.0, fov_deg=55.0, supersample=1)
         _, quad = framed_rectangle(photo)
         for region, mask in (("framed", region_mask(quad, size)), ("whole", np.ones(size[::-1], bool))):

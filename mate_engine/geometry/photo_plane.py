@@ -923,31 +923,32 @@ def _decided(image: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics, read: 
     lines = read("lines", partial(lines_estimate, image, mask, pix, intrinsics, edges))
     blobs = read("blobs", partial(blobs_estimate, image, mask, pix, intrinsics))
     thirds = third_cues(image, mask, pix, intrinsics, edges, read)  # estimated only when asked
+    close = partial(either_helps, mask, pix, intrinsics)
     if lines.trusted and blobs.trusted:
         assert lines.normal is not None and blobs.normal is not None
         apart = _angle_deg(lines.normal, blobs.normal)
         if not _agree(lines, blobs):
             disagreement = f"the straight edges and the texture elements disagree by {apart:.1f} degrees"
-            return arbitrated(lines, blobs, disagreement, thirds, partial(either_helps, mask, pix, intrinsics))
+            return arbitrated(lines, blobs, disagreement, thirds, close)
         # the edges decide: a camera's blur or tone curve moves every element's outline by about the
         # same pixels, which squeezes the small far elements more, while a blurred straight edge stays straight
         return sharpened(replace(lines, reason=f"{lines.reason}; the other cue agrees within {apart:.1f} degrees"),
-                         thirds)  # fmt: skip
+                         thirds, close)  # fmt: skip
     for cue, other in ((lines, blobs), (blobs, lines)):
         if cue.trusted:  # the other did not rectify; a plane it measured more sharply than this one still bounds it
             if not _sharper(other, cue):
-                return sharpened(cue, thirds)
+                return sharpened(cue, thirds, close)
             checked = bounded(cue, [other])
             if checked.trusted and other.head_on:  # the sharper reading, head-on, is the one to go by
                 return replace(other, reason=f"{other.reason}; the {CUE_WORDS[str(cue.cue)]} read tilt "
                                f"{cue.tilt_deg:.1f} +- {cue.uncertainty_deg:.1f} degrees, less sharply")  # fmt: skip
-            return sharpened(checked, thirds) if checked.trusted else checked
+            return sharpened(checked, thirds, close) if checked.trusted else checked
     bounds = [lines, blobs]
     # one strong family of lines and the spacing of its courses: steep bricks, whose head joints are too short
     courses = read("courses", lambda: bounded(course_estimate(image, mask, pix, intrinsics, edges), bounds))
     if courses.trusted:  # loose courses (a weave's threads lined up as courses) ask the rhythm
         others = third_cues(image, mask, pix, intrinsics, edges, read, bounds)
-        return sharpened(courses, tuple(third for third in others if third.cue != courses.cue))
+        return sharpened(courses, tuple(third for third in others if third.cue != courses.cue), close)
     # one periodic rhythm whose frequency is alike on the plane: weaves, whose threads are too fine for edges
     frequency = read("frequency", lambda: bounded(frequency_estimate(image, mask, pix, intrinsics), bounds))
     if frequency.trusted:
@@ -1088,7 +1089,16 @@ def either_helps(mask: np.ndarray, pix: np.ndarray, intrinsics: Intrinsics, a: P
     return True
 
 
-def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
+def independent(estimate: PlaneEstimate, third: ThirdCue) -> bool:
+    """Whether `third` measures the plane apart from `estimate`'s evidence: the courses start from the edges' own
+    vanishing point, so with the edges they differ only in the spacing, which wood grain can fake (planks at 45
+    degrees through a vignette: edges 45.2 +- 1.8 degrees, right; courses 70.4 +- 1.3)."""
+    return not (third.cue == "courses" and estimate.cue == "lines")
+
+
+def sharpened(
+    estimate: PlaneEstimate, thirds: ThirdCues, close: Callable[[PlaneEstimate, PlaneEstimate], bool]
+) -> PlaneEstimate:
     """A trusted edges, blobs or courses `estimate`, or a more precise one from the rhythm or the courses (`thirds`,
     never the estimate's own cue) when it is less certain than SHARPEN_ABOVE_DEG: one that is trusted, agrees with
     it (within AGREEMENT_DEG plus both uncertainties) and predicts a smaller residual. Weaves and tiles seen steeply
@@ -1097,7 +1107,10 @@ def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
     costs some bricks there but keeps them within 0.05 (docs/RECTIFY.md, "Sharpening a loose estimate"). A trusted
     third cue that `overrules_when_sharper` (the rhythm) and is sharper than the estimate replaces it even where the
     two disagree (a weave's edges 4 to 15 degrees off, or its threads lined up as courses 27 off, its rhythm within
-    0.3); the courses must agree."""
+    0.3); the courses must agree. A trusted third cue that disagrees without replacing it, and measured the plane
+    `independent`ly, leaves the estimate in doubt, as two disagreeing cues are in `arbitrated`: it is not trusted
+    unless the two are `close` (`either_helps`) (a facade's 43 elements read 42.5 +- 4.9 degrees, its courses
+    10.9 +- 4.6, the truth 12.1; docs/RECTIFY.md, "A third cue's doubt")."""
     if (estimate.uncertainty_deg or 0.0) <= SHARPEN_ABOVE_DEG or estimate.normal is None:
         return estimate
     for cue in thirds:
@@ -1105,11 +1118,21 @@ def sharpened(estimate: PlaneEstimate, thirds: ThirdCues) -> PlaneEstimate:
         if not other.trusted or other.normal is None:
             continue
         apart = _angle_deg(other.normal, estimate.normal)
-        if _agree(other, estimate) and (other.predicted_residual or 0.0) < (estimate.predicted_residual or 0.0):
-            return replace(other, reason=f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees")
-        if cue.overrules_when_sharper and not _agree(other, estimate) and _sharper(other, estimate):
+        if _agree(other, estimate):
+            if (other.predicted_residual or 0.0) < (estimate.predicted_residual or 0.0):
+                reason = f"{other.reason}; the {estimate.cue} cue agrees within {apart:.1f} degrees"
+                return replace(other, reason=reason)
+            continue
+        if cue.overrules_when_sharper and _sharper(other, estimate):
             return replace(other, reason=f"{other.reason}; the {estimate.cue} cue, less sharp, is {apart:.1f} "
                            f"degrees from it")  # fmt: skip
+        if independent(estimate, cue) and not close(estimate, other):
+            return replace(
+                estimate,
+                trusted=False,
+                reason=f"{estimate.reason}, but the {cue.name} measured tilt {other.tilt_deg:.1f} +- "
+                f"{other.uncertainty_deg:.1f} degrees, {apart:.1f} degrees apart",
+            )
     return estimate
 
 
@@ -1477,16 +1500,22 @@ def profile_of(course: CourseProfile, keep: np.ndarray | None = None) -> tuple[n
     return t, profile * np.hanning(len(t) + 2)[1:-1]
 
 
+def _powers(row: np.ndarray, count: int) -> np.ndarray:
+    """count x N: row ** 0, row ** 1, ..., row ** (count - 1), elementwise."""
+    return np.cumprod(np.vstack([np.ones_like(row), np.broadcast_to(row, (count - 1, len(row)))]), axis=0)
+
+
 def _dft_power(s: np.ndarray, profile: np.ndarray, k: np.ndarray) -> np.ndarray:
     """K: |sum profile exp(-2 pi i k s)|^2 at the evenly spaced frequencies `k` (cycles across s in [0, 1]). The
-    exponentials by recurrence (each row the previous times one step's), a few times cheaper than K x N exp."""
-    first = np.exp(-2j * np.pi * k[0] * s)
-    if len(k) == 1:
-        return np.array([abs(complex((first * profile).sum())) ** 2])
-    turn = np.exp(-2j * np.pi * (k[1] - k[0]) * s)
-    rows = np.cumprod(np.vstack([first, np.broadcast_to(turn, (len(k) - 1, len(s)))]), axis=0)
-    # a plain sum, not BLAS: a complex matrix-vector product there was 15x slower once torch had set its threads
-    return np.abs((rows * profile).sum(axis=1)) ** 2
+    frequencies are split into about sqrt(K) blocks of as many: each exponential is one of the first block's times
+    one block's offset, so the sums are one small complex matrix product, and the few exponentials left come from
+    three by powers (several times cheaper than K x N exponentials, or a recurrence along all of k)."""
+    n = len(k)
+    step = float(k[1] - k[0]) if n > 1 else 0.0
+    width = max(1, math.isqrt(n))
+    first = _powers(np.exp(-2j * np.pi * step * s), width) * (np.exp(-2j * np.pi * k[0] * s) * profile)
+    offsets = _powers(np.exp(-2j * np.pi * step * width * s), -(-n // width))
+    return np.abs((offsets @ first.T).reshape(-1)[:n]) ** 2
 
 
 def _even_s(t: np.ndarray, c: float, at: np.ndarray | None = None) -> np.ndarray:

@@ -28,6 +28,8 @@ from mate_engine.geometry.photo_plane import (
     PlaneEstimate,
     Segments,
     TextureFits,
+    ThirdCue,
+    _dft_power,
     _in_box,
     arbitrated,
     blobs_estimate,
@@ -54,6 +56,7 @@ from mate_engine.geometry.photo_plane import (
     region_segments,
     resampled_blocks,
     resolved_blocks,
+    sharpened,
     texture_estimate,
     texture_shape_costs,
     window_correlations,
@@ -339,6 +342,25 @@ def test_two_close_cues_that_disagree_both_help() -> None:
     assert not far.trusted and far.reason == "they disagree"
 
 
+def test_a_loose_estimate_an_independent_third_cue_contradicts_is_not_trusted() -> None:
+    # a training render of a facade: its 43 texture elements read 42.5 +- 4.9 degrees, its courses 10.9 +- 4.6
+    # (the truth 12.1); rectifying by either would more than halve nothing were the other right, so neither is
+    # trusted. The courses share the edges' vanishing point, so against the edges they are no second opinion
+    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
+    close = partial(either_helps, mask, region_pixels(mask), scene.intrinsics)
+
+    def cue(name: str, tilt: float, spread: float) -> PlaneEstimate:
+        return PlaneEstimate(True, f"{name} read", normal=_tilted_normal(tilt), tilt_deg=tilt,
+                             uncertainty_deg=spread, cue=name, predicted_residual=0.01)  # fmt: skip
+
+    courses = ThirdCue("courses", lambda: cue("courses", 10.9, 4.6), False)
+    doubted = sharpened(cue("blobs", 42.5, 4.9), (courses,), close)
+    assert not doubted.trusted and "but the courses measured tilt 10.9" in doubted.reason, doubted.reason
+    assert sharpened(cue("lines", 42.5, 4.9), (courses,), close).trusted  # not independent of the edges
+    near = ThirdCue("courses", lambda: cue("courses", 21.0, 0.6), False)
+    assert sharpened(cue("blobs", 17.0, 1.2), (near,), close).trusted  # 4 degrees apart: either helps
+
+
 def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt() -> None:
     # through a tone curve the dots' short edges read 35 +- 9.4 degrees and pass on their own; the dots themselves,
     # the sharper cue here, read the grid head-on, which says where the plane is not
@@ -591,6 +613,18 @@ def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> N
             assert est.normal is not None and abs(float(est.normal @ photo.rotation[:, 2])) > np.cos(np.radians(2.0))
         else:
             assert "apart in the photo" in est.reason
+
+
+@pytest.mark.parametrize("count", [1, 2, 7, 113, 226])
+def test_the_courses_dft_is_the_sum_of_its_exponentials(count: int) -> None:
+    """The blocked DFT the courses' rhythm search runs on equals the plain sum of exponentials at every frequency,
+    whatever the number of frequencies (one, a square, or neither)."""
+    rng = np.random.default_rng(count)
+    s = np.sort(rng.uniform(0.0, 1.0, 361))
+    profile = rng.normal(size=361)
+    k = 4.0 + 0.25 * np.arange(count)
+    direct = np.abs(np.exp(-2j * np.pi * k[:, None] * s[None, :]) @ profile) ** 2
+    assert np.allclose(_dft_power(s, profile, k), direct, rtol=1e-9, atol=1e-9 * float(direct.max()))
 
 
 def test_lines_on_the_courses_lattice_are_told_from_lines_anywhere() -> None:
