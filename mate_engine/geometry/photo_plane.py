@@ -14,9 +14,9 @@ Five cues, each judged on its own evidence:
   segments that point at them; the two families must hold MIN_FAMILY_SHARE of the region's edges;
   collinear pieces are merged into lines (a grout line broken at every tile is one long, precise line); each point
   is refined on its own lines without the orthogonality (geometric error, robust loss). The family whose lines run
-  across the region then has its point focused: moved, within FOCUS_MAX_DEG, to where the grey profile along its
-  lines is sharpest (`focused_vp`), since wood grain a few degrees off the seams joins their family and pulls the
-  line fit, while only the seams line up from the seams' own point.
+  across the region then has its point focused: moved, among points near it (`focus_near`), to where the grey
+  profile along its lines is sharpest (`focused_vp`), since wood grain a few degrees off the seams joins their
+  family and pulls the line fit, while only the seams line up from the seams' own point.
 - Texture elements. Blobs against the local mean (dots, studs, perforations): on the right plane their second
   moments G C G^T (G: the local Jacobian image -> plane) are alike; the estimate is the normal that makes them most
   alike (log-Euclidean spread). Random elements (chips, fibres) are not alike on any plane and bias the fit without
@@ -112,8 +112,18 @@ BOOTSTRAP = 24  # resamples of the inliers for the estimate's spread
 # board ends: 0.03 to 0.34), whose profile a point that lines some pieces up with other edges sharpens more than
 # their own point does
 FOCUS_SPAN = 0.35
-FOCUS_LINES = 10  # the family's longest merged lines, whose pairwise crossings are the focus's candidate points
-FOCUS_MAX_DEG = 10.0  # candidates this far at most from the lines' point (directions through the camera)
+FOCUS_LINES = 10  # the family's longest merged lines, whose pairwise crossings are candidate points of the focus
+FOCUS_MAX_DEG = 10.0  # a candidate this near the lines' point counts (directions through the camera) ...
+# ... and so does one that turns the family's lines at most this within the region (at its bounding box's corners
+# and centre), which reaches far points a direction's angle does not: planks at 15 degrees through a camera had the
+# seams' point 11 to 13 degrees off the fitted one, 4.4 to 4.9 degrees of turn, while the diagonals of a running
+# bond, sharper than the bed joints' own point, lie 9 to 10 degrees of turn away
+FOCUS_TURN_DEG = 5.0
+FOCUS_SCAN_STEP_DEG = 0.25
+# the focused point must keep this share of the family's line length pointing at it (within VP_ANGLE_TOL): the
+# seams' point kept 0.48 to 0.89 on planks through a camera, where grain holds much of the family; points that line
+# up a running bond's staggered head joints diagonally, sharper than the bed joints' own, kept 0.01 to 0.24
+FOCUS_SUPPORT = 0.4  # the scan along the points square to the other family's, in degrees of the lines' turn
 FOCUS_PIXELS = 10_000  # region pixels the focus's profiles bin (an even subsample of `course_pixels`)
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
@@ -694,14 +704,37 @@ def profile_sharpness(pixels: CoursePixels, vp: np.ndarray) -> float:
     homogeneous pixels; `course_profile`'s bins, about two a pixel across the lines). Straight lines that run across
     the region and are parallel on the plane (seams, joints, grout) all fall into single bins only when seen from
     their own vanishing point; from any other point each is smeared over several bins and the profile softens."""
-    course = course_profile(pixels, vp)
-    count = np.bincount(course.bins, minlength=len(course.t))
-    total = np.bincount(course.bins, pixels.gray, minlength=len(course.t))
-    ok = count >= 3
-    if ok.sum() < 2:
-        return 0.0
-    profile = total[ok] / count[ok]
-    return float(np.mean(np.diff(profile) ** 2))
+    return float(profile_sharpnesses(pixels, vp[None, :])[0])
+
+
+def profile_sharpnesses(pixels: CoursePixels, vps: np.ndarray) -> np.ndarray:
+    """M: `profile_sharpness` from each of M points (Mx3), binned at once (the focus scores tens of candidates)."""
+    t, _ = transversal_positions(pixels.points, vps)
+    bins, count = course_bins(t)
+    width = int(count.max())
+    index = (bins + width * np.arange(len(vps))[:, None]).ravel()
+    counts = np.bincount(index, minlength=width * len(vps)).reshape(len(vps), width)
+    totals = np.bincount(index, np.tile(pixels.gray, len(vps)), minlength=width * len(vps)).reshape(len(vps), width)
+    sharpness = np.zeros(len(vps))
+    for m in range(len(vps)):
+        ok = counts[m] >= 3
+        if ok.sum() >= 2:
+            sharpness[m] = float(np.mean(np.diff(totals[m][ok] / counts[m][ok]) ** 2))
+    return sharpness
+
+
+def line_turn_deg(box: tuple[float, float, float, float], a: np.ndarray, b: np.ndarray) -> float:
+    """Degrees: the most the line through a point of the region turns when its vanishing point moves from `a` to `b`
+    (3, homogeneous pixels), over the corners and the centre of the region's bounding `box`. How far apart two points
+    are for the lines they give, which an angle between directions is not (a far point can move tens of degrees and
+    turn the lines by one)."""
+    x0, y0, x1, y1 = box
+    probes = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [(x0 + x1) / 2, (y0 + y1) / 2]])
+    to_a = a[:2][None, :] - probes * a[2]
+    to_b = b[:2][None, :] - probes * b[2]
+    cross = np.abs(to_a[:, 0] * to_b[:, 1] - to_a[:, 1] * to_b[:, 0])
+    dot = np.abs(np.sum(to_a * to_b, axis=1))
+    return float(np.degrees(np.arctan2(cross, dot)).max())
 
 
 def family_span(lines: Segments, box: tuple[float, float, float, float]) -> float:
@@ -712,24 +745,55 @@ def family_span(lines: Segments, box: tuple[float, float, float, float]) -> floa
     return float((length**2).sum() / length.sum() / diameter) if length.sum() > 0 and diameter > 0 else 0.0
 
 
-def focused_vp(pixels: CoursePixels, lines: Segments, vp: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """3: the vanishing point near `vp` (a family's, from its `lines`) from which the grey profile along the lines
-    is sharpest (`profile_sharpness`): the best of `vp` and the crossings of the family's FOCUS_LINES longest lines
-    within FOCUS_MAX_DEG of it, refined by Nelder-Mead on the sphere of directions. The line fit weighs every
-    gathered line, and wood grain a few degrees off the seams joins their family (docs/RECTIFY.md, "Focusing a
-    family"); the profile is sharp only where the seams themselves line up."""
-    k, k_inv = intrinsics.K, np.linalg.inv(intrinsics.K)
-    base = k_inv @ vp
-    longest = np.argsort(-lines.length)[:FOCUS_LINES]
-    homogeneous = lines.lines[longest]
-    candidates = [vp]
-    for i in range(len(longest)):
-        for j in range(i + 1, len(longest)):
-            meet = np.cross(homogeneous[i], homogeneous[j])
-            if np.any(meet) and _angle_deg(k_inv @ meet, base) <= FOCUS_MAX_DEG:
-                candidates.append(meet)
-    scores = [profile_sharpness(pixels, c) for c in candidates]
-    start = k_inv @ candidates[int(np.argmax(scores))]
+def focus_near(
+    box: tuple[float, float, float, float], vp: np.ndarray, point: np.ndarray, intrinsics: Intrinsics
+) -> bool:
+    """Whether the focus may move a family's fitted point `vp` to `point` (3, homogeneous pixels): within
+    FOCUS_MAX_DEG of it as directions, or turning the lines at most FOCUS_TURN_DEG within the region's `box`."""
+    k_inv = np.linalg.inv(intrinsics.K)
+    return _angle_deg(k_inv @ point, k_inv @ vp) <= FOCUS_MAX_DEG or line_turn_deg(box, vp, point) <= FOCUS_TURN_DEG
+
+
+def focus_candidates(
+    lines: Segments, vp: np.ndarray, other: np.ndarray, box: tuple[float, float, float, float], intrinsics: Intrinsics
+) -> np.ndarray:
+    """Mx3 candidate points for the focus of the family with `lines` and fitted point `vp`, each near it
+    (`focus_near`, in the region's bounding `box`): `vp` itself, the crossings of the family's
+    FOCUS_LINES longest lines, and a scan along the points whose direction is square to the `other` family's (the
+    image line K^-T K^-1 other), every FOCUS_SCAN_STEP_DEG of the lines' direction at the region's centre. Where
+    the longest lines are grain their crossings miss the seams' point; the scan finds it from the other family, whose
+    short pieces (board ends, head joints) the grain does not join."""
+    k_inv = np.linalg.inv(intrinsics.K)
+    longest = lines.lines[np.argsort(-lines.length)[:FOCUS_LINES]]
+    points = [vp] + [np.cross(longest[i], longest[j]) for i in range(len(longest)) for j in range(i + 1, len(longest))]
+    centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2, 1.0])
+    square = k_inv.T @ (k_inv @ other)
+    toward = vp[:2] - centre[:2] * vp[2]
+    heading = math.atan2(float(toward[1]), float(toward[0]))
+    for turn in np.arange(-FOCUS_TURN_DEG, FOCUS_TURN_DEG + 1e-9, FOCUS_SCAN_STEP_DEG):
+        angle = heading + math.radians(float(turn))
+        through = np.cross(centre, centre + np.array([math.cos(angle), math.sin(angle), 0.0]))
+        points.append(np.cross(through, square))
+    return np.array([p for p in points if np.any(p) and focus_near(box, vp, p, intrinsics)])
+
+
+def focused_vp(
+    pixels: CoursePixels,
+    lines: Segments,
+    vp: np.ndarray,
+    other: np.ndarray,
+    box: tuple[float, float, float, float],
+    intrinsics: Intrinsics,
+) -> np.ndarray:
+    """3: the vanishing point near `vp` (a family's, from its `lines`; `other` the other family's, `box` the region's
+    bounding box) from which the grey profile along the lines is sharpest (`profile_sharpness`): the best of the
+    `focus_candidates`, refined by Nelder-Mead on the sphere of directions, kept only if still `focus_near` and
+    still the family's point (FOCUS_SUPPORT of its lines' length pointing at it). The
+    line fit weighs every gathered line, and wood grain a few degrees off the seams joins their family
+    (docs/RECTIFY.md, "Focusing a family"); the profile is sharp only where the seams themselves line up."""
+    k = intrinsics.K
+    candidates = focus_candidates(lines, vp, other, box, intrinsics)
+    start = np.linalg.inv(k) @ candidates[int(np.argmax(profile_sharpnesses(pixels, candidates)))]
     start /= np.linalg.norm(start)
     basis = np.linalg.svd(start[None, :])[2][1:]  # 2x3: the tangent plane of the sphere at the start
 
@@ -742,7 +806,8 @@ def focused_vp(pixels: CoursePixels, lines: Segments, vp: np.ndarray, intrinsics
     options = {"xatol": 1e-5, "fatol": 1e-9, "maxiter": 80, "initial_simplex": simplex}
     fit = minimize(lambda ab: -profile_sharpness(pixels, point(ab)), np.zeros(2), method="Nelder-Mead", options=options)
     best = point(fit.x)
-    if _angle_deg(k_inv @ best, base) > FOCUS_MAX_DEG:
+    supported = float(lines.length[vp_support(lines, best) < VP_ANGLE_TOL].sum()) / float(lines.length.sum())
+    if not focus_near(box, vp, best, intrinsics) or supported < FOCUS_SUPPORT:
         return vp
     return best / np.linalg.norm(best)
 
@@ -882,7 +947,7 @@ def focused_family(
         return points
     step = max(1, len(pixels.gray) // FOCUS_PIXELS)
     few = CoursePixels(pixels.points[::step], pixels.gray[::step])
-    focused = focused_vp(few, families[index], points[index], intrinsics)
+    focused = focused_vp(few, families[index], points[index], points[1 - index], box, intrinsics)
     return (focused, points[1]) if index == 0 else (points[0], focused)
 
 
@@ -1464,16 +1529,38 @@ def course_pixels(image: np.ndarray, mask: np.ndarray) -> CoursePixels | None:
 def course_profile(pixels: CoursePixels, vp: np.ndarray) -> CourseProfile:
     """Bin the region's `pixels` (`course_pixels`) by the line through `vp` (3, homogeneous pixels) they lie on."""
     pts = pixels.points
-    centre = pts.mean(axis=0)
-    toward = vp[:2] - centre * vp[2]
-    toward = toward / np.linalg.norm(toward)
-    across = np.array([-toward[1], toward[0]])
-    t = _transversal_t(np.cross(np.c_[pts, np.ones(len(pts))], vp[None, :]), centre, across)
+    t, across = transversal_positions(pts, vp[None, :])
+    bins, count = course_bins(t)
     half = float(np.abs(t).max())
-    count = int(min(COURSE_BINS, max(16, 2 * half)))  # about two bins a pixel across the courses
-    bins = np.clip(((t / half + 1) / 2 * count).astype(int), 0, count - 1)
-    centres = (np.arange(count) + 0.5) / count * 2 - 1
-    return CourseProfile(centres, bins, pixels.gray, (pts - centre) @ toward, centre, across, half)
+    centres = (np.arange(int(count[0, 0])) + 0.5) / int(count[0, 0]) * 2 - 1
+    centre = pts.mean(axis=0)
+    toward = np.array([across[0, 1], -across[0, 0]])
+    return CourseProfile(centres, bins[0], pixels.gray, (pts - centre) @ toward, centre, across[0], half)
+
+
+def transversal_positions(points: np.ndarray, vps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(MxN t, Mx2 across): where the line through each of N `points` (Nx2 pixels) and each of M points `vps` (Mx3,
+    homogeneous) meets the transversal through the points' mean square to the direction of that point (pixels from
+    the mean, along `across`, the transversal's unit direction)."""
+    centre = points.mean(axis=0)
+    toward = vps[:, :2] - centre[None, :] * vps[:, 2:3]
+    toward = toward / np.linalg.norm(toward, axis=1, keepdims=True)
+    across = np.stack([-toward[:, 1], toward[:, 0]], axis=1)
+    x, y = points[:, 0][None, :], points[:, 1][None, :]
+    # the line through a point and vp, (a, b, c) = (x, y, 1) x vp; where it meets centre + t across
+    a = y * vps[:, 2:3] - vps[:, 1:2]
+    b = vps[:, 0:1] - x * vps[:, 2:3]
+    c = x * vps[:, 1:2] - y * vps[:, 0:1]
+    t = -(a * centre[0] + b * centre[1] + c) / (a * across[:, 0:1] + b * across[:, 1:2])
+    return t, across
+
+
+def course_bins(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(MxN bins, Mx1 count): each row of transversal positions `t` (MxN) in `count` even bins over its extent,
+    about two a pixel across the courses, at most COURSE_BINS."""
+    half = np.abs(t).max(axis=1, keepdims=True)
+    count = np.minimum(COURSE_BINS, np.maximum(16, 2 * half)).astype(int)
+    return np.clip(((t / half + 1) / 2 * count).astype(int), 0, count - 1), count
 
 
 def _transversal_t(lines: np.ndarray, centre: np.ndarray, across: np.ndarray) -> np.ndarray:

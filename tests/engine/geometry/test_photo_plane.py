@@ -549,7 +549,8 @@ def test_a_family_is_focused_on_its_seams_not_on_the_grain_among_them() -> None:
     assert family_span(segments, region_box(mask)) >= FOCUS_SPAN
     assert profile_sharpness(pixels, vp) > profile_sharpness(pixels, start)
     assert off(start) > 1.0
-    assert off(focused_vp(pixels, segments, start, intrinsics)) < 0.2
+    other = intrinsics.K @ np.cross(k_inv @ vp, [0.0, 0.0, 1.0])  # a second family, square to the seams
+    assert off(focused_vp(pixels, segments, start, other, region_box(mask), intrinsics)) < 0.2
 
 
 @pytest.mark.parametrize(("tilt", "yaw", "fov", "within_deg"), [(15.0, 10.0, 55.0, 1.0), (45.0, 0.0, 55.0, 1.0),
@@ -583,15 +584,27 @@ def test_a_pair_that_fails_its_checks_is_not_rescued_by_the_focus() -> None:
     assert est.trusted and est.cue == "blobs" and off_deg(est, photo) < 2.0, est.reason
 
 
-def test_a_focus_that_leaves_the_pair_less_square_is_not_used() -> None:
+def test_a_focus_reaches_the_seams_point_square_to_the_board_ends() -> None:
     # the benchmark's planks at 15 degrees with the 55 degree lens in a JPEG: the seams' fitted point is 8 degrees
-    # off; the focus finds another alignment and leaves the pair farther from square (7.5 degrees against 2.6).
-    # Used, it read the plane 15.2 degrees off, worse than leaving the region; the fitted points read it 7.6 off
+    # off and the crossings of the longest lines (grain) miss the seams' point; the scan along the points square to
+    # the board ends' finds it (4.4 degrees of the lines' turn away). Before that scan the plane was read 7.6 off
     scene, mask = bench_photo("planks", 15.0, 10.0, 55.0)
     photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
     est = estimate_plane(photo, mask, scene.intrinsics)
     assert est.trusted and est.cue == "lines", est.reason
-    assert off_deg(est, scene) < 10.0
+    assert off_deg(est, scene) < 1.0
+
+
+def test_a_focus_that_leaves_the_pair_less_square_is_not_used() -> None:
+    # the benchmark's planks at 15 degrees with the 40 degree lens under sensor noise: the seams' fitted point is 24
+    # degrees off (the longest lines are grain), and the focus finds another alignment, 35 off, that leaves the pair
+    # farther from square (4.9 degrees against 2.8). The fitted points are used: still 24 degrees off, a case the
+    # benchmark counts worse than leaving the region, but not the 35 the focus would read
+    scene, mask = bench_photo("planks", 15.0, 10.0, 40.0)
+    photo = developed(scene, mask, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001)
+    est = estimate_plane(photo, mask, scene.intrinsics)
+    assert est.trusted and est.cue == "lines", est.reason
+    assert off_deg(est, scene) < 30.0
 
 
 def test_edge_families_close_in_the_photo_are_square_only_past_75_degrees() -> None:
