@@ -66,7 +66,9 @@ third trusted cue (the rhythm, else the courses) must side with exactly one of t
 Neither passing: the courses, then the rhythm, then the texture gradient. Otherwise the region is left untouched,
 with the reason. A trusted edges or blobs estimate looser than SHARPEN_ABOVE_DEG also asks the rhythm, then the
 courses; one that agrees with it and predicts a smaller residual replaces it (`sharpened`); so does a trusted,
-sharper rhythm that disagrees. Trusted courses looser than that ask the rhythm alike (a weave's threads can line up
+sharper rhythm that disagrees; any other trusted third cue that disagrees, and measured the plane apart from the
+estimate's evidence (not the courses against the edges, whose vanishing point they share), leaves it untrusted
+unless either plane would do. Trusted courses looser than that ask the rhythm alike (a weave's threads can line up
 as courses).
 The texture gradient's bootstrap resamples window-sized clusters of its overlapping windows; it cannot see
 unevenness of the texture itself at the region's scale, so it can be overconfident (on the benchmark its 90th
