@@ -121,11 +121,11 @@ FOCUS_MAX_DEG = 10.0  # a candidate this near the lines' point counts (direction
 # seams' point 11 to 13 degrees off the fitted one, 4.4 to 4.9 degrees of turn, while the diagonals of a running
 # bond, sharper than the bed joints' own point, lie 9 to 10 degrees of turn away
 FOCUS_TURN_DEG = 5.0
-FOCUS_SCAN_STEP_DEG = 0.25
+FOCUS_SCAN_STEP_DEG = 0.25  # the scan along the points square to the other family's, in degrees of the lines' turn
 # the focused point must keep this share of the family's line length pointing at it (within VP_ANGLE_TOL): the
 # seams' point kept 0.48 to 0.89 on planks through a camera, where grain holds much of the family; points that line
 # up a running bond's staggered head joints diagonally, sharper than the bed joints' own, kept 0.01 to 0.24
-FOCUS_SUPPORT = 0.4  # the scan along the points square to the other family's, in degrees of the lines' turn
+FOCUS_SUPPORT = 0.4
 FOCUS_PIXELS = 10_000  # region pixels the focus's profiles bin (an even subsample of `course_pixels`)
 PREDICT_GRID = 12  # grid steps across the region for the predicted residual (like the benchmark's dot grid)
 TRUST_RATIO = 0.5  # rectify when the predicted residual is at most this share of leaving the region as it is
@@ -483,6 +483,11 @@ def normal_from_vps(vp1: np.ndarray, vp2: np.ndarray, intrinsics: Intrinsics) ->
 # Plane -> homography, predicted residual
 
 
+def tilt_of(normal: np.ndarray) -> float:
+    """Degrees: the tilt of the plane with unit `normal` (3, facing away from the camera) from head-on."""
+    return math.degrees(math.acos(min(1.0, float(normal[2]))))
+
+
 def plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """In-plane unit axes following the image's right and down (as `planarity.fit_plane` chooses them): the
     `_plane_axes_many` of one normal."""
@@ -711,7 +716,7 @@ def profile_sharpness(pixels: CoursePixels, vp: np.ndarray) -> float:
 
 def profile_sharpnesses(pixels: CoursePixels, vps: np.ndarray) -> np.ndarray:
     """M: `profile_sharpness` from each of M points (Mx3), binned at once (the focus scores tens of candidates)."""
-    t, _ = transversal_positions(pixels.points, vps)
+    t, _ = transversal_positions(pixels.points, pixels.points.mean(axis=0), vps)
     bins, count = course_bins(t)
     width = int(count.max())
     index = (bins + width * np.arange(len(vps))[:, None]).ravel()
@@ -725,18 +730,18 @@ def profile_sharpnesses(pixels: CoursePixels, vps: np.ndarray) -> np.ndarray:
     return sharpness
 
 
-def line_turn_deg(box: tuple[float, float, float, float], a: np.ndarray, b: np.ndarray) -> float:
-    """Degrees: the most the line through a point of the region turns when its vanishing point moves from `a` to `b`
-    (3, homogeneous pixels), over the corners and the centre of the region's bounding `box`. How far apart two points
-    are for the lines they give, which an angle between directions is not (a far point can move tens of degrees and
-    turn the lines by one)."""
+def line_turn_deg(box: tuple[float, float, float, float], vp: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """M degrees: the most the line through a point of the region turns when its vanishing point moves from `vp` to
+    each of `points` (3 and Mx3, homogeneous pixels), over the corners and the centre of the region's bounding
+    `box`. How far apart two points are for the lines they give, which an angle between directions is not (a far
+    point can move tens of degrees and turn the lines by one)."""
     x0, y0, x1, y1 = box
     probes = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1], [(x0 + x1) / 2, (y0 + y1) / 2]])
-    to_a = a[:2][None, :] - probes * a[2]
-    to_b = b[:2][None, :] - probes * b[2]
-    cross = np.abs(to_a[:, 0] * to_b[:, 1] - to_a[:, 1] * to_b[:, 0])
-    dot = np.abs(np.sum(to_a * to_b, axis=1))
-    return float(np.degrees(np.arctan2(cross, dot)).max())
+    to_vp = vp[:2][None, :] - probes * vp[2]  # 5x2
+    to_points = points[:, None, :2] - probes[None, :, :] * points[:, None, 2:3]  # Mx5x2
+    cross = np.abs(to_vp[None, :, 0] * to_points[..., 1] - to_vp[None, :, 1] * to_points[..., 0])
+    dot = np.abs(np.sum(to_vp[None] * to_points, axis=2))
+    return np.degrees(np.arctan2(cross, dot)).max(axis=1)
 
 
 def family_span(lines: Segments, box: tuple[float, float, float, float]) -> float:
@@ -748,12 +753,15 @@ def family_span(lines: Segments, box: tuple[float, float, float, float]) -> floa
 
 
 def focus_near(
-    box: tuple[float, float, float, float], vp: np.ndarray, point: np.ndarray, intrinsics: Intrinsics
-) -> bool:
-    """Whether the focus may move a family's fitted point `vp` to `point` (3, homogeneous pixels): within
-    FOCUS_MAX_DEG of it as directions, or turning the lines at most FOCUS_TURN_DEG within the region's `box`."""
+    box: tuple[float, float, float, float], vp: np.ndarray, points: np.ndarray, intrinsics: Intrinsics
+) -> np.ndarray:
+    """M bools: whether the focus may move a family's fitted point `vp` to each of `points` (3 and Mx3, homogeneous
+    pixels): within FOCUS_MAX_DEG of it as directions, or turning the lines at most FOCUS_TURN_DEG within the
+    region's `box`."""
     k_inv = np.linalg.inv(intrinsics.K)
-    return _angle_deg(k_inv @ point, k_inv @ vp) <= FOCUS_MAX_DEG or line_turn_deg(box, vp, point) <= FOCUS_TURN_DEG
+    ray = k_inv @ vp
+    near = np.array([_angle_deg(k_inv @ point, ray) <= FOCUS_MAX_DEG for point in points], dtype=bool)
+    return near | (line_turn_deg(box, vp, points) <= FOCUS_TURN_DEG)
 
 
 def focus_candidates(
@@ -776,7 +784,8 @@ def focus_candidates(
         angle = heading + math.radians(float(turn))
         through = np.cross(centre, centre + np.array([math.cos(angle), math.sin(angle), 0.0]))
         points.append(np.cross(through, square))
-    return np.array([p for p in points if np.any(p) and focus_near(box, vp, p, intrinsics)])
+    candidates = np.array([p for p in points if np.any(p)])
+    return candidates[focus_near(box, vp, candidates, intrinsics)]
 
 
 def focused_vp(
@@ -809,7 +818,7 @@ def focused_vp(
     fit = minimize(lambda ab: -profile_sharpness(pixels, point(ab)), np.zeros(2), method="Nelder-Mead", options=options)
     best = point(fit.x)
     supported = float(lines.length[vp_support(lines, best) < VP_ANGLE_TOL].sum()) / float(lines.length.sum())
-    if not focus_near(box, vp, best, intrinsics) or supported < FOCUS_SUPPORT:
+    if not focus_near(box, vp, best[None, :], intrinsics)[0] or supported < FOCUS_SUPPORT:
         return vp
     return best / np.linalg.norm(best)
 
@@ -913,7 +922,7 @@ def _vps_plane(
         )
     if not line_outside_region(normal, pix, intrinsics):
         return "the estimated horizon crosses or grazes the region"
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     axis = level_axis(normal, (k_inv @ vp1, k_inv @ vp2))
     return PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=counts, cue="lines", axis=axis)
 
@@ -925,7 +934,7 @@ def checked_reason(
     normal = normal_from_vps(points[0], points[1], intrinsics)
     if normal is None:
         return PlaneEstimate(False, reason, segments=counts)
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     return PlaneEstimate(False, reason, normal=normal, tilt_deg=tilt, segments=counts, cue="lines")
 
 
@@ -1464,11 +1473,11 @@ def blobs_estimate(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrins
     scan = blob_spreads(blobs, SCAN_NORMALS, intrinsics)
     if scan.min() > BLOB_SCAN_UNALIKE:  # far from alike on every plane: refining cannot reach BLOB_ALIKE
         normal = SCAN_NORMALS[int(np.argmin(scan))]
-        tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+        tilt = tilt_of(normal)
         reason = f"the texture elements are not alike enough to measure the plane ({scan.min():.3f})"
         return PlaneEstimate(False, reason, normal=normal, tilt_deg=tilt, cue="blobs", blobs=count)
     normal = fit_normal(partial(blob_spreads, blobs, intrinsics=intrinsics), None, scan=scan)
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="blobs", blobs=count)
     alike = blob_spread(blobs, normal, intrinsics)
     if alike > BLOB_ALIKE:  # random elements (chips, fibres): their bootstrap misses the bias, measured in RECTIFY.md
@@ -1531,20 +1540,21 @@ def course_pixels(image: np.ndarray, mask: np.ndarray) -> CoursePixels | None:
 def course_profile(pixels: CoursePixels, vp: np.ndarray) -> CourseProfile:
     """Bin the region's `pixels` (`course_pixels`) by the line through `vp` (3, homogeneous pixels) they lie on."""
     pts = pixels.points
-    t, across = transversal_positions(pts, vp[None, :])
-    bins, count = course_bins(t)
-    half = float(np.abs(t).max())
-    centres = (np.arange(int(count[0, 0])) + 0.5) / int(count[0, 0]) * 2 - 1
     centre = pts.mean(axis=0)
+    t, across = transversal_positions(pts, centre, vp[None, :])
+    bins, counts = course_bins(t)
+    count = int(counts[0, 0])
     toward = np.array([across[0, 1], -across[0, 0]])
-    return CourseProfile(centres, bins[0], pixels.gray, (pts - centre) @ toward, centre, across[0], half)
+    centres = (np.arange(count) + 0.5) / count * 2 - 1
+    return CourseProfile(
+        centres, bins[0], pixels.gray, (pts - centre) @ toward, centre, across[0], float(np.abs(t).max())
+    )
 
 
-def transversal_positions(points: np.ndarray, vps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def transversal_positions(points: np.ndarray, centre: np.ndarray, vps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(MxN t, Mx2 across): where the line through each of N `points` (Nx2 pixels) and each of M points `vps` (Mx3,
-    homogeneous) meets the transversal through the points' mean square to the direction of that point (pixels from
-    the mean, along `across`, the transversal's unit direction)."""
-    centre = points.mean(axis=0)
+    homogeneous) meets the transversal through `centre` (2, the points' mean) square to the direction of that point
+    (pixels from the centre, along `across`, the transversal's unit direction)."""
     toward = vps[:, :2] - centre[None, :] * vps[:, 2:3]
     toward = toward / np.linalg.norm(toward, axis=1, keepdims=True)
     across = np.stack([-toward[:, 1], toward[:, 0]], axis=1)
@@ -1711,7 +1721,7 @@ def course_estimate(
     t, profile = profile_of(course)
     c = fit_rhythm(t, profile)
     normal = normal_from_course(course, vp, c, intrinsics)
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     along = np.linalg.inv(intrinsics.K) @ vp  # the courses' direction on the plane
     axis = level_axis(normal, (along, np.cross(normal, along)))
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, segments=(count, 0), cue="courses", axis=axis)
@@ -2043,7 +2053,7 @@ class TextureFits:
         costs = partial(isotropic_texture_spreads, self.blocks, intrinsics=self.intrinsics)
         normal = fit_normal(costs, None, TEXTURE_BOOT_XATOL, scan=self.scan_spread + self.scan_anisotropy)
         roundness = block_roundness(self.blocks, normal, self.intrinsics)
-        tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+        tilt = tilt_of(normal)
         if not roundness <= BLOCK_ROUND:
             return PlaneEstimate(
                 False, f"the texture's blocks are not round on the plane that rounds it (median anisotropy "
@@ -2072,7 +2082,7 @@ def _texture_fit(
     coarse scan, its costs given as `scan` when known, or refined from `start`), refitted on each of the
     `resampled` blocks for its bootstrap (to `boot_xatol` in tan(tilt)), judged."""
     normal = fit_normal(partial(spreads, blocks, intrinsics=intrinsics), start, scan=scan)
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="texture")
     if not line_outside_region(normal, pix, intrinsics):
         return replace(base, reason="the estimated horizon crosses or grazes the region")
@@ -2278,7 +2288,7 @@ def rhythm_estimate(
     normal = fit_normal(partial(frequency_spreads, few, intrinsics=intrinsics), None, xatol=FREQ_BOOT_XATOL)
     if _agreement(few, normal, intrinsics) >= FREQ_AGREE - FREQ_EARLY:
         normal = fit_normal(partial(frequency_spreads, peaks, intrinsics=intrinsics), normal)
-    tilt = math.degrees(math.acos(min(1.0, float(normal[2]))))
+    tilt = tilt_of(normal)
     base = PlaneEstimate(False, "", normal=normal, tilt_deg=tilt, cue="frequency")
     agree = _agreement(peaks, normal, intrinsics)
     if agree < FREQ_AGREE:  # stone, grain, joints: no single rhythm that is periodic on the plane
