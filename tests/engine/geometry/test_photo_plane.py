@@ -107,6 +107,15 @@ def developed(scene: PlaneScene, mask: np.ndarray, film: FilmSettings, seed: int
     return redevelop(scene.image, mask, film, seed)
 
 
+def estimate_through_camera(
+    material: str, tilt: float, yaw: float, fov: float, film: FilmSettings, seed: int
+) -> tuple[PlaneEstimate, PlaneScene]:
+    """The default path's estimate of a benchmark photo (`bench_photo`) developed through the camera (`developed`),
+    and the scene it was rendered from."""
+    scene, mask = bench_photo(material, tilt, yaw, fov)
+    return estimate_plane(developed(scene, mask, film, seed), mask, scene.intrinsics), scene
+
+
 def off_deg(est: PlaneEstimate, scene: PlaneScene) -> float:
     """Degrees between the estimate's normal and the scene's plane normal."""
     assert est.normal is not None, est.reason
@@ -286,9 +295,7 @@ def test_a_later_cue_must_agree_with_a_plane_an_earlier_cue_measured_but_did_not
 def test_head_on_planks_through_a_tone_curve_are_left_as_they_are() -> None:
     # the camera's tone curve (ACES, auto-exposure) turned the edges' head-on reading into a loose 1.4 +- 1.0
     # degrees, and the courses then read 57 degrees: bench/rectify_camera.py's `tone` planks at 0 degrees
-    scene, mask = bench_photo("planks", 0.0, 0.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 0)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, _ = estimate_through_camera("planks", 0.0, 0.0, 55.0, FilmSettings(tone_curve="aces"), 0)
     assert not est.trusted, est.reason
     courses = [reading for reading in est.readings if reading.cue == "courses"]
     assert courses and not courses[0].trusted and "the straight edges measured" in courses[0].reason
@@ -307,9 +314,9 @@ def test_the_noise_level_is_the_noise_not_the_texture() -> None:
 def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
     # noise of about 8 grey levels made specks that the elements' cue took for round elements seen head-on: it
     # then disagreed with the edges by 2.5 degrees and the region was left as it is (bench/rectify_camera.py)
-    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "tiles", 15.0, 10.0, 55.0, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001
+    )
     assert est.trusted and est.cue == "lines" and est.normal is not None, est.reason
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
@@ -317,9 +324,9 @@ def test_tiles_under_sensor_noise_are_read_by_their_edges() -> None:
 def test_tiles_in_a_jpeg_are_rectified_though_the_blocks_move_their_elements() -> None:
     # at quality 55 the elements' plane moves 1.7 degrees; the edges' fitted plane moved 1.0 the other way, 2.4
     # degrees apart, and only `either_helps` kept the region rectified; focused, the edges agree with the elements
-    scene, mask = bench_photo("tiles", 15.0, 10.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "tiles", 15.0, 10.0, 55.0, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001
+    )
     assert est.trusted and est.cue == "lines" and est.normal is not None, est.reason
     assert np.degrees(np.arccos(abs(float(est.normal @ scene.rotation[:, 2])))) < 2.0
 
@@ -375,9 +382,7 @@ def test_a_head_on_dot_grid_is_left_as_it_is_though_its_short_edges_read_a_tilt(
 def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None:
     # the benchmark's terrazzo at 45 degrees with a 40 degree lens through a tone curve: its chips line up into
     # courses read 72.7 +- 27.7 degrees, so steep that leaving the region as it is predicts twice the residual
-    scene, mask = bench_photo("terrazzo", 45.0, 0.0, 40.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces"), 1003)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera("terrazzo", 45.0, 0.0, 40.0, FilmSettings(tone_curve="aces"), 1003)
     courses = reading(est, "courses")
     assert courses.uncertainty_deg is not None and courses.uncertainty_deg > MAX_UNCERTAINTY_DEG, courses.reason
     assert not courses.trusted and "not known within" in courses.reason
@@ -389,9 +394,7 @@ def test_a_plane_known_only_within_tens_of_degrees_is_not_rectified_by() -> None
 def test_head_on_tiles_are_left_as_they_are_though_their_blurred_tiles_read_a_slight_tilt() -> None:
     # the benchmark's tiles head-on with a 70 degree lens, blurred 0.9 px: the tiles taken as elements read 1.4 +-
     # 0.5 degrees, which agrees with the edges' sharper 0.0 +- 0.1 but would still bend the region a little
-    scene, mask = bench_photo("tiles", 0.0, 0.0, 70.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1000)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, _ = estimate_through_camera("tiles", 0.0, 0.0, 70.0, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1000)
     blobs = reading(est, "blobs")
     assert blobs.trusted and blobs.tilt_deg is not None and blobs.tilt_deg > 0.5, blobs.reason
     assert not est.trusted and est.cue == "lines" and "seen nearly head-on" in est.reason, est.reason
@@ -425,9 +428,9 @@ def test_a_slightly_blurred_weave_is_read_by_its_rhythm() -> None:
     # the benchmark's weave at 30 degrees with a 55 degree lens under a blur of 0.9 px: the threads' peak loses half
     # its power, and by power alone a coarser rhythm of the weave was the strongest in most windows (6% agreed);
     # the texture gradient then read the plane 17.7 degrees off (docs/RECTIFY.md, "Through a camera")
-    scene, mask = bench_photo("weave", 30.0, -20.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1002)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "weave", 30.0, -20.0, 55.0, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1002
+    )
     assert est.trusted and est.cue == "frequency", est.reason
     assert off_deg(est, scene) < 0.5
 
@@ -482,9 +485,9 @@ def test_blurred_tiles_go_by_their_edges_where_their_elements_agree() -> None:
     # within their spreads, the elements' +- 0.6 sharper than the edges' +- 2.0, but the blur squeezes the small
     # far tiles and the elements read the plane 3.7 degrees off (0.090), the edges 0.9; the loose edges then ask
     # the rhythm, 0.1 off (docs/RECTIFY.md, "Through a camera")
-    scene, mask = bench_photo("tiles", 60.0, 10.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1004)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "tiles", 60.0, 10.0, 55.0, FilmSettings(tone_curve="aces", blur_sigma=0.9), 1004
+    )
     lines, blobs = reading(est, "lines"), reading(est, "blobs")
     assert lines.trusted and blobs.trusted, (lines.reason, blobs.reason)
     assert est.trusted and est.cue != "blobs", est.reason
@@ -588,9 +591,9 @@ def test_a_focus_reaches_the_seams_point_square_to_the_board_ends() -> None:
     # the benchmark's planks at 15 degrees with the 55 degree lens in a JPEG: the seams' fitted point is 8 degrees
     # off and the crossings of the longest lines (grain) miss the seams' point; the scan along the points square to
     # the board ends' finds it (4.4 degrees of the lines' turn away). Before that scan the plane was read 7.6 off
-    scene, mask = bench_photo("planks", 15.0, 10.0, 55.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "planks", 15.0, 10.0, 55.0, FilmSettings(tone_curve="aces", jpeg_quality=55), 1001
+    )
     assert est.trusted and est.cue == "lines", est.reason
     assert off_deg(est, scene) < 1.0
 
@@ -600,9 +603,9 @@ def test_a_focus_that_leaves_the_pair_less_square_is_not_used() -> None:
     # degrees off (the longest lines are grain), and the focus finds another alignment, 35 off, that leaves the pair
     # farther from square (4.9 degrees against 2.8). The fitted points are used: still 24 degrees off, a case the
     # benchmark counts worse than leaving the region, but not the 35 the focus would read
-    scene, mask = bench_photo("planks", 15.0, 10.0, 40.0)
-    photo = developed(scene, mask, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001)
-    est = estimate_plane(photo, mask, scene.intrinsics)
+    est, scene = estimate_through_camera(
+        "planks", 15.0, 10.0, 40.0, FilmSettings(tone_curve="aces", read_noise=0.006, shot_noise=0.004), 1001
+    )
     assert est.trusted and est.cue == "lines", est.reason
     assert off_deg(est, scene) < 30.0
 
