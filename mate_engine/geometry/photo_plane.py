@@ -80,8 +80,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
-from functools import partial
+from dataclasses import dataclass, field, replace
+from functools import cached_property, partial
 from typing import Any
 
 import cv2
@@ -689,6 +689,13 @@ class EdgeFamilies:
     box: tuple[float, float, float, float]  # the region's bounding box
     found: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None  # find_vps' result
     after_search: Mapping[str, Any]  # the seeded generator's state after the search; each cue's draws continue it
+    image: np.ndarray = field(repr=False, compare=False)  # HxWx3 uint8, the photo the edges were found in
+    mask: np.ndarray = field(repr=False, compare=False)  # HxW bool, the region
+
+    @cached_property
+    def pixels(self) -> CoursePixels | None:
+        """The region's `course_pixels`, taken once for the focus and the courses, and only when one of them asks."""
+        return course_pixels(self.image, self.mask)
 
     def generator(self) -> np.random.Generator:
         """A generator in the state the search left (the bootstraps draw from it)."""
@@ -703,7 +710,7 @@ def edge_families(image: np.ndarray, mask: np.ndarray, pix: np.ndarray, intrinsi
     rng = np.random.default_rng(SEED)
     box = region_box(mask)
     found = find_vps(segments, intrinsics, rng, box, pix)
-    return EdgeFamilies(segments, box, found, rng.bit_generator.state)
+    return EdgeFamilies(segments, box, found, rng.bit_generator.state, image, mask)
 
 
 def profile_sharpness(pixels: CoursePixels, vp: np.ndarray) -> float:
@@ -868,7 +875,7 @@ def lines_estimate(
     if isinstance(checked, str):
         return checked_reason(checked, fitted, intrinsics, counts)
     points, base = fitted, checked
-    focused = focused_family(image, mask, edges.box, (lines1, lines2), fitted, intrinsics)
+    focused = focused_family(edges, (lines1, lines2), fitted, intrinsics)
     if focused is not fitted:
         # the focus only sharpens a pair that passes its checks, and must leave it at least as square as the lines
         # did: the seams are square to the board ends on the plane, an alignment of other edges need not be
@@ -939,21 +946,17 @@ def checked_reason(
 
 
 def focused_family(
-    image: np.ndarray,
-    mask: np.ndarray,
-    box: tuple[float, float, float, float],
-    families: tuple[Segments, Segments],
-    points: VanishingPair,
-    intrinsics: Intrinsics,
+    edges: EdgeFamilies, families: tuple[Segments, Segments], points: VanishingPair, intrinsics: Intrinsics
 ) -> VanishingPair:
     """`points` with the vanishing point of the family whose lines run farthest across the region (`family_span` in
-    its bounding `box`, at least FOCUS_SPAN) focused on the grey profile along them (`focused_vp`); `points` itself
-    where none does."""
+    the bounding box of the region `edges` were found in, at least FOCUS_SPAN) focused on the grey profile along
+    them (`focused_vp`); `points` itself where none does."""
+    box = edges.box
     spans = [family_span(family, box) for family in families]
     index = int(np.argmax(spans))
     if spans[index] < FOCUS_SPAN:
         return points
-    pixels = course_pixels(image, mask)
+    pixels = edges.pixels
     if pixels is None:
         return points
     step = max(1, len(pixels.gray) // FOCUS_PIXELS)
@@ -1714,7 +1717,7 @@ def course_estimate(
     count = len(lines.p)
     if count < COURSE_LINES:
         return PlaneEstimate(False, f"no strong family of straight lines ({count} lines)", cue="courses")
-    pixels = course_pixels(image, mask)
+    pixels = edges.pixels
     if pixels is None:
         return PlaneEstimate(False, "the region is too thin to measure its courses", cue="courses")
     course = course_profile(pixels, vp)

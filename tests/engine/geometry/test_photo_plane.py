@@ -2,6 +2,7 @@
 region untouched with the reason. Measured like the depth paths: a dot grid rendered through the same camera must
 come out an affine copy of itself (plane_scene.lattice_residual, grid spacings)."""
 
+import dataclasses
 import json
 import math
 from functools import partial
@@ -24,7 +25,6 @@ from mate_engine.geometry.photo_plane import (
     CoursePixels,
     CourseProfile,
     CueReading,
-    EdgeFamilies,
     PlaneEstimate,
     Segments,
     TextureFits,
@@ -677,7 +677,7 @@ def test_a_family_of_a_few_segments_beside_hundreds_is_not_a_grid(
     vp1, vp2, in1, in2 = edges.found
     weak = np.zeros_like(in2)
     weak[np.flatnonzero(in2)[: max(1, int(MIN_FAMILY_BALANCE * in1.sum()) - 1)]] = True
-    thinned = EdgeFamilies(edges.segments, edges.box, (vp1, vp2, in1, weak), edges.after_search)
+    thinned = dataclasses.replace(edges, found=(vp1, vp2, in1, weak))
     est = lines_estimate(photo.image, mask, pix, photo.intrinsics, thinned)
     assert not est.trusted and "too weak beside the other" in est.reason
 
